@@ -65,10 +65,15 @@ worst-case exit-radiance error for a light of unit L2 norm) over OPEN_NORM.
 With ``light`` (the SH coefficients the result will be relit with) it is the
 relit radiance error for that light, relative: ‖Σ_{l ≥ n} T_l·L_l‖ / ‖T·L‖
 over vertices and channels (the same averaged over all rotations of the
-light, Σ ‖T_l‖²‖L_l‖²/(2l+1), is recorded too).  In both, the measured
-sampling noise is taken out (a fixed count is then traced as two
-independent halves, whose difference is the noise) and the bands beyond the
-cap are estimated by a power-law fit of the band energies.
+light, Σ ‖T_l‖²‖L_l‖²/(2l+1), is recorded too).  The shadowed mode at a
+fixed count decides on its own data (:func:`_bands_probe`): 512 random
+vertices traced again at 4096 samples in two independent halves (whose
+difference is the noise, taken out band by band), with each vertex's total
+energy ‖f‖² = ∫ (V cos⁺/π)² dω from the same rays, so that the error
+without a light, √(‖f‖² − Σ_{l<n} ‖T_l‖²), counts every band beyond the cap
+as measured; unshadowed knows ‖f‖² in closed form.  Otherwise (and for the
+relit error with a light) the bands beyond the cap are estimated by a
+power-law fit of the band energies.
 """
 
 from __future__ import annotations
@@ -79,7 +84,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -156,6 +161,13 @@ AUTO_UNIFORM_CAP = 256
 AUTO_MAX_BANDS = 12
 #: ``n_bands="auto"`` keeps the fewest bands whose estimated error is at most this × tol
 AUTO_BANDS_MARGIN = 1.0
+#: ``n_bands="auto"`` (shadowed, fixed count) decides on this many vertices, drawn at random ...
+AUTO_BANDS_PROBE_VERTICES = 512
+#: ... each baked again with this many samples in two independent halves, plus their total energy
+#: (:func:`_bands_probe`): at the bake's own 256 samples the noise energy of bands 6–11 exceeds what
+#: tol = 0.05 allows, and its estimate from two halves is itself uncertain by ~30 % (every vertex
+#: shares one direction set, so the vertices do not average it out)
+AUTO_BANDS_PROBE_SAMPLES = 4096
 #: L2 norm of the full (all bands) transfer of an open vertex with ρ = 1:
 #: ‖(1/π) max(0, cos θ)‖₂ = √(∫ cos²θ dω) / π = √(2π/3) / π = √(2/(3π)).
 OPEN_NORM = math.sqrt(2.0 / (3.0 * math.pi))
@@ -265,14 +277,36 @@ class _DirectionSet:
     weight: np.ndarray  # (N,) cos/(pdf·π) per sample (the MC estimate divides by the count)
     Y: np.ndarray  # (N, c) float64: eval_sh of the local directions
     WY: np.ndarray  # (N, c) weight[:, None] * Y
-    WY32: np.ndarray  # (N, c) float32 copy of WY
+    WY32: np.ndarray  # (N, c) float32 copy of WY (c + 1 columns when ``energy``)
     batch_slices: list  # per batch: slice into the arrays
     batch_size: int  # samples per batch (the divisor of its estimate)
+    energy: bool = False  # WY32's last column estimates ∫ (V cos⁺/π)² dω (see _with_energy)
 
 
 def _replicate_halves(st: _Settings) -> bool:
-    """n_bands="auto" at a fixed, even count ≥ 4: the direction set is two independent halves."""
-    return st.bands_auto and not st.samples_auto and st.samples >= 4 and st.samples % 2 == 0
+    """n_bands="auto" at a fixed, even count ≥ 4: the direction set is two independent halves.
+
+    (Not for the shadowed mode, which decides on :func:`_bands_probe`'s own bake.)
+    """
+    return (st.bands_auto and not st.samples_auto and st.samples >= 4 and st.samples % 2 == 0
+            and (st.mode != "shadowed" or st.samples == AUTO_BANDS_PROBE_SAMPLES))
+
+
+def _uses_bands_probe(st: _Settings) -> bool:
+    return st.bands_auto and not st.samples_auto and st.mode == "shadowed"
+
+
+def _with_energy(st: _Settings) -> bool:
+    """n_bands="auto" on the shadowed transfer at a fixed count: also estimate each vertex's total energy.
+
+    The unit-albedo transfer function f(ω) = V(ω) max(0, cos θ)/π has
+    ‖f‖² = ∫ V cos²θ / π² dω = Σ_l ‖T_l‖² over *all* bands, and the same rays
+    estimate it: with the sampling weight w = cos/(pdf π), (1/N) Σ V w cos/π.
+    One more column of the projection (nothing else is traced) gives the
+    energy beyond the baked bands as ‖f‖² − Σ_{l < n_max} ‖T_l‖², measured
+    rather than extrapolated (:func:`_band_errors`).
+    """
+    return _replicate_halves(st) and st.mode == "shadowed"
 
 
 def _direction_set(st: _Settings) -> _DirectionSet:
@@ -307,8 +341,10 @@ def _direction_set(st: _Settings) -> _DirectionSet:
     w = np.concatenate(keep_w) if keep_w else np.zeros(0)
     Y = sh.eval_sh(dirs, st.n_bands, n_threads=1) if len(dirs) else np.zeros((0, st.n_bands ** 2))
     WY = Y * w[:, None]
+    energy = _with_energy(st)
+    WY32 = np.concatenate([WY, (w * dirs[:, 2] / np.pi)[:, None]], axis=1) if energy else WY
     return _DirectionSet(dirs32=np.ascontiguousarray(dirs, dtype=np.float32), weight=w, Y=Y, WY=WY,
-                         WY32=WY.astype(np.float32), batch_slices=slices, batch_size=B)
+                         WY32=WY32.astype(np.float32), batch_slices=slices, batch_size=B, energy=energy)
 
 
 @dataclass
@@ -486,7 +522,7 @@ class _ChunkState:
 
 def _new_state(plan: _Plan, k: int) -> _ChunkState:
     ids = _chunk_ids(plan, k)
-    K, c = len(ids), plan.st.n_bands ** 2
+    K, c = len(ids), plan.ds.WY32.shape[1]  # n_bands² (+ 1: the energy column)
     M, R_sh = _chunk_rotations(plan, k, ids)
     return _ChunkState(ids=ids, R_sh=R_sh, M32=M.astype(np.float32), sums=np.zeros((K, c)), sumsq=np.zeros((K, c)),
                        nb=np.zeros(K, dtype=np.int64), hit_any=np.zeros(K, dtype=bool), miss_any=np.zeros(K, dtype=bool))
@@ -495,7 +531,7 @@ def _new_state(plan: _Plan, k: int) -> _ChunkState:
 def _trace_chunk(plan: _Plan, state: _ChunkState, until: np.ndarray, stats: _Stats) -> None:
     """Trace batches of a chunk until each vertex i has ``until[i]`` batches (resuming from ``state``)."""
     st, ds = plan.st, plan.ds
-    c = st.n_bands ** 2
+    c = ds.WY32.shape[1]
     ids = state.ids
     start = int(state.nb.min()) if len(ids) else 0
     for b in range(start, int(until.max()) if len(ids) else 0):
@@ -623,18 +659,25 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
 
 
 def _finish_chunk(plan: _Plan, state: _ChunkState):
-    """(T (K, c) SH frame, noise) of a traced chunk."""
+    """(T (K, c) SH frame, noise) of a traced chunk.
+
+    With the energy column (:func:`_with_energy`) the noise is (K, c + 1):
+    the noise vector and, last, each vertex's estimated ‖f‖².
+    """
     st, ds = plan.st, plan.ds
     n_batches = len(ds.batch_slices)
     rate = AUTO_QMC_RATE if st.sampler == "sobol" else 0.5
     sums, sumsq, nb = state.sums, state.sumsq, state.nb
+    c = st.n_bands ** 2
     T_local = sums / nb[:, None]
-    T = _to_sh(T_local, state.R_sh, st.n_bands)
+    T = _to_sh(T_local[:, :c], state.R_sh, st.n_bands)
     noise = None
     if st.bands_auto and not st.samples_auto and n_batches == 2:
         # two independent halves a, b: the noise of their mean is (a − b) / 2 (in the SH frame, all coefficients)
-        half_diff = (2.0 * state.first_half - sums) / nb[:, None]  # ((a) − (a + b)/2) = (a − b) / 2
+        half_diff = (2.0 * state.first_half[:, :c] - sums[:, :c]) / nb[:, None]  # ((a) − (a + b)/2) = (a − b) / 2
         noise = _to_sh(half_diff, state.R_sh, st.n_bands)
+        if ds.energy:
+            noise = np.concatenate([noise, T_local[:, c:]], axis=1)
     elif st.bands_auto and n_batches >= 2:
         # (K, n_bands) variance of the estimate per band (a rotation keeps each band's energy):
         # independent halves: the batch variance / m; one Sobol sequence's blocks: × m^(1 − 2·rate)
@@ -725,6 +768,35 @@ def _bounce_chunk(plan: _Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, face
     out /= np.maximum(nbk, 1)[:, None]
     stats.busy_seconds = time.perf_counter() - t_start
     return ids, out, stats
+
+
+def _bands_probe(plan: _Plan):
+    """The data ``n_bands="auto"`` decides on (shadowed, fixed count).
+
+    :data:`AUTO_BANDS_PROBE_VERTICES` of the baked vertices (a seeded random
+    draw) are traced again with :data:`AUTO_BANDS_PROBE_SAMPLES` directions in
+    two independent halves, with the energy column (:func:`_with_energy`):
+    the truncation error the decision needs is an RMS over vertices, which a
+    few hundred of them estimate well, while its noise needs many rays per
+    vertex.  The bake itself is untouched by it.
+
+    Returns (pick (k,) indices into the baked vertices, T (k, c) unit albedo,
+    noise (k, c), energy (k,), rays traced).
+    """
+    st = replace(plan.st, samples=AUTO_BANDS_PROBE_SAMPLES)
+    u = len(plan.order)
+    k = min(AUTO_BANDS_PROBE_VERTICES, u)
+    rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(2,)))
+    pick = plan.order[np.sort(rng.choice(u, size=k, replace=False))]  # in Morton order
+    sub = _Plan(st=st, scene=plan.scene, ds=_direction_set(st), origins32=plan.origins32[pick],
+                frames=plan.frames[pick], P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES))
+    c = st.n_bands ** 2
+    T, noise, energy = np.zeros((k, c)), np.zeros((k, c)), np.zeros(k)
+    rays = 0
+    for ids, Tk, _, s, nz in _run_chunks(lambda j: _direct_chunk(sub, j), sub.n_chunks, st.workers, _NoBar()):
+        T[ids], noise[ids], energy[ids] = Tk, nz[:, :c], nz[:, c]
+        rays += s.rays
+    return pick, T, noise, energy, rays
 
 
 def _run_chunks(fn, n_chunks, workers, bar):
@@ -837,7 +909,7 @@ def _signal_and_tail(w: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, float, d
                                  "noise": float(s_), "rel_residual": float(math.sqrt(res ** 2 / fit.sum()))}
 
 
-def _band_errors(T: np.ndarray, n_max: int, light=None, noise=None):
+def _band_errors(T: np.ndarray, n_max: int, light=None, noise=None, energy=None):
     """Truncation errors (n_max,) when keeping n = 1 … n_max bands, tail beyond n_max estimated.
 
     Returns (errors, rotation-averaged errors or None, fit notes).
@@ -854,9 +926,23 @@ def _band_errors(T: np.ndarray, n_max: int, light=None, noise=None):
     channels, which the choice uses.  Both count the measured bands as
     baked (sampling noise included: conservative) plus the fitted tail beyond
     n_max (see :func:`_signal_and_tail`).
+
+    ``energy`` (rows,): each row's ‖f‖² over all bands (:func:`_with_energy`).
+    Without a light it replaces the fit: the error of keeping n bands is
+    √(mean_rows(‖f‖² − Σ_{l < n} (‖T_l‖² − noise_l))) / OPEN_NORM — the
+    bands as baked with their measured noise energy taken out (an unbiased
+    estimate of each band's signal) and everything beyond them measured.
     """
+    total = None if energy is None or light is not None else float(np.mean(energy))
     energy = _band_energy(T, n_max)  # (rows, n_max)
     vec = noise is not None and noise.shape == T.shape  # the noise vector itself (two independent halves)
+    if total is not None:
+        nz = _band_energy(noise, n_max) if vec else noise if noise is not None else np.zeros_like(energy)
+        signal = (energy - nz).mean(axis=0)  # unbiased per band; not clipped per row
+        beyond = total - np.cumsum(signal)  # beyond[n − 1] = ‖f‖² − Σ_{l < n}
+        errs = np.sqrt(np.maximum(beyond, 0.0)) / OPEN_NORM
+        return errs, None, {"fit": "none: the energy beyond the bands is measured (total energy − bands)",
+                            "tail_estimate": float(max(beyond[-1], 0.0)) / OPEN_NORM ** 2}
     if noise is not None:  # measured sampling noise per row and band: signal ≈ energy − noise
         energy = np.maximum(energy - (_band_energy(noise, n_max) if vec else noise), 0.0)
     white = np.broadcast_to(2.0 * np.arange(n_max) + 1.0, energy.shape)  # noise shape per row
@@ -914,13 +1000,18 @@ def _light_arg(light, n_bands: int):
     return out
 
 
-def _choose_bands(T: np.ndarray, st: _Settings, light, noise=None):
+def _choose_bands(T: np.ndarray, st: _Settings, light, noise=None, energy=None):
     """(n chosen, meta["bands_auto"], one-line note) for ``n_bands="auto"``."""
     N = st.n_bands
-    errs, averaged, tail = _band_errors(T, N, light, noise)
+    errs, averaged, tail = _band_errors(T, N, light, noise, energy)
     ok = np.flatnonzero(errs <= AUTO_BANDS_MARGIN * st.tol)
     n_out = int(ok[0]) + 1 if len(ok) else N
-    if light is None:
+    if light is None and energy is not None:
+        measure = ("RMS over vertices (and channels) of sqrt(|f|^2 - sum over l < n of (sum_m T_lm^2 - noise_l)) / "
+                   "OPEN_NORM, |f|^2 = integral of (V max(0, cos)/pi)^2 (all bands) estimated by the bake's own "
+                   "rays, noise_l from its two independent halves")
+        what = "truncation error"
+    elif light is None:
         measure = ("RMS over vertices (and channels) of sqrt(sum over l >= n of sum_m T_lm^2) / OPEN_NORM; "
                    f"bands as baked (noise included), bands l >= {N} estimated by a power-law fit (band_fit)")
         what = "truncation error"
@@ -1015,6 +1106,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     pass_times = []
     samples_used = None
     noise_v = None  # (v, n_bands) direct-pass noise energy per band, unit albedo (n_bands="auto")
+    probe = None  # n_bands="auto", shadowed: _bands_probe's data
 
     if st.mode == "unshadowed" or len(rep) == 0:
         zonal = sh.clamped_cosine_zonal(st.n_bands) / np.pi
@@ -1062,6 +1154,9 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                 stats.ray_seconds += s.ray_seconds
                 stats.busy_seconds += s.busy_seconds
             samples_used = nb_of * plan.ds.batch_size
+            if _uses_bands_probe(st):
+                probe = _bands_probe(plan)
+                stats.rays += probe[4]
             pass_times.append(time.perf_counter() - t0)
             T_unit = np.zeros((V, c))
             T_unit[live] = Tu[inverse[live]]
@@ -1081,13 +1176,24 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     meta_bands = None
     n_out = st.n_bands
     if st.bands_auto:
-        noise_rows = None
-        if noise_v is not None and noise_v.shape[1] == c:  # the noise vector (v, c): albedo as the transfer's
+        noise_rows = energy_rows = None
+        T_decide = T_total
+        if probe is not None:  # the probe vertices' own bake (albedo folded in like the transfer's)
+            pick, Tp, Np, Ep, _ = probe
+            r = rho[rep[pick]]
+            fold = (lambda X: X * r[:, None]) if grey else (lambda X: X[:, None, :] * r[:, :, None])  # noqa: E731
+            T_decide, noise_rows = fold(Tp), fold(Np)
+            energy_rows = Ep * r ** 2 if grey else (Ep[:, None] * r ** 2).reshape(-1)
+        elif st.mode == "unshadowed":  # exact: ‖f‖² = ρ² ∫ (cos⁺/π)² = ρ² OPEN_NORM² on every baked vertex
+            energy_rows = ((rho ** 2) * (live if grey else live[:, None])).reshape(-1) * OPEN_NORM ** 2
+        if probe is not None:
+            pass  # noise_rows is the probe's
+        elif noise_v is not None and noise_v.shape[1] == c:  # the noise vector (v, c): albedo as the transfer's
             noise_rows = noise_v * rho[:, None] if grey else noise_v[:, None, :] * rho[:, :, None]
         elif noise_v is not None:  # per-band noise energy (v, n_bands)
             noise_rows = (noise_v * rho[:, None] ** 2 if grey else
                           noise_v[:, None, :] * (rho ** 2)[:, :, None]).reshape(-1, st.n_bands)
-        n_out, meta_bands, msg = _choose_bands(T_total, st, L_auto, noise_rows)
+        n_out, meta_bands, msg = _choose_bands(T_decide, st, L_auto, noise_rows, energy_rows)
         T_total = T_total[..., : n_out * n_out]
         if log is not None:
             log(msg)

@@ -13,7 +13,7 @@ from prtbake.cli import main
 from prtbake.errors import PrtbakeError
 from prtbake.mesh import Mesh
 from prtbake.transfer import load_transfer, mesh_hash, save_transfer, validate_meta
-from tolerances import BANDS_TAIL_RTOL
+from tolerances import BANDS_PROBE_OPEN_ATOL, FLOAT32_TRANSFER
 
 trimesh = pytest.importorskip("trimesh")
 special = pytest.importorskip("scipy.special")
@@ -308,25 +308,38 @@ def test_bands_auto_picks_the_fewest_bands_meeting_tol():
     e = [errs[str(k)] for k in range(1, N + 1)]
     assert all(a >= b for a, b in zip(e, e[1:]))
     assert e[-1] == pytest.approx(np.sqrt(ba["tail_beyond_max"]), abs=1e-6)  # meta rounds to 6 decimals
-    # a fixed count bakes two independent halves for the decision; deterministic all the same
+    # the decision's own bake of a vertex subset (_bands_probe) is seeded: deterministic all the same
     np.testing.assert_array_equal(bake(m, n_bands="auto", tol=0.1, samples=128, seed=0, workers=1).transfer,
                                   r.transfer)
     assert notes and f"{n} bands" in notes[0]
 
 
-def test_bands_auto_tail_estimate_against_the_closed_form():
-    """Unshadowed (exact) transfer: the error with the fitted tail vs Σ_{l ≥ n} z_l² of the clamped cosine."""
+def _clamped_cosine_truncation(rho, N):
+    """Closed form: the error of keeping n = 1 … N bands of ρ max(0, cos)/π, over OPEN_NORM (every band beyond)."""
+    z2 = (sh.clamped_cosine_zonal(N) / np.pi) ** 2
+    return rho * np.sqrt(np.maximum(OPEN_NORM**2 - np.cumsum(z2), 0.0)) / OPEN_NORM
+
+
+def test_bands_auto_unshadowed_truncation_is_the_closed_form():
+    """Unshadowed (exact) transfer: ‖f‖² = ρ² OPEN_NORM² is known, so every band beyond the cap is counted exactly."""
     m = _sphere(2)
     ba = bake(m, n_bands="auto", mode="unshadowed", tol=0.05).meta["bands_auto"]
-    rho = float(m.albedo[0, 0])
-    z = sh.clamped_cosine_zonal(400) / np.pi
-    exact = rho * np.sqrt(np.cumsum((z**2)[::-1])[::-1]) / OPEN_NORM  # exact[n] = error keeping n bands
     N = ba["max_bands"]
     got = np.array([ba["error_by_bands"][str(n)] for n in range(1, N + 1)])
-    # measured bands are exact (1e-6: float32 transfer); only the power-law tail is an estimate:
-    # measured within 30 % of the true tail at the cap (0.0088 against 0.0116 at 11-12 bands)
-    np.testing.assert_allclose(got, exact[1:N + 1], rtol=BANDS_TAIL_RTOL)
-    assert got[-1] > 0  # the tail beyond the cap is counted
+    # the baked bands are the float32 transfer's, the meta rounds to 6 decimals
+    np.testing.assert_allclose(got, _clamped_cosine_truncation(float(m.albedo[0, 0]), N), atol=FLOAT32_TRANSFER + 1e-6)
+    assert got[-1] > 0.01  # 12 bands of a cosine lobe still miss 1.2 % of OPEN_NORM
+
+
+def test_bands_auto_shadowed_measures_the_tail_on_an_open_convex_mesh():
+    """Shadowed, every vertex open: the decision's own rays (_bands_probe) give the closed form, tail included."""
+    m = _sphere(2)
+    ba = bake(m, n_bands="auto", tol=0.05, seed=3).meta["bands_auto"]
+    N = ba["max_bands"]
+    got = np.array([ba["error_by_bands"][str(n)] for n in range(1, N + 1)])
+    np.testing.assert_allclose(got, _clamped_cosine_truncation(float(m.albedo[0, 0]), N), atol=BANDS_PROBE_OPEN_ATOL)
+    exact = _clamped_cosine_truncation(float(m.albedo[0, 0]), N)
+    assert ba["met_tol"] and ba["chosen"] == 1 + int(np.flatnonzero(exact <= 0.05)[0])  # 5 bands (0.0354 at 5)
 
 
 def test_bands_auto_with_a_light_is_light_aware():

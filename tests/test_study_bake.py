@@ -9,9 +9,11 @@ and exponents are checked against a sane range, not a tight value.
 import csv
 import math
 
+import numpy as np
 import pytest
 
 from prtbake.cli import main
+from tolerances import BANDS_PROBE_RTOL
 
 pytest.importorskip("matplotlib")
 
@@ -130,12 +132,17 @@ def test_auto_choices_meet_their_tolerance(auto):
     brows = _rows(auto / "auto_bands.csv")
     assert brows
     for r in brows:
-        measured = [float(r[f"measured_{n}"]) for n in range(1, 12)]
+        measured = [float(r[f"measured_{n}"]) for n in range(1, 13)]
+        baker = [float(r[f"baker_{n}"]) for n in range(1, 13)]
         # the measured truncation curve falls with bands (every 2 bands: odd bands of a cosine lobe vanish)
         assert all(measured[n + 2] < measured[n] for n in range(len(measured) - 2)), measured
+        # the baker's curve (its probe bake, tail measured) follows the independently measured one
+        np.testing.assert_allclose(baker, measured, rtol=BANDS_PROBE_RTOL)
         if r["baker_met_tol"] == "True":
-            # what the baker promised holds on its own (truncated) measure
+            # what the baker promised holds on its own measure
             assert float(r["baker_error_at_chosen"]) <= float(r["tol"])
+        # and the choice is the cheapest that meets tol on the measured curve, or none can and it says so
+        assert r["passed"] == "True" or r["unreachable_said_so"] == "True", r
 
 
 @pytest.mark.slow

@@ -15,6 +15,10 @@ FLOAT32_TRANSFER = 5e-6
 #: visible fraction of a vertex from the bake's 256 (quick: 64) cosine-weighted Sobol rays against the
 #: analytic one, with a visibility edge through the hemisphere: measured <= 0.016 at 256 rays; 3x that
 GRAZING_VISIBLE = 0.05
-#: --bands auto's power-law tail beyond its 12-band cap against the clamped cosine's exact tail
-#: (unshadowed, so the baked bands are exact): measured 24-27 % low at 9-12 bands; 30 %
-BANDS_TAIL_RTOL = 0.3
+#: --bands auto on an open convex mesh (shadowed): the truncation error from the decision's own 4096-sample
+#: probe bake against the clamped cosine's closed form; the noise energy of bands 6-11 is subtracted as
+#: estimated from two halves (itself uncertain by ~30 %): measured 3.0-6.1e-4 of OPEN_NORM (seeds 3-5); 2.5x
+BANDS_PROBE_OPEN_ATOL = 1.5e-3
+#: study auto (quick and full): the baker's truncation curve (its probe bake) against the measured one
+#: (independent rays for the total energy, the reference's bands): measured <= 1.7 % apart; 3x that
+BANDS_PROBE_RTOL = 0.05

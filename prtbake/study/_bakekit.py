@@ -274,6 +274,42 @@ def _open_norm() -> float:
     return OPEN_NORM
 
 
+def transfer_energy(mesh, *, samples: int = 4096, seed: int = 0, block: int = 256) -> np.ndarray:
+    """(v,) ‖f‖² = ∫ (V(ω) max(0, cos θ)/π)² dω per vertex, unit albedo, over all bands.
+
+    An estimate independent of the baker's projection: its own rays
+    (through :class:`prtbake.raycast.RayScene` from the baker's origins,
+    :func:`prtbake.bake.ray_origin_dirs`), a jittered ``samples``-point grid
+    per vertex mapped to the cosine-weighted hemisphere (polar map), a fresh
+    jitter and turn about the normal per vertex, estimator mean(V cos/π).
+    With it the truncation error of keeping n bands is measured including
+    every band beyond the reference's: ‖f‖² − Σ_{l<n} ‖T_l‖².
+    """
+    from ..bake import ray_origin_dirs, tangent_frames
+    from ..raycast import RayScene
+    from ..sampling import square_to_cosine_hemisphere, stratified_square
+
+    scene = RayScene(mesh.vertices, mesh.faces)
+    origins = scene.to_internal(scene.offset_origins(mesh.vertices, ray_origin_dirs(mesh)))
+    frames = tangent_frames(mesh.normals)
+    out = np.zeros(mesh.n_vertices)
+    for b0 in range(0, mesh.n_vertices, block):
+        ids = np.arange(b0, min(b0 + block, mesh.n_vertices))
+        rng = np.random.default_rng([seed, b0])
+        local = np.stack([square_to_cosine_hemisphere(stratified_square(samples, rng), mapping="polar")
+                          for _ in ids])  # (m, S, 3)
+        alpha = rng.random(len(ids)) * 2 * np.pi
+        ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+        x, y = local[..., 0] * ca - local[..., 1] * sa, local[..., 0] * sa + local[..., 1] * ca
+        local = np.stack([x, y, local[..., 2]], axis=-1)
+        world = np.einsum("mij,msj->msi", frames[ids], local)
+        o = np.repeat(origins[ids], samples, axis=0)
+        occ = scene.occluded_internal(np.ascontiguousarray(o, dtype=np.float32),
+                                      np.ascontiguousarray(world.reshape(-1, 3), dtype=np.float32))
+        out[ids] = np.mean(np.where(occ.reshape(len(ids), samples), 0.0, local[..., 2] / np.pi), axis=1)
+    return out
+
+
 def albedo_rows(mesh, transfer_shape) -> np.ndarray:
     """ρ per row of a transfer reshaped to (rows, c): (v,) for (v, c), (3v,) for (v, 3, c)."""
     if len(transfer_shape) == 2:

@@ -12,12 +12,19 @@ criterion and the measured error are the same quantity:
    curve that meets T (log-log interpolation between measured counts).
    Pass: the auto bake meets T and costs (mean samples per vertex) at most
    1.1 × S*.
-2. ``--bands auto --tol T`` against the measured truncation curve: the
-   baker's own measure (RMS over vertices of the dropped bands' norm over
-   ``OPEN_NORM``) computed from the 12-band converged reference, with the
-   reference's noise energy subtracted per band.  n* = the fewest bands
-   meeting T.  Pass: the choice meets T on that curve and its cost (n²
-   coefficients) is at most 1.1 × n*².
+2. ``--bands auto --tol T`` (T from ``--band-tols``: the truncation error
+   of a visibility-cut transfer falls slowly, so the band tolerances sit
+   where the curves have their knees) against the measured truncation
+   curve: the baker's measure, the RMS over vertices of the dropped bands'
+   norm over ``OPEN_NORM``, measured as √(‖f‖² − Σ_{l<n} ‖T_l‖²) with
+   ‖f‖² = ∫ (V cos⁺/π)² dω from independent rays
+   (:func:`_bakekit.transfer_energy`, 4096 jittered samples per vertex)
+   and the band energies of the 12-band converged reference (its noise
+   energy subtracted), so that every band beyond the reference counts too.
+   n* = the fewest bands ≤ 12 meeting T.  Pass: the choice meets T on that
+   curve and its cost (n² coefficients) is at most 1.1 × n*² — or, where no
+   n ≤ 12 meets T on the curve, the baker keeps 12 and says it did not
+   meet T (counted apart: "unreachable, said so").
 3. Light-aware band need: relit truncation error ‖T_n·L_n − T₁₂·L₁₂‖ /
    ‖T₁₂·L₁₂‖ under each scene's own light, and the same mesh under a
    low-frequency and a sun-lit real probe: does a low-frequency scene need
@@ -61,7 +68,9 @@ def add_arguments(p):
     p.add_argument("--scenes", default="all", help="scene names from scenes/, or 'all' (default)")
     p.add_argument("--real-mesh", default=kit.REAL_MESH, help="mesh of ../shared/data/meshes, or 'none'")
     p.add_argument("--real-vertices", type=int, default=1800, help="decimate the real mesh to this many vertices")
-    p.add_argument("--tols", default="0.05,0.02,0.01", help="tolerances to check (default 0.05,0.02,0.01)")
+    p.add_argument("--tols", default="0.05,0.02,0.01", help="--samples auto tolerances (default 0.05,0.02,0.01)")
+    p.add_argument("--band-tols", default="0.15,0.1,0.07,0.05",
+                   help="--bands auto tolerances (default 0.15,0.1,0.07,0.05)")
     p.add_argument("--ref-samples", type=int, default=4096,
                    help="samples of each of two reference replicates (default 4096)")
     p.add_argument("--repeats", type=int, default=3, help="timing repeats of the default and naive bakes")
@@ -72,7 +81,7 @@ def add_arguments(p):
 def _plan(args):
     if args.quick:
         return dict(scenes=["sphere", "rock"], scene_vertices=900, real=None, real_vertices=600, tols=[0.05, 0.02],
-                    ref=1024, repeats=2,
+                    band_tols=[0.1, 0.05], energy_samples=1024, ref=1024, repeats=2,
                     counts=[16, 64, 256, 1024], naive_counts=[16, 64, 256, 1024], max_naive=4096, gt_vertices=96,
                     gt_samples=1024)
     from .pareto import _floats
@@ -88,7 +97,8 @@ def _plan(args):
     else:
         scenes = kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip())
     return dict(scenes=scenes, scene_vertices=None, real=None if args.real_mesh.lower() == "none" else args.real_mesh,
-                real_vertices=args.real_vertices, tols=_floats(args.tols, "--tols"), ref=args.ref_samples,
+                real_vertices=args.real_vertices, tols=_floats(args.tols, "--tols"),
+                band_tols=_floats(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
                 repeats=args.repeats, counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096],
                 naive_counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096], max_naive=16384,
                 gt_vertices=args.gt_vertices, gt_samples=args.gt_samples)
@@ -109,13 +119,16 @@ def _scene_light(sc, n_bands):
     return np.asarray(lt.coeffs, dtype=np.float64), lt.label
 
 
-def _truncation_curve(ref):
-    """Baker's truncation measure from the reference, noise-corrected: err[n−1] for n = 1 … REF_BANDS−1."""
+def _truncation_curve(ref, total):
+    """The truncation error of keeping n = 1 … REF_BANDS bands, err[n − 1], over OPEN_NORM.
+
+    ``total``: mean over the reference's rows of ‖f‖² (all bands); the bands
+    are the reference's, noise energy subtracted.
+    """
     from ..bake import OPEN_NORM
 
     _, energy = ref.band_energy()
-    tail = np.cumsum(energy[::-1])[::-1]  # tail[n] = Σ_{l ≥ n}
-    return np.sqrt(tail[1:]) / OPEN_NORM
+    return np.sqrt(np.maximum(total - np.cumsum(energy), 0.0)) / OPEN_NORM
 
 
 def _relit_truncation(T, L):
@@ -205,31 +218,35 @@ def measure(plan, log=print):
                                      cost_ratio_p95=sa["mean"] / s95 if math.isfinite(s95) else float("nan"),
                                      meets_tol_p95=e95 <= tol,
                                      fixed_error_at_16=errs[0]))
-        # 2. --bands auto against the measured truncation curve
-        trunc = _truncation_curve(ref)
-        for tol in plan["tols"]:
+        # 2. --bands auto against the measured truncation curve (every band counted: ‖f‖² from own rays)
+        e_v = kit.transfer_energy(mesh, samples=plan["energy_samples"], seed=7)  # (v,) unit albedo
+        total = float(np.mean(np.repeat(e_v, len(rho) // mesh.n_vertices) * rho ** 2))  # rows as the reference's
+        trunc = _truncation_curve(ref, total)
+        for tol in plan["band_tols"]:
             tf = kit.timed_bake(mesh, seed=1, n_bands="auto", samples=DEFAULT_SAMPLES, tol=tol)[1]
             ba = tf.meta["bands_auto"]
             chosen = int(ba["chosen"])
             n_star = _fewest(trunc, tol)
-            meets = chosen - 1 < len(trunc) and trunc[chosen - 1] <= tol
+            meets = trunc[chosen - 1] <= tol
             within = n_star is not None and chosen * chosen <= COST_SLACK * n_star * n_star
+            refused = n_star is None and not ba["met_tol"] and chosen == REF_BANDS
             if meets and within:
                 bound = ""
-            elif not ba["met_tol"]:
-                bound = f"cap: the baker bakes at most AUTO_MAX_BANDS = {ba['max_bands']} bands (and says so)"
+            elif refused:
+                bound = f"unreachable within {REF_BANDS} bands on the measured curve; the baker keeps {REF_BANDS} and says so"
             elif not meets:
-                bound = (f"the baker's estimate of the bands from {ba['max_bands']} up (a power-law fit) is too low, "
-                         "so it stops too early")
+                bound = "the baker's estimate is below the measured error: it stops too early"
             else:
-                bound = "noise of the 256-sample bake left in the high bands: it keeps too many"
+                bound = "the baker's estimate is above the measured error: it keeps too many"
             bands_rows.append(dict(mesh=sm.name, tol=tol, chosen=chosen, baker_met_tol=ba["met_tol"],
                                    baker_error_at_chosen=ba["error_by_bands"].get(str(chosen), float("nan")),
-                                   measured_error_at_chosen=float(trunc[chosen - 1]) if chosen < REF_BANDS else
-                                   float("nan"), cheapest_measured=n_star if n_star else "",
+                                   measured_error_at_chosen=float(trunc[chosen - 1]),
+                                   cheapest_measured=n_star if n_star else "",
                                    meets_tol=bool(meets), within_10pct=bool(within), passed=bool(meets and within),
-                                   bound=bound,
-                                   **{f"measured_{n}": float(trunc[n - 1]) for n in range(1, REF_BANDS)}))
+                                   unreachable_said_so=bool(refused), bound=bound,
+                                   **{f"measured_{n}": float(trunc[n - 1]) for n in range(1, REF_BANDS + 1)},
+                                   **{f"baker_{n}": float(ba["error_by_bands"][str(n)])
+                                      for n in range(1, REF_BANDS + 1)}))
         # 3. light-aware band need under the scene's own light and under the real pair
         lights = []
         if sm.scene is not None:
@@ -239,7 +256,7 @@ def measure(plan, log=print):
             lights.append(("low-frequency", smooth_label, project_probe(smooth_img, REF_BANDS, up=mesh.up)))
             lights.append(("sun-lit", sun_label, project_probe(sun_img, REF_BANDS, up=mesh.up)))
         bands_default = next(r["chosen"] for r in bands_rows if r["mesh"] == sm.name
-                             and r["tol"] == plan["tols"][0])
+                             and r["tol"] == plan["band_tols"][0])
         for kind, lab, L in lights:
             rt = _relit_truncation(ref.transfer, L)
             need = _fewest(rt, RELIT_TOL)
@@ -365,17 +382,17 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
     ax = axes[0][1]
     for i, m in enumerate(meshes):
         r0 = next(r for r in bands_rows if r["mesh"] == m)
-        ns = list(range(1, REF_BANDS))
+        ns = list(range(1, REF_BANDS + 1))
         ax.semilogy(ns, [max(r0[f"measured_{n}"], 1e-6) for n in ns], "-o", ms=3, lw=1, color=f"C{i}", label=m)
+        ax.semilogy(ns, [max(r0[f"baker_{n}"], 1e-6) for n in ns], ":", lw=0.8, color=f"C{i}")
         for r in (r for r in bands_rows if r["mesh"] == m):
-            if r["chosen"] < REF_BANDS:
-                ax.semilogy([r["chosen"]], [max(r[f"measured_{r['chosen']}"], 1e-6)], "*", ms=10, mfc="none",
-                            color=f"C{i}")
-    for tol in plan["tols"]:
+            ax.semilogy([r["chosen"]], [max(r[f"measured_{r['chosen']}"], 1e-6)], "*", ms=10, mfc="none",
+                        color=f"C{i}")
+    for tol in plan["band_tols"]:
         ax.axhline(tol, color="grey", lw=0.7, ls=":")
     ax.set_xlabel("n_bands kept", fontsize=8)
     ax.set_ylabel("truncation error / OPEN_NORM", fontsize=8)
-    ax.set_title("--bands auto (☆) on the measured truncation curve", fontsize=8)
+    ax.set_title("--bands auto (☆) on the measured truncation curve (—; baker's estimate ⋯)", fontsize=8)
     # (c) light-aware truncation
     ax = axes[1][0]
     for i, r in enumerate(light_rows):
@@ -451,20 +468,24 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
                  f"({worst['auto_at_min']} vertices stopped there), and its stopping rule (the spread of 64-sample "
                  "batch means) is conservative for the default sampler's nets.")
     L += ["", "## --bands auto", "",
-          "Measured curve: the baker's own truncation measure computed from the 12-band reference (noise energy "
-          "subtracted); the baker itself sees only bands below 8, from its own noisy 256-sample bake.", "",
+          "Measured curve: √(‖f‖² − Σ_{l<n} ‖T_l‖²) / OPEN_NORM, RMS over vertices, with ‖f‖² (all bands) from "
+          "independent rays (4096 jittered samples per vertex) and the band energies of the 12-band reference "
+          "(noise energy subtracted). The baker decides on its own bake of 512 random vertices at 4096 samples "
+          "(`AUTO_BANDS_PROBE_*`), with ‖f‖² from the same rays.", "",
           "| mesh | tol | chosen (baker says met) | baker's error at choice | measured error at choice | "
           "cheapest measured | meets tol | within 10 % | what bounds it |", "|---|---|---|---|---|---|---|---|---|"]
     for r in bands_rows:
         L.append(f"| {r['mesh']} | {r['tol']:g} | {r['chosen']} ({'yes' if r['baker_met_tol'] else 'no'}) | "
                  f"{f(r['baker_error_at_chosen'])} | {f(r['measured_error_at_chosen'])} | "
-                 f"{r['cheapest_measured'] or f'none ≤ {REF_BANDS - 1}'} | {yn(r['meets_tol'])} | "
+                 f"{r['cheapest_measured'] or f'none ≤ {REF_BANDS}'} | {yn(r['meets_tol'])} | "
                  f"{yn(r['within_10pct'])} | {r['bound']} |")
-    L += ["", f"Passed {sum(r['passed'] for r in bands_rows)} of {len(bands_rows)}.", "",
+    n_un = sum(r["unreachable_said_so"] for r in bands_rows)
+    L += ["", f"Passed {sum(r['passed'] for r in bands_rows)} of {len(bands_rows) - n_un} reachable tolerances; "
+              f"{n_un} more unreachable within {REF_BANDS} bands, and the baker said so.", "",
           "## Does a low-frequency scene get fewer bands than a sun-lit one?", "",
           f"Relit truncation error (against 12 bands) ≤ {RELIT_TOL:.0%}: the bands each light needs on the "
           f"reference, what `--bands auto --tol {RELIT_TOL:g}` chose given that light (`bake(light=...)`, "
-          f"`bake --probe`, scene files), and the transfer-only choice (no light, tol {plan['tols'][0]:g}).", "",
+          f"`bake --probe`, scene files), and the transfer-only choice (no light, tol {plan['band_tols'][0]:g}).", "",
           "| mesh | light | probe | bands needed (relit) | --bands auto with the light | meets tol | within 10 % | "
           "transfer-only choice |", "|---|---|---|---|---|---|---|---|"]
     for r in light_rows:
