@@ -142,6 +142,8 @@ def run(args) -> int:
     t = out / "transfer.npz"
     print("next:")
     win = f" --window {scene.probe['window']}" if scene.probe["window"] != "none" else ""
+    print(f"  prtbake view {t} --probe {probe}{win} --exposure {exposure:g}   "
+          "# relight it live in the browser: drag to turn the light")
     print(f"  prtbake relight {t} --probe {probe}{win} --rotate 45,0,0 -o {out / 'radiance.npz'} "
           f"--ply {out / 'radiance.ply'}")
     print(f"  prtbake render {t} --probe {probe}{win} --rotate 90,20,0 --exposure {exposure:g} "

@@ -230,7 +230,10 @@ class _Handler(http.server.BaseHTTPRequestHandler):
     def _not_allowed(self):
         self._send(405, b"method not allowed\n", extra={"Allow": "GET"}, head=self.command == "HEAD")
 
-    do_HEAD = do_POST = do_PUT = do_DELETE = do_PATCH = do_OPTIONS = do_TRACE = do_CONNECT = _not_allowed
+    def __getattr__(self, name):  # every method but GET (http.server looks up do_<METHOD>) is 405
+        if name.startswith("do_"):
+            return self._not_allowed
+        raise AttributeError(name)
 
 
 class _HTTPServer(http.server.ThreadingHTTPServer):
