@@ -73,18 +73,25 @@ cap are estimated by a power-law fit of the band energies.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import hashlib
+import json
 import math
 import os
 import sys
 import threading
 import time
+import zipfile
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from . import __version__, sh
 from .errors import PrtbakeError
+from .io import atomic_output, write_bytes_atomic
 from .frames import UP_AXES, sh_frame_matrix
 from .mesh import Mesh, load_mesh
 from .raycast import EPS_REL, RayScene
@@ -108,6 +115,8 @@ __all__ = [
     "origin_pull",
     "ray_origin_dirs",
     "bake",
+    "checkpoint_folder",
+    "remove_checkpoint",
 ]
 
 MODES = ("unshadowed", "shadowed", "interreflected")
@@ -401,6 +410,11 @@ class _Stats:
     ray_seconds: float = 0.0
     busy_seconds: float = 0.0
 
+    def add(self, other: "_Stats") -> None:
+        self.rays += other.rays
+        self.ray_seconds += other.ray_seconds
+        self.busy_seconds += other.busy_seconds
+
 
 def _chunk_ids(plan: _Plan, k: int) -> np.ndarray:
     return plan.order[k * CHUNK_VERTICES:(k + 1) * CHUNK_VERTICES]
@@ -679,8 +693,7 @@ def _auto_error(sums: np.ndarray, sumsq: np.ndarray, m: np.ndarray, rate: float)
     return np.sqrt(var.sum(axis=1)) * m ** -rate
 
 
-def _bounce_chunk(plan: _Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, faces: np.ndarray,
-                  rep: np.ndarray):
+def _bounce_chunk(plan: _Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, faces: np.ndarray):
     """One bounce for chunk k: Σ_k w_k [front hit] T_prev(q_k) / count, (K, C·c) in the SH frame.
 
     ``prev`` is (v, C·c) float32 over all mesh vertices (albedo included);
@@ -727,27 +740,271 @@ def _bounce_chunk(plan: _Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, face
     return ids, out, stats
 
 
-def _run_chunks(fn, n_chunks, workers, bar):
-    """Run ``fn(k)`` for every chunk on ``workers`` threads, yielding results as they finish."""
-    if workers <= 1 or n_chunks <= 1:
-        for k in range(n_chunks):
-            r = fn(k)
-            bar.update(len(r[0]))
-            yield r
+def _run_chunks(fn, ks, workers):
+    """Run ``fn(k)`` for every chunk k of ``ks`` on ``workers`` threads, yielding (k, result) as they finish."""
+    ks = list(ks)
+    if workers <= 1 or len(ks) <= 1:
+        for k in ks:
+            yield k, fn(k)
         return
-    with ThreadPoolExecutor(max_workers=min(workers, n_chunks)) as pool:
-        futures = [pool.submit(fn, k) for k in range(n_chunks)]
+    with ThreadPoolExecutor(max_workers=min(workers, len(ks))) as pool:
+        futures = {pool.submit(fn, k): k for k in ks}
         try:
             for f in as_completed(futures):
-                r = f.result()
-                bar.update(len(r[0]))
-                yield r
+                yield futures[f], f.result()
         except BaseException:
             for f in futures:
                 f.cancel()
             raise
 
 
+# ----------------------------------------------------------------------------
+# chunk work as a picklable task (threads here, or Dask workers: prtbake.distributed)
+# ----------------------------------------------------------------------------
+#: the kinds of chunk work: the ``samples="auto"`` pilot, the direct pass
+#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce
+CHUNK_KINDS = ("pilot", "direct", "bounce")
+
+
+class _PlanInputs:
+    """Everything a process needs to build a bake's :class:`_Plan`: sent to each Dask worker once.
+
+    The plan (Embree scene, direction set, chunking) is built on first use
+    and cached on the object, so a worker holding the scattered inputs builds
+    its scene once for all the chunks it runs; the cache never travels
+    (``__getstate__``).
+    """
+
+    def __init__(self, mesh: Mesh, st: _Settings, rep: np.ndarray, inverse: np.ndarray, robust: bool):
+        self.mesh, self.st, self.rep, self.inverse, self.robust = mesh, st, rep, inverse, bool(robust)
+        self._cache = None
+        self._lock = threading.Lock()
+
+    def __getstate__(self):
+        return {"mesh": self.mesh, "st": self.st, "rep": self.rep, "inverse": self.inverse, "robust": self.robust}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._cache = None
+        self._lock = threading.Lock()
+
+    def built(self):
+        """(plan, faces (f, 3) int64 contiguous), built once per process."""
+        with self._lock:
+            if self._cache is None:
+                plan = _make_plan(self.mesh, self.st, self.rep, self.robust, self.inverse)
+                self._cache = (plan, np.ascontiguousarray(self.mesh.faces, dtype=np.int64))
+            return self._cache
+
+
+def _chunk_work(inputs: _PlanInputs, kind: str, k: int, per_chunk=None, shared=()):
+    """One chunk's work: the result tuple of :func:`_auto_pilot`, :func:`_direct_chunk` or :func:`_bounce_chunk`.
+
+    ``per_chunk``: (pilot state, batches per vertex) for pass 2 of
+    ``samples="auto"``; ``shared``: (nb_of, prev) for a bounce.
+    """
+    plan, faces = inputs.built()
+    if kind == "pilot":
+        return _auto_pilot(plan, k)
+    if kind == "direct":
+        return _direct_chunk(plan, k) if per_chunk is None else _direct_chunk(plan, k, *per_chunk)
+    if kind == "bounce":
+        nb_of, prev = shared
+        return _bounce_chunk(plan, k, nb_of, prev, faces)
+    raise ValueError(f"kind must be one of {', '.join(CHUNK_KINDS)}, got {kind!r}")
+
+
+def _worker_chunk(inputs: _PlanInputs, kind: str, k: int, per_chunk=None, *shared):
+    """The task a Dask worker runs (see :mod:`prtbake.distributed`): :func:`_chunk_work`."""
+    return _chunk_work(inputs, kind, k, per_chunk, shared)
+
+
+class _ThreadRunner:
+    """Chunks on this process's threads, sharing one scene (the default route)."""
+
+    route = "threads"
+
+    def __init__(self, inputs: _PlanInputs, workers: int):
+        self.inputs, self.workers = inputs, workers
+
+    @property
+    def threads(self) -> int:
+        return self.workers
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def map(self, name: str, kind: str, ks, per_chunk=None, shared=()):
+        """Yield (k, result) for the chunks ``ks`` of the pass ``name``, as they finish."""
+        fn = lambda k: _chunk_work(self.inputs, kind, k, None if per_chunk is None else per_chunk[k],  # noqa: E731
+                                   shared)
+        return _run_chunks(fn, ks, self.workers)
+
+
+# ----------------------------------------------------------------------------
+# checkpoints: finished chunks in a folder beside the output, for --resume
+# ----------------------------------------------------------------------------
+#: the checkpoint folder of an output file OUT is OUT + CHECKPOINT_SUFFIX
+CHECKPOINT_SUFFIX = ".chunks"
+_KEY_FILE = "key.json"
+_CHECKPOINT_KIND = "prtbake bake checkpoint"
+
+
+def checkpoint_folder(out) -> Path:
+    """The checkpoint folder beside the output file ``out``: ``out`` + :data:`CHECKPOINT_SUFFIX`.
+
+    >>> checkpoint_folder("bunny.npz").name
+    'bunny.npz.chunks'
+    """
+    out = Path(out)
+    return out.with_name(out.name + CHECKPOINT_SUFFIX)
+
+
+def _checkpoint_fields(mesh: Mesh, st: _Settings, robust: bool) -> dict:
+    """Everything a chunk's result depends on (not the worker count or the route)."""
+    h = hashlib.sha256()
+    for a in (mesh.normals.astype("<f8"), mesh.albedo.astype("<f8"), mesh.orphan.astype("u1")):
+        h.update(np.ascontiguousarray(a).tobytes())
+    used_tol = st.samples_auto or st.bands_auto
+    return {"prtbake_version": __version__, "mesh_hash": mesh_hash(mesh.vertices, mesh.faces),
+            "mesh_normals_albedo": h.hexdigest(), "n_bands": st.n_bands, "bands_auto": st.bands_auto,
+            "mode": st.mode, "bounces": st.bounces, "samples": "auto" if st.samples_auto else st.samples,
+            "sampler": st.sampler, "seed": st.seed, "tol": st.tol if used_tol else None, "up": st.up,
+            "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES}
+
+
+def _fields_key(fields_: dict) -> str:
+    return hashlib.sha256(json.dumps(fields_, sort_keys=True).encode()).hexdigest()
+
+
+def _encode_result(result: tuple) -> dict:
+    """A chunk's result tuple as named arrays (an .npz, read back without pickle)."""
+    out = {}
+    for i, x in enumerate(result):
+        if x is None:
+            out[f"{i}.none"] = np.zeros(0)
+        elif isinstance(x, np.ndarray):
+            out[f"{i}.a"] = x
+        elif isinstance(x, (int, np.integer)):
+            out[f"{i}.int"] = np.array(int(x), dtype=np.int64)
+        elif isinstance(x, _Stats):
+            out[f"{i}.stats"] = np.array([x.rays, x.ray_seconds, x.busy_seconds], dtype=np.float64)
+        elif isinstance(x, _ChunkState):
+            for f in dataclasses.fields(x):
+                if getattr(x, f.name) is not None:
+                    out[f"{i}.state.{f.name}"] = getattr(x, f.name)
+        else:  # pragma: no cover - every result element is one of the above
+            raise TypeError(f"cannot checkpoint a {type(x).__name__}")
+    return out
+
+
+def _decode_result(z) -> tuple:
+    items: dict = {}
+    for name in z.files:
+        i, tag = name.split(".", 1)
+        i = int(i)
+        if tag == "none":
+            items[i] = None
+        elif tag == "a":
+            items[i] = z[name]
+        elif tag == "int":
+            items[i] = int(z[name])
+        elif tag == "stats":
+            s = z[name]
+            items[i] = _Stats(rays=int(s[0]), ray_seconds=float(s[1]), busy_seconds=float(s[2]))
+        elif tag.startswith("state."):
+            items.setdefault(i, {})[tag[len("state."):]] = z[name]
+        else:
+            raise ValueError(f"unknown entry {name!r}")
+    return tuple(_ChunkState(**items[i]) if isinstance(items[i], dict) else items[i] for i in range(len(items)))
+
+
+class _Checkpoint:
+    """A folder of finished chunks: ``key.json`` (what bake they belong to) and ``<pass>-<k>.npz``.
+
+    Every file is written atomically (:func:`prtbake.io.atomic_output`), so
+    an interrupted bake leaves only whole chunks; the folder is made with the
+    first finished chunk (a bake that fails before any leaves nothing).  Opening an existing folder
+    needs ``resume`` and a key equal to this bake's; otherwise a one-line
+    :class:`PrtbakeError` names what differs.
+    """
+
+    def __init__(self, folder, fields_: dict, resume: bool):
+        self.folder = Path(folder)
+        self.fields = fields_
+        key = _fields_key(fields_)
+        f = self.folder
+        if f.exists() and not f.is_dir():
+            raise PrtbakeError(f"checkpoint {f} exists and is not a folder")
+        if f.is_dir() and not resume:
+            raise PrtbakeError(f"checkpoint folder {f} exists (from an interrupted bake?): continue it with "
+                               f"--resume, or remove it")
+        if f.is_dir():
+            try:
+                old = json.loads((f / _KEY_FILE).read_text())
+            except (OSError, ValueError) as e:
+                raise PrtbakeError(f"checkpoint folder {f} has no readable {_KEY_FILE} ({type(e).__name__}): "
+                                   f"not a prtbake checkpoint; remove it") from None
+            if not isinstance(old, dict) or old.get("kind") != _CHECKPOINT_KIND \
+                    or not isinstance(old.get("fields"), dict):
+                raise PrtbakeError(f"checkpoint folder {f}: {_KEY_FILE} is not a prtbake checkpoint key; remove it")
+            if old.get("key") != key:
+                o = old["fields"]
+                diff = [f"{n} {o.get(n)!r} there, {v!r} here" for n, v in fields_.items() if o.get(n) != v]
+                diff += [f"{n} {o[n]!r} there, absent here" for n in o if n not in fields_]
+                raise PrtbakeError(f"--resume: checkpoint folder {f} is from a different bake ("
+                                   f"{'; '.join(diff) or 'key differs'}): rerun with its settings or remove it")
+        self._key_json = json.dumps({"kind": _CHECKPOINT_KIND, "key": key, "fields": fields_}, indent=1).encode()
+        self._made = f.is_dir()  # a new folder is made with the first finished chunk
+
+    def _path(self, name: str, k: int) -> Path:
+        return self.folder / f"{name}-{k:06d}.npz"
+
+    def load(self, name: str, k: int, ids: np.ndarray):
+        """The stored result of chunk k of pass ``name``, or None (absent, unreadable, or not that chunk)."""
+        p = self._path(name, k)
+        if not p.is_file():
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                r = _decode_result(z)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile):
+            return None
+        return r if np.array_equal(r[0], ids) else None
+
+    def save(self, name: str, k: int, result: tuple) -> None:
+        if not self._made:
+            self.folder.mkdir(exist_ok=True)
+            write_bytes_atomic(self.folder / _KEY_FILE, self._key_json)
+            self._made = True
+        with atomic_output(self._path(name, k)) as tmp:
+            np.savez(tmp, **_encode_result(result))
+
+
+def remove_checkpoint(folder) -> None:
+    """Remove a checkpoint folder made by :func:`bake` (only its own files; a folder holding others stays).
+
+    Call it once the result is saved: :func:`bake` leaves the folder in
+    place so that a failed save loses nothing (the CLI removes it after
+    saving).
+    """
+    f = Path(folder)
+    if not f.is_dir():
+        return
+    for p in f.iterdir():
+        if p.name == _KEY_FILE or (p.suffix == ".npz" and p.stem.rsplit("-", 1)[0] in ("pilot", "direct")) \
+                or (p.suffix == ".npz" and p.stem.startswith("bounce")):
+            p.unlink()
+    with contextlib.suppress(OSError):
+        f.rmdir()
+
+
+# ----------------------------------------------------------------------------
+# progress: a tqdm bar (vertices on threads, chunks on Dask) or a callback(done, total) in chunks
+# ----------------------------------------------------------------------------
 class _NoBar:
     def update(self, n):
         pass
@@ -759,12 +1016,60 @@ class _NoBar:
         pass
 
 
-def _progress_bar(enabled: bool, total: int, desc: str):
+def _progress_bar(enabled: bool, total: int, desc: str, unit: str = "vtx"):
     if not enabled:
         return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="vtx", file=sys.stderr, leave=False, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True)
+
+
+class _Progress:
+    """Counts finished chunks; feeds the bar and the ``progress`` callback."""
+
+    def __init__(self, progress, total_chunks: int, total_vertices: int, by_chunk: bool):
+        self.total, self.done = total_chunks, 0
+        self.callback = progress if callable(progress) else None
+        self.by_chunk = by_chunk
+        enabled = bool(progress) and self.callback is None
+        self.bar = _progress_bar(enabled, total_chunks if by_chunk else total_vertices, "bake",
+                                 "chunk" if by_chunk else "vtx")
+
+    def chunk_done(self, kind: str, n_vertices: int) -> None:
+        self.done += 1
+        if self.by_chunk:
+            self.bar.update(1)
+        elif kind != "pilot":
+            self.bar.update(n_vertices)
+        if self.callback is not None:
+            self.callback(self.done, self.total)
+
+    def close(self):
+        self.bar.close()
+
+
+def _run_pass(runner, store, prog, counts, name: str, kind: str, ks, ids_of, per_chunk=None, shared=()):
+    """Yield (k, result) for every chunk of one pass: stored ones from the checkpoint, the rest from ``runner``.
+
+    Each new result is checkpointed before it is counted, so an interrupt
+    (even from the progress callback) never loses a chunk it reported.
+    """
+    todo = []
+    for k in ks:
+        r = store.load(name, k, ids_of(k)) if store is not None else None
+        if r is None:
+            todo.append(k)
+            continue
+        counts["resumed"] += 1
+        prog.chunk_done(kind, len(r[0]))
+        yield k, r
+    with contextlib.closing(runner.map(name, kind, todo, per_chunk, shared)) as results:
+        for k, r in results:
+            if store is not None:
+                store.save(name, k, r)
+            counts["run"] += 1
+            prog.chunk_done(kind, len(r[0]))
+            yield k, r
 
 
 # ----------------------------------------------------------------------------
@@ -954,8 +1259,9 @@ def _relit(T: np.ndarray, L: np.ndarray) -> np.ndarray:
 
 def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samples=DEFAULT_SAMPLES,
          sampler: str = DEFAULT_SAMPLER, seed: int = 0, tol: float = DEFAULT_TOL, workers=None,
-         progress: bool = False, *, up: str | None = None, robust: bool = False,
-         log=None, light=None) -> TransferFile:
+         progress=False, *, up: str | None = None, robust: bool = False,
+         log=None, light=None, scheduler=None, dask_workers=None, checkpoint=None,
+         resume: bool = False) -> TransferFile:
     """Bake per-vertex SH transfer (see the module docstring).
 
     Parameters
@@ -976,8 +1282,11 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         For "auto" samples/bands, a fraction of :data:`OPEN_NORM`.
     workers : int, optional
         Threads (default: all cores).  The output does not depend on it.
-    progress : bool
-        tqdm progress bar on stderr.
+    progress : bool or callable
+        True: a tqdm bar on stderr (vertices on threads, chunks on Dask).
+        A callable is called as ``progress(chunks_done, chunks_total)``
+        after each chunk (all passes; it may raise, e.g. KeyboardInterrupt,
+        to stop the bake: finished chunks are already checkpointed).
     up : {"y", "z"}, optional
         Override the mesh's up axis.
     robust : bool
@@ -991,6 +1300,24 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         radiance error (relative, averaged over rotations of the light) is
         at most ``tol``; without it, the transfer's own truncation error
         (fraction of OPEN_NORM) is used.
+    scheduler : str or distributed.Client, optional
+        Run the chunks on a Dask cluster (:mod:`prtbake.distributed`): a
+        scheduler address (``"tcp://HOST:PORT"``), ``"local"`` (a
+        LocalCluster of ``dask_workers`` processes on this machine, closed
+        afterwards) or a connected ``Client``.  The result is bit-identical
+        to the threaded bake.  None (default): threads, no Dask import.
+    dask_workers : int, optional
+        Worker processes of ``scheduler="local"`` (default: all cores).
+    checkpoint : path, optional
+        A folder (made if absent; :func:`checkpoint_folder` names the one
+        beside an output) where each finished chunk is written atomically,
+        so an interrupted bake can be continued with ``resume=True``.  It is
+        left in place: remove it with :func:`remove_checkpoint` once the
+        result is saved.
+    resume : bool
+        Continue from ``checkpoint``'s chunks (refused, naming what differs,
+        when they are from another mesh, seed or setting); without it an
+        existing checkpoint folder is refused.
 
     Returns
     -------
@@ -1014,6 +1341,12 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     stats = _Stats()
     pass_times = []
     samples_used = None
+    counts = {"run": 0, "resumed": 0}
+    if resume and checkpoint is None:
+        raise ValueError("resume (--resume) needs a checkpoint folder")
+    if dask_workers is not None:
+        dask_workers = _int_arg(dask_workers, "dask_workers (--dask-workers)", 1, 4096)
+    route, workers_used = ("threads" if scheduler is None else "dask"), st.workers
     noise_v = None  # (v, n_bands) direct-pass noise energy per band, unit albedo (n_bands="auto")
 
     if st.mode == "unshadowed" or len(rep) == 0:
@@ -1023,58 +1356,70 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
             T_unit[live] = sh.rotate_zonal(zonal, mesh.normals[live] @ P.T)
         scene = None
     else:
-        plan = _make_plan(mesh, st, rep, robust, inverse)
+        inputs = _PlanInputs(mesh, st, rep, inverse, robust)
+        plan, _ = inputs.built()
         scene = plan.scene
-        total = len(rep) * (1 + st.bounces)
-        bar = _progress_bar(progress, total, "bake")
+        store = None
+        if checkpoint is not None:
+            store = _Checkpoint(checkpoint, _checkpoint_fields(mesh, st, robust), resume)
+        if scheduler is not None:
+            from .distributed import DaskRunner
+
+            runner = DaskRunner(scheduler, inputs, n_workers=dask_workers, log=log)
+        else:
+            runner = _ThreadRunner(inputs, st.workers)
+        n_passes = 1 + st.bounces + (1 if st.samples_auto else 0)
+        prog = _Progress(progress, n_passes * plan.n_chunks, len(rep) * (1 + st.bounces), runner.route != "threads")
+        all_chunks = range(plan.n_chunks)
+        ids_of = lambda k: _chunk_ids(plan, k)  # noqa: E731
+
+        def run_pass(name, kind, per_chunk=None, shared=()):
+            return _run_pass(runner, store, prog, counts, name, kind, all_chunks, ids_of, per_chunk, shared)
+
         try:
-            t0 = time.perf_counter()
-            Tu = np.zeros((len(rep), c))
-            nb_of = np.zeros(len(rep), dtype=np.int64)
-            noise_u = None
-            has_noise = False
-            direct = lambda k: _direct_chunk(plan, k)  # noqa: E731
-            if st.samples_auto:
-                # pass 1: a pilot for every vertex; a global, deterministic allocation; pass 2 resumes each chunk
-                pilots = [None] * plan.n_chunks
-                for _, k, st_k, a, r, cap, s in _run_chunks(lambda k: _auto_pilot(plan, k), plan.n_chunks,
-                                                            st.workers, _NoBar()):
-                    pilots[k] = (st_k, a, r, cap)
-                    stats.rays += s.rays
-                    stats.ray_seconds += s.ray_seconds
-                    stats.busy_seconds += s.busy_seconds
-                nu = len(rep)
-                a_u, r_u, cap_u = np.zeros(nu), np.zeros(nu), np.zeros(nu, dtype=np.int64)
-                for st_k, a, r, cap in pilots:
-                    a_u[st_k.ids], r_u[st_k.ids], cap_u[st_k.ids] = a, r, cap
-                a_u = _smooth_pilot(a_u, r_u != 1.0, inverse[mesh.faces])
-                until_u = _auto_allocate(a_u, r_u, AUTO_MIN_SAMPLES // AUTO_BATCH, cap_u, AUTO_SAFETY * st.tol)
-                direct = lambda k: _direct_chunk(plan, k, pilots[k][0], until_u[pilots[k][0].ids])  # noqa: E731
-            for ids, T, ns, s, nz in _run_chunks(direct, plan.n_chunks, st.workers, bar):
-                Tu[ids] = T
-                if nz is not None:
-                    if noise_u is None:
-                        noise_u = np.zeros((len(rep), nz.shape[1]))
-                    noise_u[ids] = nz
-                    has_noise = True
-                nb_of[ids] = ns // plan.ds.batch_size
-                stats.rays += s.rays
-                stats.ray_seconds += s.ray_seconds
-                stats.busy_seconds += s.busy_seconds
-            samples_used = nb_of * plan.ds.batch_size
-            pass_times.append(time.perf_counter() - t0)
-            T_unit = np.zeros((V, c))
-            T_unit[live] = Tu[inverse[live]]
-            if has_noise:
-                noise_v = np.zeros((V, noise_u.shape[1]))
-                noise_v[live] = noise_u[inverse[live]]
-            if st.bounces:
-                T_total, s = _interreflect(plan, mesh, T_unit, rho, grey, rep, inverse, nb_of, bar, pass_times)
-                stats.rays += s.rays
-                stats.ray_seconds += s.ray_seconds
-                stats.busy_seconds += s.busy_seconds
+            with runner:
+                route, workers_used = runner.route, runner.threads
+                t0 = time.perf_counter()
+                Tu = np.zeros((len(rep), c))
+                nb_of = np.zeros(len(rep), dtype=np.int64)
+                noise_u = None
+                has_noise = False
+                per_chunk = None
+                if st.samples_auto:
+                    # pass 1: a pilot for every vertex; a global, deterministic allocation; pass 2 resumes each chunk
+                    pilots = [None] * plan.n_chunks
+                    for k, (_, _, st_k, a, r, cap, s) in run_pass("pilot", "pilot"):
+                        pilots[k] = (st_k, a, r, cap)
+                        stats.add(s)
+                    nu = len(rep)
+                    a_u, r_u, cap_u = np.zeros(nu), np.zeros(nu), np.zeros(nu, dtype=np.int64)
+                    for st_k, a, r, cap in pilots:
+                        a_u[st_k.ids], r_u[st_k.ids], cap_u[st_k.ids] = a, r, cap
+                    a_u = _smooth_pilot(a_u, r_u != 1.0, inverse[mesh.faces])
+                    until_u = _auto_allocate(a_u, r_u, AUTO_MIN_SAMPLES // AUTO_BATCH, cap_u, AUTO_SAFETY * st.tol)
+                    per_chunk = [(pl[0], until_u[pl[0].ids]) for pl in pilots]
+                for _, (ids, T, ns, s, nz) in run_pass("direct", "direct", per_chunk):
+                    Tu[ids] = T
+                    if nz is not None:
+                        if noise_u is None:
+                            noise_u = np.zeros((len(rep), nz.shape[1]))
+                        noise_u[ids] = nz
+                        has_noise = True
+                    nb_of[ids] = ns // plan.ds.batch_size
+                    stats.add(s)
+                per_chunk = None
+                samples_used = nb_of * plan.ds.batch_size
+                pass_times.append(time.perf_counter() - t0)
+                T_unit = np.zeros((V, c))
+                T_unit[live] = Tu[inverse[live]]
+                if has_noise:
+                    noise_v = np.zeros((V, noise_u.shape[1]))
+                    noise_v[live] = noise_u[inverse[live]]
+                if st.bounces:
+                    T_total, s = _interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times)
+                    stats.add(s)
         finally:
-            bar.close()
+            prog.close()
     if st.mode != "interreflected" or not st.bounces or scene is None:
         T_total = T_unit * rho[:, None] if grey else T_unit[:, None, :] * rho[:, :, None]
 
@@ -1130,7 +1475,8 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         "samples_auto": None,
         "rays": int(stats.rays),
         "timing": {"wall_seconds": wall, "pass_seconds": pass_times, "ray_seconds": stats.ray_seconds,
-                   "busy_seconds": stats.busy_seconds, "workers": st.workers},
+                   "busy_seconds": stats.busy_seconds, "workers": workers_used, "route": route,
+                   "chunks_run": counts["run"], "chunks_resumed": counts["resumed"]},
     }
     if st.samples_auto and samples_used is not None and len(samples_used):
         meta["samples_auto"] = {"tol": st.tol, "batch": AUTO_BATCH, "min": AUTO_MIN_SAMPLES,
@@ -1145,8 +1491,11 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         meta=meta)
 
 
-def _interreflect(plan, mesh, T_unit, rho, grey, rep, inverse, nb_of, bar, pass_times):
-    """Direct + ``bounces`` indirect bounces; returns (T_total (v, c) or (v, 3, c), stats)."""
+def _interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times):
+    """Direct + ``bounces`` indirect bounces; returns (T_total (v, c) or (v, 3, c), stats).
+
+    ``run_pass(name, kind, per_chunk, shared)`` yields (k, result) for every chunk of a pass.
+    """
     st = plan.st
     V, c = T_unit.shape
     C = 1 if grey else 3
@@ -1155,17 +1504,13 @@ def _interreflect(plan, mesh, T_unit, rho, grey, rep, inverse, nb_of, bar, pass_
     direct = T_unit[:, None, :] * rho2[:, :, None]  # (v, C, c) albedo folded in
     total = direct.copy()
     prev = direct.reshape(V, C * c).astype(np.float32)
-    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     stats = _Stats()
-    for _ in range(st.bounces):
+    for b in range(st.bounces):
         t0 = time.perf_counter()
-        gathered = np.zeros((len(rep), C * c))
-        fn = lambda k: _bounce_chunk(plan, k, nb_of, prev, faces, rep)  # noqa: E731
-        for ids, out, s in _run_chunks(fn, plan.n_chunks, st.workers, bar):
+        gathered = np.zeros((len(plan.order), C * c))
+        for _, (ids, out, s) in run_pass(f"bounce{b + 1}", "bounce", None, (nb_of, prev)):
             gathered[ids] = out
-            stats.rays += s.rays
-            stats.ray_seconds += s.ray_seconds
-            stats.busy_seconds += s.busy_seconds
+            stats.add(s)
         nxt = np.zeros((V, C, c))
         nxt[live] = gathered[inverse[live]].reshape(-1, C, c) * rho2[live][:, :, None]
         total += nxt

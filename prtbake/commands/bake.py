@@ -1,7 +1,15 @@
-"""``prtbake bake MESH -o OUT``: bake per-vertex SH transfer into a .npz or .glb file."""
+"""``prtbake bake MESH -o OUT``: bake per-vertex SH transfer into a .npz or .glb file.
+
+``--scheduler tcp://HOST:PORT`` (or ``local``, or ``--dask-workers N``) runs
+the chunks on a Dask cluster (:mod:`prtbake.distributed`), bit-identical to
+the threaded bake.  ``--checkpoint`` (the default with a scheduler) keeps
+each finished chunk in ``OUT.chunks/`` until the output is saved;
+``--resume`` continues an interrupted bake from it.
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -55,6 +63,17 @@ def register(sub):
                         "is at most --tol (relative radiance)")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
+    g = p.add_argument_group("distributed bakes (needs the 'distributed' extra: dask.distributed)")
+    g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT|local",
+                   help="run the chunks on the Dask cluster at this scheduler address, or on a LocalCluster of "
+                        "--dask-workers processes started here ('local'); the result is bit-identical")
+    g.add_argument("--dask-workers", default=None, metavar="N",
+                   help="worker processes of --scheduler local (default: all cores; alone, implies local)")
+    g.add_argument("--checkpoint", default=None, action=argparse.BooleanOptionalAction,
+                   help="keep finished chunks in OUT.chunks/ until OUT is saved, for --resume "
+                        "(default: on with --scheduler, off otherwise)")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted bake from OUT.chunks/ (same mesh and settings: checked)")
     p.set_defaults(func=run)
 
 
@@ -72,7 +91,7 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
 
 
 def run(args) -> int:
-    from ..bake import MAX_BANDS, MAX_SAMPLES, bake
+    from ..bake import MAX_BANDS, MAX_SAMPLES, bake, checkpoint_folder, remove_checkpoint
     from ..mesh import load_mesh
     from ..transfer import SUFFIXES, save_transfer
 
@@ -95,6 +114,21 @@ def run(args) -> int:
                            f"use {' or '.join(SUFFIXES)}")
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise PrtbakeError(f"output folder does not exist: {out.parent}")
+    dask_workers = _int("--dask-workers", args.dask_workers, 1, 4096)
+    scheduler = args.scheduler
+    if scheduler is not None and not scheduler.strip():
+        raise PrtbakeError("--scheduler must be 'local' or a Dask scheduler address (tcp://HOST:PORT), got ''")
+    if dask_workers is not None and scheduler not in (None, "local"):
+        raise PrtbakeError(f"--dask-workers sizes a local cluster: it does not apply to --scheduler {scheduler}")
+    if dask_workers is not None and scheduler is None:
+        scheduler = "local"
+    if scheduler is not None and workers is not None:
+        raise PrtbakeError("--workers sets this machine's threads: with --scheduler the cluster's workers bake "
+                           "(use --dask-workers for a local cluster)")
+    if args.resume and args.checkpoint is False:
+        raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
+    use_checkpoint = args.resume or (args.checkpoint if args.checkpoint is not None else scheduler is not None)
+    folder = checkpoint_folder(out) if use_checkpoint else None
 
     def log(msg):
         if not args.quiet:
@@ -112,15 +146,27 @@ def run(args) -> int:
 
             light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS, up=mesh.up, flip=args.probe_flip,
                                   window="none").coeffs
-    result = bake(mesh, n_bands=bands, mode=args.mode, bounces=bounces, samples=samples, sampler=args.sampler,
-                  seed=seed, tol=tol, workers=workers, progress=not args.quiet, robust=args.robust,
-                  log=log, light=light)
+    try:
+        result = bake(mesh, n_bands=bands, mode=args.mode, bounces=bounces, samples=samples,
+                      sampler=args.sampler, seed=seed, tol=tol, workers=workers, progress=not args.quiet,
+                      robust=args.robust, log=log, light=light, scheduler=scheduler, dask_workers=dask_workers,
+                      checkpoint=folder, resume=args.resume)
+    except BaseException as exc:
+        refused = isinstance(exc, PrtbakeError) and str(exc).startswith(("--resume", "checkpoint"))
+        if folder is not None and folder.is_dir() and not refused and not args.quiet:
+            print(f"prtbake: finished chunks are kept in {folder}: rerun with --resume to continue",
+                  file=sys.stderr)
+        raise
     save_transfer(out, result)
+    if folder is not None:
+        remove_checkpoint(folder)
     m = result.meta
     extra = f", {m['bounces']} bounces" if m["bounces"] else ""
     samples_txt = (f"auto ~{m['samples_auto']['mean']:.0f}" if m.get("samples_auto") else str(m["samples"]))
     log(f"baked {mesh.n_vertices} vertices ({m['n_bands']} bands, {m['mode']}{extra}, {samples_txt} "
         f"{m['sampler']} samples, {m['rays']} rays) in {time.perf_counter() - t0:.2f} s -> {out}")
+    if m["timing"].get("chunks_resumed"):
+        log(f"resumed {m['timing']['chunks_resumed']} chunks from {folder}, baked {m['timing']['chunks_run']}")
     if mesh.repairs:
         log("repairs: " + ", ".join(f"{k} {v}" for k, v in sorted(mesh.repairs.items())))
     return 0
