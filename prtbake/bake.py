@@ -166,6 +166,12 @@ AUTO_SAFETY = 0.95
 #: rays the knot's "open" vertices still had error 0.031 × OPEN_NORM, the
 #: one-ray figure says 0.038 at 4 bands)
 AUTO_UNIFORM_CAP = 256
+#: adaptive sampling calibrates its error model on this many vertices (a seeded draw of those whose
+#: pilot rays both hit and escaped), each traced to AUTO_MAX_SAMPLES: the RMS error of their first
+#: 64 … 512 samples against all 4096 gives this mesh's scale and rate (:func:`_auto_calibrate`)
+AUTO_CALIBRATION_VERTICES = 256
+#: ... the batch counts (of AUTO_BATCH) at which the calibration measures the error
+AUTO_CALIBRATION_BATCHES = (2, 4, 8, 16)
 #: ``n_bands="auto"`` bakes this many bands and truncates
 AUTO_MAX_BANDS = 12
 #: ``n_bands="auto"`` keeps the fewest bands whose estimated error is at most this × tol
@@ -603,6 +609,86 @@ def _auto_pilot(plan: _Plan, k: int):
     return state.ids, k, state, a, r, cap.astype(np.int64), stats
 
 
+def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
+    """This mesh's error model for ``samples="auto"``, measured: (kappa, rate, pick, err, notes) or None.
+
+    The pilot predicts vertex i's error after m batches as a_i m^-r (r =
+    AUTO_ALLOC_RATE, a spread-of-batches estimate at the pilot's m0).  On
+    :data:`AUTO_CALIBRATION_VERTICES` noisy vertices (a seeded draw) the
+    bake's own rays — same direction set, same turn about the normal, so
+    their first m0 batches *are* their pilot — are traced to all
+    AUTO_MAX_SAMPLES, and the error of their first m batches against all of
+    them is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` (beyond the last,
+    extrapolated per vertex at the fitted rate).  The RMS is fitted
+    (log-log least squares) as κ · RMS_i(a_i m0^-r) · (m/m0)^-rate, and the
+    allocation uses κ a_i m0^-r (m/m0)^-rate: the pilot's relative spread
+    between vertices, this mesh's measured scale and rate.  ``err`` (k, J),
+    the measured errors of the picked vertices at every candidate count
+    m0·2^j, lets :func:`_auto_allocate` check its budget on measured errors
+    (which also catches the vertices whose pilot happened to read low).
+    Deterministic; threads of this machine whatever the route.
+    """
+    st = plan.st
+    cand = np.flatnonzero(noisy)
+    k = min(AUTO_CALIBRATION_VERTICES, len(cand))
+    if k < 16:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(3,)))
+    pick = np.sort(rng.choice(cand, size=k, replace=False))
+    # the bake's own turn about the normal of each picked vertex (its chunk's draw)
+    rank = np.zeros(len(plan.order), dtype=np.int64)
+    rank[plan.order] = np.arange(len(plan.order))
+    M = np.zeros((k, 3, 3))
+    for kk in np.unique(rank[pick] // CHUNK_VERTICES):
+        ids = _chunk_ids(plan, int(kk))
+        Mk, _ = _chunk_rotations(plan, int(kk), ids)
+        sel = np.flatnonzero(rank[pick] // CHUNK_VERTICES == kk)
+        M[sel] = Mk[rank[pick][sel] - kk * CHUNK_VERTICES]
+    sub = _Plan(st=st, scene=plan.scene, ds=plan.ds, origins32=plan.origins32[pick], frames=plan.frames[pick],
+                P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES))
+    ms = list(AUTO_CALIBRATION_BATCHES)
+    m_all = len(plan.ds.batch_slices)
+    c = plan.ds.WY32.shape[1]
+
+    def run(j):
+        ids = _chunk_ids(sub, j)
+        K = len(ids)
+        state = _ChunkState(ids=ids, R_sh=plan.P @ M[ids], M32=M[ids].astype(np.float32), sums=np.zeros((K, c)),
+                            sumsq=np.zeros((K, c)), nb=np.zeros(K, dtype=np.int64), hit_any=np.zeros(K, dtype=bool),
+                            miss_any=np.zeros(K, dtype=bool))
+        stats = _Stats()
+        snaps = []
+        for m in ms + [m_all]:
+            _trace_chunk(sub, state, np.full(K, m, dtype=np.int64), stats)
+            snaps.append(state.sums / state.nb[:, None])
+        # T_m − T_all = e_m − e_all: all m_all batches are a net far finer than the first m
+        # (e_all ≈ (m_all/m)^-rate e_m, 0.19 e_m at 512 of 4096), so this is e_m to a few per cent
+        e = np.stack([np.linalg.norm(t - snaps[-1], axis=1) for t in snaps[:-1]], axis=1) / OPEN_NORM
+        return ids, e, stats
+
+    err = np.zeros((k, len(ms)))
+    rays = 0
+    for _, (ids, e, s) in _run_chunks(run, range(sub.n_chunks), st.workers):
+        err[ids] = e
+        rays += s.rays
+    m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
+    r0 = AUTO_ALLOC_RATE if st.sampler == "sobol" else 0.5
+    pred0 = math.sqrt(float(np.mean((a[pick] * float(m0) ** -r0) ** 2)))
+    x = np.log(np.asarray(ms, dtype=np.float64) / m0)
+    y = np.log(np.sqrt(np.mean(err ** 2, axis=0)))
+    slope, icpt = np.polyfit(x, y, 1)
+    rate = float(np.clip(-slope, 0.4, 1.5))
+    kappa = float(np.clip(math.exp(icpt) / max(pred0, 1e-300), 0.25, 4.0))
+    # measured errors at every candidate count m0·2^j (beyond the measured ones: the last, at the fitted rate)
+    cand_m = m0 * 2 ** np.arange(int(np.log2(m_all // m0)) + 1)
+    at = {m: i for i, m in enumerate(ms)}
+    err_c = np.stack([err[:, at[m]] if m in at else err[:, -1] * (m / ms[-1]) ** -rate for m in cand_m], axis=1)
+    notes = {"vertices": int(k), "rays": int(rays), "kappa": kappa, "rate": rate,
+             "rms_error_at": {str(m * AUTO_BATCH): float(v) for m, v in zip(ms, np.exp(y))},
+             "pilot_predicted_at_min": pred0}
+    return kappa, rate, pick, err_c, notes
+
+
 def _smooth_pilot(a: np.ndarray, noisy: np.ndarray, faces_u: np.ndarray) -> np.ndarray:
     """(n,) pilot error constants with each ``noisy`` one's square averaged over itself and its
     ``noisy`` mesh neighbours (edges of ``faces_u`` (F, 3), unique-vertex ids).
@@ -628,7 +714,7 @@ def _smooth_pilot(a: np.ndarray, noisy: np.ndarray, faces_u: np.ndarray) -> np.n
     return np.where(noisy, np.sqrt(tot / cnt), a)
 
 
-def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: float) -> np.ndarray:
+def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: float, check=None) -> np.ndarray:
     """(n,) batch counts m_i ∈ {m0, 2 m0, 4 m0, …, cap_i} with the fewest rays such that the RMS over
     vertices of the estimated errors a_i m_i^-r_i is at most ``tol``.
 
@@ -639,6 +725,12 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
     the candidate minimising m + λ a² m^(-2r), and λ is found by bisection in
     log space (a deterministic global pass).  Where even the caps miss
     ``tol``, every vertex gets its cap.
+
+    ``check`` = (pick (k,), err (k, J)): measured errors of some vertices at
+    every candidate (:func:`_auto_calibrate`).  The budget is then judged on
+    the model's sum scaled, over the vertices that ``pick`` stands for (those
+    with the same rate, i.e. the noisy ones), by Σ measured² / Σ model² on
+    the picked vertices at the counts this λ gives them.
 
     >>> _auto_allocate(np.array([1.0, 1.0]), np.array([0.5, 0.5]), 2, np.array([100, 100]), 0.25).tolist()
     [16, 16]
@@ -654,13 +746,26 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
     e2 = (a * a)[:, None] * m.astype(np.float64) ** (-2.0 * r[:, None])  # (n, J)
     rows = np.arange(n)
 
+    if check is not None:
+        cpick, cerr = check
+        group = r == r[cpick[0]]  # the vertices the picked ones stand for
+        cJ = min(cerr.shape[1], e2.shape[1])
+
+    def total(j):
+        s = e2[rows, j]
+        if check is None:
+            return float(s.sum())
+        jc = np.minimum(j[cpick], cJ - 1)
+        ratio = float(np.sum(cerr[np.arange(len(cpick)), jc] ** 2) / max(np.sum(e2[cpick, j[cpick]]), 1e-300))
+        return float(s[~group].sum() + ratio * s[group].sum())
+
     def pick(log_lam):
         j = np.argmin(m + np.exp(log_lam) * e2, axis=1)
-        return j, float(e2[rows, j].sum())
+        return j, total(j)
 
-    if e2[:, 0].sum() <= budget:
+    if total(np.zeros(n, dtype=np.int64)) <= budget:
         return m[:, 0].copy()
-    if e2[:, -1].sum() > budget:
+    if total(np.full(n, e2.shape[1] - 1)) > budget:
         return m[:, -1].copy()
     lo, hi = -100.0, 200.0
     for _ in range(80):
@@ -1432,6 +1537,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     stats = _Stats()
     pass_times = []
     samples_used = None
+    calibration = None  # samples="auto": _auto_calibrate's notes
     counts = {"run": 0, "resumed": 0}
     if resume and checkpoint is None:
         raise ValueError("resume (--resume) needs a checkpoint folder")
@@ -1487,8 +1593,18 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     a_u, r_u, cap_u = np.zeros(nu), np.zeros(nu), np.zeros(nu, dtype=np.int64)
                     for st_k, a, r, cap in pilots:
                         a_u[st_k.ids], r_u[st_k.ids], cap_u[st_k.ids] = a, r, cap
-                    a_u = _smooth_pilot(a_u, r_u != 1.0, inverse[mesh.faces])
-                    until_u = _auto_allocate(a_u, r_u, AUTO_MIN_SAMPLES // AUTO_BATCH, cap_u, AUTO_SAFETY * st.tol)
+                    noisy = r_u != 1.0
+                    a_u = _smooth_pilot(a_u, noisy, inverse[mesh.faces])
+                    m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
+                    cal = _auto_calibrate(plan, a_u, noisy)
+                    check = None
+                    if cal is not None:  # this mesh's measured scale and rate (noisy vertices)
+                        kappa, rate, pick, err_c, calibration = cal
+                        a_u = np.where(noisy, kappa * a_u * float(m0) ** (rate - r_u), a_u)
+                        r_u = np.where(noisy, rate, r_u)
+                        stats.rays += calibration["rays"]
+                        check = (pick, err_c)
+                    until_u = _auto_allocate(a_u, r_u, m0, cap_u, AUTO_SAFETY * st.tol, check=check)
                     per_chunk = [(pl[0], until_u[pl[0].ids]) for pl in pilots]
                 for _, (ids, T, ns, s, nz) in run_pass("direct", "direct", per_chunk):
                     Tu[ids] = T
@@ -1589,7 +1705,8 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                                 "max": AUTO_MAX_SAMPLES, "mean": float(samples_used.mean()),
                                 "median": float(np.median(samples_used)),
                                 "at_min": int((samples_used == AUTO_MIN_SAMPLES).sum()),
-                                "at_max": int((samples_used >= AUTO_MAX_SAMPLES).sum())}
+                                "at_max": int((samples_used >= AUTO_MAX_SAMPLES).sum()),
+                                "calibration": calibration}
     return TransferFile(
         transfer=np.ascontiguousarray(T_total, dtype=np.float32),
         vertices=mesh.vertices, faces=mesh.faces, normals=mesh.normals,

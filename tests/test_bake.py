@@ -284,6 +284,60 @@ def test_adaptive_samples_are_worker_independent_powers_of_two():
     assert AUTO_MIN_SAMPLES < sa["mean"] < 4096 and np.log2(sa["median"] / AUTO_MIN_SAMPLES) % 1 == 0
 
 
+def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
+    """The calibration vertices are traced with the bake's own rays: their first m0 batches are their pilot."""
+    from prtbake import bake as B
+
+    v, f = _bumpy(3, 2)
+    m = Mesh.from_arrays(v, f, up="z")
+    cal = bake(m, samples="auto", tol=0.05, seed=1).meta["samples_auto"]["calibration"]
+    k = min(B.AUTO_CALIBRATION_VERTICES, m.n_vertices)
+    assert cal["vertices"] <= k and cal["rays"] == cal["vertices"] * B.AUTO_MAX_SAMPLES
+    # a scrambled net's error falls faster than 1/√N (independent batches) and no faster than 1/N^1.5
+    assert 0.5 < cal["rate"] < 1.5 and 0.25 < cal["kappa"] < 4.0
+    errs = [cal["rms_error_at"][str(mm * B.AUTO_BATCH)] for mm in B.AUTO_CALIBRATION_BATCHES]
+    assert all(a > b for a, b in zip(errs, errs[1:]))
+    # the same pilot: the bake's chunk state after m0 batches against _auto_calibrate's own first m0 batches
+    st = B._settings(4, "shadowed", None, "auto", "sobol", 1, 0.05, 1, "z")
+    rep, inverse = B._unique_vertices(m)
+    plan = B._make_plan(m, st, rep, False, inverse)
+    m0 = B.AUTO_MIN_SAMPLES // B.AUTO_BATCH
+    state = B._new_state(plan, 0)
+    B._trace_chunk(plan, state, np.full(len(state.ids), m0), B._Stats())
+    pilot = dict(zip(state.ids.tolist(), state.sums / m0))
+    noisy = state.hit_any & state.miss_any
+    a_u = np.ones(len(rep))
+    a_u[state.ids] = np.where(noisy, 1.0, 0.5)
+    is_noisy = np.zeros(len(rep), dtype=bool)
+    is_noisy[state.ids] = noisy
+    _, _, pick, err_c, _ = B._auto_calibrate(plan, a_u, is_noisy)
+    full = B._new_state(plan, 0)
+    B._trace_chunk(plan, full, np.full(len(full.ids), len(plan.ds.batch_slices)), B._Stats())
+    T_all = dict(zip(full.ids.tolist(), full.sums / full.nb[:, None]))
+    want = np.array([np.linalg.norm(pilot[i] - T_all[i]) / OPEN_NORM for i in pick.tolist()])
+    np.testing.assert_allclose(err_c[:, 0], want, rtol=1e-12)
+
+
+def test_adaptive_allocation_judges_its_budget_on_measured_errors():
+    from prtbake.bake import _auto_allocate
+
+    n = 400
+    a = np.full(n, 0.1)
+    r = np.full(n, 0.5)
+    cap = np.full(n, 128)
+    cand = 2 * 2 ** np.arange(7)  # 2 … 128 batches
+    model = a[:, None] * cand[None, :] ** -0.5
+    plain = _auto_allocate(a, r, 2, cap, 0.03)
+    # measured errors twice the model's on a sample of the vertices: the allocation takes more
+    pick = np.arange(0, n, 4)
+    checked = _auto_allocate(a, r, 2, cap, 0.03, check=(pick, 2 * model[pick]))
+    assert checked.sum() > plain.sum()
+    j = np.log2(checked / 2).astype(int)
+    assert np.sqrt(np.mean((2 * model[np.arange(n), j]) ** 2)) <= 0.03  # on the measured errors
+    # measured equal to the model: the same allocation
+    np.testing.assert_array_equal(_auto_allocate(a, r, 2, cap, 0.03, check=(pick, model[pick])), plain)
+
+
 def test_fully_open_and_blocked_vertices_stop_early():
     m = _sphere(1)  # convex: every ray escapes
     # the one-ray error n / (√(4π) N) / OPEN_NORM at 4 bands and 64 rays is 0.038 < 0.2: the minimum

@@ -60,6 +60,12 @@ SPEED_TARGET = 4.0
 ERROR_TARGET = 2.0
 #: "within 10 %" of the cheapest setting on the measured curve
 COST_SLACK = 1.10
+#: the fixed-count curve --samples auto is held against: every power of two and 1.5 × each (a user's
+#: `--samples 192` is a setting too; the first 1.5·2^k points of a scrambled Sobol sequence are no net,
+#: and measured 5–17 % above the power law through the nets — as good as the mix of 2^k and 2^(k+1)
+#: the adaptive bake makes), so the log-log interpolation between measured settings spans 1.33–1.5×,
+#: not 2×, and does not credit the fixed curve with points between nets it cannot reach
+FIXED_COUNTS = [16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096]
 #: relit truncation tolerance of the light-aware band need (relative radiance)
 RELIT_TOL = 0.05
 
@@ -74,6 +80,7 @@ def add_arguments(p):
     p.add_argument("--ref-samples", type=int, default=4096,
                    help="samples of each of two reference replicates (default 4096)")
     p.add_argument("--repeats", type=int, default=3, help="timing repeats of the default and naive bakes")
+    p.add_argument("--auto-seeds", type=int, default=3, help="seeds of each --samples auto bake (default 3)")
     p.add_argument("--gt-vertices", type=int, default=256, help="ground-truth vertex subset (default 256)")
     p.add_argument("--gt-samples", type=int, default=4096, help="ground-truth samples per vertex per estimate")
 
@@ -81,14 +88,15 @@ def add_arguments(p):
 def _plan(args):
     if args.quick:
         return dict(scenes=["sphere", "rock"], scene_vertices=900, real=None, real_vertices=600, tols=[0.05, 0.02],
-                    band_tols=[0.1, 0.05], energy_samples=1024, ref=1024, repeats=2,
+                    band_tols=[0.1, 0.05], energy_samples=1024, ref=1024, auto_seeds=2, repeats=2,
                     counts=[16, 64, 256, 1024], naive_counts=[16, 64, 256, 1024], max_naive=4096, gt_vertices=96,
                     gt_samples=1024)
     from .pareto import _floats
 
     for flag, v in (("--ref-samples", args.ref_samples), ("--repeats", args.repeats),
-                    ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples)):
-        if v < (2 if flag != "--repeats" else 1):
+                    ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples),
+                    ("--auto-seeds", args.auto_seeds)):
+        if v < (2 if flag not in ("--repeats", "--auto-seeds") else 1):
             raise ValueError(f"{flag} is too small: {v}")
     if args.scenes == "all":
         from ..scenes import list_scenes
@@ -99,7 +107,8 @@ def _plan(args):
     return dict(scenes=scenes, scene_vertices=None, real=None if args.real_mesh.lower() == "none" else args.real_mesh,
                 real_vertices=args.real_vertices, tols=_floats(args.tols, "--tols"),
                 band_tols=_floats(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
-                repeats=args.repeats, counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096],
+                auto_seeds=args.auto_seeds,
+                repeats=args.repeats, counts=FIXED_COUNTS,
                 naive_counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096], max_naive=16384,
                 gt_vertices=args.gt_vertices, gt_samples=args.gt_samples)
 
@@ -198,11 +207,22 @@ def measure(plan, log=print):
         errs = [p["tol_error"] for p in curve]
         times = _monotone_time(curve)
         for tol in plan["tols"]:
-            t, tf = kit.timed_bake(mesh, seed=1, n_bands=DEFAULT_BANDS, samples="auto", tol=tol)
-            sa = tf.meta["samples_auto"]
-            Ta = tf.transfer.astype(np.float64)
-            e = kit.tol_error(Ta, ref.transfer, rho)
-            e95 = float(np.percentile(kit.tol_error_rows(Ta, ref.transfer, rho), 95))
+            # a bake's RMS error is one random draw (every vertex shares one direction set): like the fixed
+            # curve's points (RMS over seeds 1 … repeats), the auto bake is measured over seeds 1 … auto_seeds
+            runs = []
+            for seed in range(1, plan["auto_seeds"] + 1):
+                t, tf = kit.timed_bake(mesh, seed=seed, n_bands=DEFAULT_BANDS, samples="auto", tol=tol)
+                Ta = tf.transfer.astype(np.float64)
+                cal = tf.meta["samples_auto"]["calibration"]
+                runs.append(dict(t=t, sa=tf.meta["samples_auto"], e=kit.tol_error(Ta, ref.transfer, rho),
+                                 e95=float(np.percentile(kit.tol_error_rows(Ta, ref.transfer, rho), 95)),
+                                 cal_rays=(cal or {}).get("rays", 0) / mesh.n_vertices))
+            sa = dict(runs[0]["sa"], mean=float(np.mean([r["sa"]["mean"] for r in runs])))
+            t = kit.median([r["t"] for r in runs])
+            e = float(np.sqrt(np.mean([r["e"] ** 2 for r in runs])))
+            e_worst = max(r["e"] for r in runs)
+            e95 = float(np.mean([r["e95"] for r in runs]))
+            cal_rays = float(np.mean([r["cal_rays"] for r in runs]))
             s_star = kit.crossing(tol, counts, errs)
             s95 = kit.crossing(tol, counts, [p["tol_error_p95"] for p in curve])
             t_star = kit.loglog_interp(s_star, counts, times) if math.isfinite(s_star) else float("nan")
@@ -216,7 +236,8 @@ def measure(plan, log=print):
                                      meets_tol=ok_tol, within_10pct=ok_cost, passed=ok_tol and ok_cost,
                                      auto_error_p95=e95, cheapest_fixed_samples_p95=s95,
                                      cost_ratio_p95=sa["mean"] / s95 if math.isfinite(s95) else float("nan"),
-                                     meets_tol_p95=e95 <= tol,
+                                     meets_tol_p95=e95 <= tol, auto_seeds=len(runs), auto_error_worst_seed=e_worst,
+                                     calibration_rays_per_vertex=cal_rays,
                                      fixed_error_at_16=errs[0]))
         # 2. --bands auto against the measured truncation curve (every band counted: ‖f‖² from own rays)
         e_v = kit.transfer_energy(mesh, samples=plan["energy_samples"], seed=7)  # (v,) unit albedo
@@ -441,15 +462,21 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
          f"References: mean of two default-sampler bakes at {plan['ref']} samples, {REF_BANDS} bands. "
          f"Timings are medians of repeats on a shared 2-core machine. Study wall time {seconds:.0f} s.", "",
          "## --samples auto", "",
-         "Error in the unit of `--tol` (RMS over vertices of the unit-albedo transfer error / OPEN_NORM). "
-         "Cheapest fixed = the default sampler's fixed count at which the measured curve reaches the tolerance.", "",
+         "Error in the unit of `--tol` (RMS over vertices of the unit-albedo transfer error / OPEN_NORM), RMS over "
+         f"{plan['auto_seeds']} seeds of the auto bake (the fixed curve: over its repeats); cost = mean samples per "
+         "vertex over the seeds. Cheapest fixed = the default sampler's fixed count at which the measured curve "
+         f"(counts {', '.join(map(str, plan['counts']))}) reaches the tolerance (log-log between measured counts). "
+         "The calibration's own rays (`AUTO_CALIBRATION_VERTICES` × 4096) are not in the cost; per vertex they are "
+         "listed apart.", "",
          "The tolerance bounds each vertex's error, so a stricter reading is also given: the fixed count at which "
          "the 95th percentile over vertices reaches it (p95).", "",
-         "| mesh | tol | auto mean samples (at min / at max) | auto error (p95) | cheapest fixed count (p95) | "
-         "cost ratio (p95) | meets tol | within 10 % |", "|---|---|---|---|---|---|---|---|"]
+         "| mesh | tol | auto mean samples (at min / at max) | calibration rays per vertex | auto error (p95; worst "
+         "seed) | cheapest fixed count (p95) | cost ratio (p95) | meets tol | within 10 % |",
+         "|---|---|---|---|---|---|---|---|---|"]
     for r in samples_rows:
         L.append(f"| {r['mesh']} | {r['tol']:g} | {r['auto_mean_samples']:.0f} ({r['auto_at_min']} / "
-                 f"{r['auto_at_max']}) | {f(r['auto_error'])} ({f(r['auto_error_p95'])}) | "
+                 f"{r['auto_at_max']}) | {r['calibration_rays_per_vertex']:.0f} | {f(r['auto_error'])} "
+                 f"({f(r['auto_error_p95'])}; {f(r['auto_error_worst_seed'])}) | "
                  f"{f(r['cheapest_fixed_samples'])} ({f(r['cheapest_fixed_samples_p95'])}) | "
                  f"{f(r['cost_ratio'])} ({f(r['cost_ratio_p95'])}) | {yn(r['meets_tol'])} | "
                  f"{yn(r['within_10pct'])} |")
@@ -463,10 +490,7 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
         L.append(f"Where it fails, it over-samples: worst {worst['mesh']} at tol {worst['tol']:g} uses "
                  f"{worst['auto_mean_samples']:.0f} samples where {f(worst['cheapest_fixed_samples'])} fixed ones "
                  f"meet the tolerance ({f(worst['cost_ratio'])}×), and its measured error {f(worst['auto_error'])} "
-                 f"is {f(worst['tol'] / worst['auto_error'])}× below the tolerance. What bounds it: the adaptive "
-                 f"sampler never stops before `AUTO_MIN_SAMPLES` = {worst['auto_min']} samples "
-                 f"({worst['auto_at_min']} vertices stopped there), and its stopping rule (the spread of 64-sample "
-                 "batch means) is conservative for the default sampler's nets.")
+                 f"is {f(worst['tol'] / worst['auto_error'])}× below the tolerance.")
     L += ["", "## --bands auto", "",
           "Measured curve: √(‖f‖² − Σ_{l<n} ‖T_l‖²) / OPEN_NORM, RMS over vertices, with ‖f‖² (all bands) from "
           "independent rays (4096 jittered samples per vertex) and the band energies of the 12-band reference "
