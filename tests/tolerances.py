@@ -18,3 +18,25 @@ GRAZING_VISIBLE = 0.05
 #: --bands auto's power-law tail beyond its 12-band cap against the clamped cosine's exact tail
 #: (unshadowed, so the baked bands are exact): measured 24-27 % low at 9-12 bands; 30 %
 BANDS_TAIL_RTOL = 0.3
+
+# --- the browser viewer against `prtbake render` (tests/test_view_browser.py) ---------------------------
+#: edge mask: neighbouring reference pixels whose hit depths differ by more than this fraction of the
+#: depth are an occlusion edge (where rasterisation and the ray through the pixel centre may differ)
+VIEWER_EDGE_DEPTH_REL = 0.02
+#: |page − `prtbake render` PNG| in 8-bit sRGB levels off the edges (tests/test_view_browser.py): the
+#: page computes in float32 on the GPU what render computes in float64, so a value near a rounding
+#: boundary of the 8-bit quantisation may land one level away.  Measured over 4 configurations (grey
+#: and coloured transfers, image and analytic light, aces/reinhard/clip): mean <= 0.007, p99 0,
+#: max 3 (one pixel).  Mean 0.05, p99 1 and max 8 leave that margin while a wrong pixel mapping,
+#: tone map, sRGB curve or rotation (tens of levels on thousands of pixels) fails at once.
+VIEWER_MEAN_8BIT = 0.05
+VIEWER_P99_8BIT = 1
+VIEWER_MAX_8BIT = 8
+#: turning the sky by (150, 25, -10) degrees changes the mesh pixels by 26.6 levels on average
+#: (measured); 5 is far above the page-vs-render error (0.007) and far below the change
+VIEWER_MOVED_8BIT = 5.0
+#: the GPU's per-vertex radiance against prtbake.relight (float64), relative to max |B|: the rotated
+#: light goes to the GPU as float32 and the dot product of up to 81 terms runs in float32
+#: (~6e-8 relative each): measured <= 3.1e-7 (9 bands), 1.2e-7 (4 bands); 10x the worst.  A float32
+#: step in the rotation itself or a coefficient in the wrong slot is >= 1e-4.
+VIEWER_RADIANCE_RTOL = 3e-6

@@ -13,17 +13,23 @@
 
 const TONEMAP_IDS = { aces: 0, reinhard: 1, clip: 2 };
 
-const MESH_VS = `#version 300 es
+// The end of both PRT vertex shaders: the radiance is the captured varying, nothing is rasterised.
+const PRT_END = `  vRadiance = b;
+  gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
+  gl_PointSize = 1.0;
+}`;
+
+// Pass 1 (only when the light or the mode changes): B = T . L' per vertex, captured by transform
+// feedback into a buffer (one shader run per vertex, not one per triangle corner).
+const PRT_VS = `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
-uniform mat4 uViewProj;
 uniform sampler2D uTransfer;   // RGBA32F, per vertex: K texels (grey) or 3K (coloured, channel-major)
 uniform sampler2D uLight;      // RGBA32F, K x 3: row ch holds channel ch's coefficients, 4 per texel
 uniform int uTexWidth;
 uniform int uK;                // texels per channel (ceil(c / 4))
 uniform int uColoured;
-in vec3 aPos;
 out vec3 vRadiance;
 vec4 transferTexel(int t) { return texelFetch(uTransfer, ivec2(t % uTexWidth, t / uTexWidth), 0); }
 void main() {
@@ -42,7 +48,44 @@ void main() {
       b += vec3(dot(t, lr), dot(t, lg), dot(t, lb));
     }
   }
-  vRadiance = b;
+${PRT_END}`;
+
+const PRT_FS = `#version 300 es
+precision highp float;
+out vec4 outColor;
+void main() { outColor = vec4(0.0); }`;
+
+// Pass 1 with the transfer as vertex attributes (what SwiftShader fetches fastest), for transfers
+// that fit the 16 attributes WebGL2 guarantees (grey up to 7 bands, coloured up to 4): the loop is
+// unrolled, attribute aT<i> holding texel i of the vertex's row, the light a uniform array.
+const MAX_ATTRIB_TEXELS = 16;
+function prtAttribSource(K, coloured) {
+  const per = coloured ? 3 * K : K;
+  let decl = "", body = "";
+  for (let i = 0; i < per; ++i) decl += `in vec4 aT${i};\n`;
+  for (let k = 0; k < K; ++k) {
+    body += coloured
+      ? `  b += vec3(dot(aT${k}, uL[${k}]), dot(aT${K + k}, uL[${K + k}]), dot(aT${2 * K + k}, uL[${2 * K + k}]));\n`
+      : `  b += vec3(dot(aT${k}, uL[${k}]), dot(aT${k}, uL[${K + k}]), dot(aT${k}, uL[${2 * K + k}]));\n`;
+  }
+  return `#version 300 es
+precision highp float;
+uniform vec4 uL[${3 * K}];   // uL[ch * K + k]: channel ch's coefficients 4k .. 4k+3
+${decl}out vec3 vRadiance;
+void main() {
+  vec3 b = vec3(0.0);
+${body}${PRT_END}`;
+}
+
+// Pass 2 (every frame): the mesh with the per-vertex radiance as an attribute, interpolated.
+const MESH_VS = `#version 300 es
+precision highp float;
+uniform mat4 uViewProj;
+in vec3 aPos;
+in vec3 aRadiance;
+out vec3 vRadiance;
+void main() {
+  vRadiance = aRadiance;
   gl_Position = uViewProj * vec4(aPos, 1.0);
 }`;
 
@@ -78,7 +121,7 @@ void main() { outColor = vec4(display(vRadiance), 1.0); }`;
 const BG_VS = `#version 300 es
 void main() {
   vec2 p = vec2(gl_VertexID == 1 ? 3.0 : -1.0, gl_VertexID == 2 ? 3.0 : -1.0);
-  gl_Position = vec4(p, 0.0, 1.0);
+  gl_Position = vec4(p, 1.0, 1.0);  // at the far plane: drawn (LEQUAL) only where no mesh is
 }`;
 
 const BG_FS = `#version 300 es
@@ -90,13 +133,11 @@ uniform float uTanHalf;
 uniform vec2 uSize;            // canvas pixels (W, H)
 uniform mat3 uM;               // R^T P: world direction -> SH-frame direction before the rotation
 uniform sampler2D uProbe;      // RGB32F lat-long, texel row 0 = image row 0 (the top)
-uniform int uBackground;
 out vec4 outColor;
 ${DISPLAY_GLSL}
 const float PI = 3.14159265358979323846;
 vec3 px(int r, int c) { return texelFetch(uProbe, ivec2(c, r), 0).rgb; }
 void main() {
-  if (uBackground == 0) { outColor = vec4(display(vec3(0.0)), 1.0); return; }
   // pixel centre (col + 1/2, row + 1/2), row 0 at the top, as prtbake.render.Camera.rays
   float x = (2.0 * gl_FragCoord.x / uSize.x - 1.0) * uTanHalf * (uSize.x / uSize.y);
   float y = (2.0 * gl_FragCoord.y / uSize.y - 1.0) * uTanHalf;
@@ -164,10 +205,12 @@ function compile(gl, type, src) {
   return s;
 }
 
-function program(gl, vs, fs) {
+function program(gl, vs, fs, varyings = null, attribs = []) {
   const p = gl.createProgram();
   gl.attachShader(p, compile(gl, gl.VERTEX_SHADER, vs));
   gl.attachShader(p, compile(gl, gl.FRAGMENT_SHADER, fs));
+  if (varyings) gl.transformFeedbackVaryings(p, varyings, gl.INTERLEAVED_ATTRIBS);
+  attribs.forEach((name, i) => gl.bindAttribLocation(p, i, name));
   gl.linkProgram(p);
   if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error(`link: ${gl.getProgramInfoLog(p)}`);
   const u = {};
@@ -243,7 +286,17 @@ async function main() {
   const aPos = gl.getAttribLocation(meshProg.p, "aPos");
   gl.enableVertexAttribArray(aPos);
   gl.vertexAttribPointer(aPos, 3, gl.FLOAT, false, 0, 0);
+  const radianceBuf = gl.createBuffer();  // (v, 3) float32, written by the PRT pass
+  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+  gl.bufferData(gl.ARRAY_BUFFER, nv * 12, gl.DYNAMIC_COPY);
+  const aRad = gl.getAttribLocation(meshProg.p, "aRadiance");
+  gl.enableVertexAttribArray(aRad);
+  gl.vertexAttribPointer(aRad, 3, gl.FLOAT, false, 0, 0);
   gl.bindVertexArray(null);
+  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  const prtProg = program(gl, PRT_VS, PRT_FS, ["vRadiance"]);
+  const prtVao = gl.createVertexArray();  // no attributes: the vertex is gl_VertexID
+  const feedback = gl.createTransformFeedback();
   const bgVao = gl.createVertexArray();
   const bgProg = program(gl, BG_VS, BG_FS);
 
@@ -257,10 +310,33 @@ async function main() {
     const width = Math.min(maxTex, Math.max(1, texels));
     const height = Math.ceil(texels / width);
     if (height > maxTex) throw new Error(`transfer ${m.name}: ${texels} texels do not fit a ${maxTex}² texture`);
-    const padded = new Float32Array(width * height * 4);
-    padded.set(data);
-    const tex = floatTexture(gl, 0, gl.RGBA32F, gl.RGBA, width, height, padded);
-    return { ...m, K, width, tex };
+    const mode = { ...m, K, per, width };
+    const forceTexture = new URL(window.location.href).searchParams.get("transfer") === "texture";
+    if (!forceTexture && per <= Math.min(MAX_ATTRIB_TEXELS, gl.getParameter(gl.MAX_VERTEX_ATTRIBS))) {
+      // vertex attributes: one buffer, per texels (vec4) a vertex, interleaved
+      const names = Array.from({ length: per }, (_, j) => `aT${j}`);
+      mode.prog = program(gl, prtAttribSource(K, m.coloured), PRT_FS, ["vRadiance"], names);
+      mode.vao = gl.createVertexArray();
+      gl.bindVertexArray(mode.vao);
+      const buf = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
+      for (let j = 0; j < per; ++j) {
+        gl.enableVertexAttribArray(j);
+        gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
+      }
+      gl.bindVertexArray(null);
+      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      mode.path = "attributes";
+    } else {
+      const padded = new Float32Array(width * height * 4);
+      padded.set(data);
+      mode.tex = floatTexture(gl, 0, gl.RGBA32F, gl.RGBA, width, height, padded);
+      mode.prog = prtProg;
+      mode.vao = prtVao;
+      mode.path = "texture";
+    }
+    return mode;
   });
 
   // -- lighting ---------------------------------------------------------------------------------
@@ -296,15 +372,49 @@ async function main() {
     st.Rotated = Lr;
     st.R = Array.from(R);
     const m = modes[st.mode];
-    const cUse = Math.min(m.n_bands, nl) ** 2;
-    const data = new Float32Array(Kmax * 12);
+    const cUse = Math.min(m.n_bands, nl) ** 2;  // the double product's common bands
+    const stride = m.path === "attributes" ? m.K : Kmax;
+    const data = new Float32Array(stride * 12);
     for (let ch = 0; ch < 3; ++ch) {
-      for (let i = 0; i < cUse; ++i) data[(ch * Kmax) * 4 + i] = Lr[i * 3 + ch];
+      for (let i = 0; i < cUse; ++i) data[(ch * stride) * 4 + i] = Lr[i * 3 + ch];
     }
-    gl.activeTexture(gl.TEXTURE1);
-    gl.bindTexture(gl.TEXTURE_2D, lightTex);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, Kmax, 3, gl.RGBA, gl.FLOAT, data);
+    if (m.path === "attributes") {
+      st.lightUniform = data;
+    } else {
+      gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, lightTex);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, Kmax, 3, gl.RGBA, gl.FLOAT, data);
+    }
     st.lightDirty = false;
+    st.radianceDirty = true;
+  }
+
+  function radiancePass() {
+    const m = modes[st.mode];
+    gl.useProgram(m.prog.p);
+    if (m.path === "attributes") {
+      gl.uniform4fv(m.prog.u.uL, st.lightUniform);
+    } else {
+      gl.activeTexture(gl.TEXTURE0);
+      gl.bindTexture(gl.TEXTURE_2D, m.tex);
+      gl.uniform1i(m.prog.u.uTransfer, 0);
+      gl.uniform1i(m.prog.u.uLight, 1);
+      gl.uniform1i(m.prog.u.uTexWidth, m.width);
+      gl.uniform1i(m.prog.u.uK, m.K);
+      gl.uniform1i(m.prog.u.uColoured, m.coloured ? 1 : 0);
+    }
+    gl.bindVertexArray(m.vao);
+    gl.enable(gl.RASTERIZER_DISCARD);
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, radianceBuf);
+    gl.beginTransformFeedback(gl.POINTS);
+    gl.drawArrays(gl.POINTS, 0, nv);
+    gl.endTransformFeedback();
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
+    gl.disable(gl.RASTERIZER_DISCARD);
+    gl.bindVertexArray(null);
+    st.radianceDirty = false;
   }
 
   function resize() {
@@ -351,6 +461,7 @@ async function main() {
     const t0 = performance.now();
     resize();
     if (st.lightDirty) updateLight();
+    if (st.radianceDirty) radiancePass();
     const w = canvas.width, h = canvas.height;
     const { vp, f, r, u, t } = viewProj(w, h);
     gl.viewport(0, 0, w, h);
@@ -370,39 +481,33 @@ async function main() {
         M[j * 3 + i] = s;
       }
     }
-    gl.disable(gl.DEPTH_TEST);
-    gl.depthMask(false);
-    gl.useProgram(bgProg.p);
-    gl.uniform3fv(bgProg.u.uForward, f);
-    gl.uniform3fv(bgProg.u.uRight, r);
-    gl.uniform3fv(bgProg.u.uUp, u);
-    gl.uniform1f(bgProg.u.uTanHalf, t);
-    gl.uniform2f(bgProg.u.uSize, w, h);
-    gl.uniformMatrix3fv(bgProg.u.uM, false, M);
-    gl.uniform1i(bgProg.u.uProbe, 2);
-    gl.uniform1i(bgProg.u.uBackground, st.background ? 1 : 0);
-    gl.uniform1f(bgProg.u.uScale, scaleExp);
-    gl.uniform1i(bgProg.u.uTonemap, tm);
-    gl.bindVertexArray(bgVao);
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
-    // mesh
-    const m = modes[st.mode];
+    // the mesh: depth-tested, radiance from the PRT pass
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.LESS);
     gl.depthMask(true);
     gl.useProgram(meshProg.p);
-    gl.activeTexture(gl.TEXTURE0);
-    gl.bindTexture(gl.TEXTURE_2D, m.tex);
     gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
-    gl.uniform1i(meshProg.u.uTransfer, 0);
-    gl.uniform1i(meshProg.u.uLight, 1);
-    gl.uniform1i(meshProg.u.uTexWidth, m.width);
-    gl.uniform1i(meshProg.u.uK, m.K);
-    gl.uniform1i(meshProg.u.uColoured, m.coloured ? 1 : 0);
     gl.uniform1f(meshProg.u.uScale, scaleExp);
     gl.uniform1i(meshProg.u.uTonemap, tm);
     gl.bindVertexArray(vao);
     gl.drawElements(gl.TRIANGLES, nf * 3, gl.UNSIGNED_INT, 0);
+    // the background where the mesh left the depth at the far plane (else the clear's black)
+    if (st.background) {
+      gl.depthFunc(gl.LEQUAL);
+      gl.depthMask(false);
+      gl.useProgram(bgProg.p);
+      gl.uniform3fv(bgProg.u.uForward, f);
+      gl.uniform3fv(bgProg.u.uRight, r);
+      gl.uniform3fv(bgProg.u.uUp, u);
+      gl.uniform1f(bgProg.u.uTanHalf, t);
+      gl.uniform2f(bgProg.u.uSize, w, h);
+      gl.uniformMatrix3fv(bgProg.u.uM, false, M);
+      gl.uniform1i(bgProg.u.uProbe, 2);
+      gl.uniform1f(bgProg.u.uScale, scaleExp);
+      gl.uniform1i(bgProg.u.uTonemap, tm);
+      gl.bindVertexArray(bgVao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
     gl.bindVertexArray(null);
     const t1 = performance.now();
     st.frames += 1;
@@ -417,7 +522,7 @@ async function main() {
     const span = n > 1 ? st.times[n - 1] - st.times[0] : 0;
     const fps = span > 0 ? (n - 1) / (span / 1000) : 0;
     const drawMs = n ? st.drawMs.reduce((a, b) => a + b, 0) / n : 0;
-    return { fps, ms: fps > 0 ? 1000 / fps : 0, frames: st.frames, drawMs, window: n };
+    return { fps, ms: fps > 0 ? 1000 / fps : 0, frames: st.frames, drawMs, window: n, now: performance.now() };
   }
 
   // -- UI ---------------------------------------------------------------------------------------
@@ -550,6 +655,7 @@ async function main() {
       st.mode = i; invalidate(true); syncUI();
     },
     getMode: () => modes[st.mode].name,
+    transferPath: () => modes[st.mode].path,
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
     setSize(w, h) {
       if (w == null) { st.fixedSize = null; } else {
@@ -561,6 +667,16 @@ async function main() {
       invalidate();
     },
     setContinuous(on) { st.continuous = Boolean(on); schedule(); },
+    setSpin(on) { st.spin = Boolean(on); st.lastSpin = null; syncUI(); schedule(); },
+    vertexRadiance() {
+      if (st.lightDirty) updateLight();
+      if (st.radianceDirty) radiancePass();
+      const out = new Float32Array(nv * 3);
+      gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+      gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
+      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      return Array.from(out);
+    },
     frameStats,
     render() { draw(); gl.finish(); return frameStats(); },
     snapshot() { draw(); return canvas.toDataURL("image/png"); },

@@ -1,0 +1,178 @@
+"""``prtbake bench view``: frame rate of the browser viewer in headless Chromium (software WebGL2).
+
+Issue 8's target: the page stays interactive, >= 30 frames/s, for the Stanford bunny at 4 bands in
+software WebGL (SwiftShader).  The benchmark bakes the mesh (``--bands 4 --samples 64`` by default:
+the frame rate does not depend on the samples), serves it with
+:class:`prtbake.viewer.server.ViewerServer`, loads the page in the system Chromium with issue 8's
+flags (``--headless --no-sandbox --disable-gpu --disable-background-networking --no-first-run``,
+a fresh profile) at a fixed canvas size, and counts the frames the page draws in
+``requestAnimationFrame`` over ``--seconds``:
+
+* ``light turning``: the light rotates every frame (``prtbakeView.setSpin(true)``), so every frame
+  rotates the SH light in JavaScript, runs the per-vertex PRT pass and draws — what a drag costs;
+* ``camera only``: continuous redraw with the light still (orbiting), the PRT pass skipped.
+
+Each case is measured for both transfer paths the page has (vertex attributes, its default up to
+16 texels a vertex; the float texture it falls back to above that, forced with
+``?transfer=texture``), interleaved, ``--repeats`` times; the median is printed with its ratio to
+the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is the largest ratio.
+The cores are shared with other work: quote the median, and rerun at a quiet moment.
+
+``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
+``--window`` size: that is how docs/figures/viewer.png is made.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+NAME = "view"
+HELP = "frame rate of the WebGL2 viewer in headless Chromium (software) for the bunny at 4 bands, vs 30 fps"
+
+#: issue 8's frame-rate target
+TARGET_FPS = 30.0
+#: issue 8's Chromium flags (and a few that keep a fresh profile quiet)
+CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--no-first-run", "--disable-component-update", "--disable-sync")
+
+
+def _default_mesh():
+    data = Path(os.environ.get("PRTBAKE_DATA") or Path(__file__).resolve().parents[2].parent / "shared" / "data")
+    return data / "meshes" / "stanford-bunny.obj"
+
+
+def add_arguments(p):
+    p.add_argument("--mesh", default=None, help="mesh to bake (default: the Stanford bunny of the shared data)")
+    p.add_argument("--transfer", default=None, metavar="BAKED", help="an existing bake instead of baking --mesh")
+    p.add_argument("--probe", default=None, help="probe (default scenes/probes/sky.exr)")
+    p.add_argument("--bands", type=int, default=4, help="bands to bake (default 4)")
+    p.add_argument("--samples", type=int, default=64, help="samples to bake (default 64)")
+    p.add_argument("--size", default="640x480", metavar="WxH", help="canvas size (default 640x480)")
+    p.add_argument("--window", default="1000x700", metavar="WxH", help="browser window size (default 1000x700)")
+    p.add_argument("--seconds", type=float, default=2.0, help="measured seconds per case (default 2)")
+    p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; the median is printed (default 3)")
+    p.add_argument("--exposure", type=float, default=0.0, help="the page's exposure in stops (default 0)")
+    p.add_argument("--screenshot", default=None, metavar="FILE.png", help="also save a screenshot of the page")
+
+
+def start_chromium(window=(1000, 700)):
+    """A selenium Chrome driver on the system Chromium with issue 8's flags and a fresh profile.
+
+    Returns (driver, profile folder); quit the driver and remove the folder when done.
+    """
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    from ..errors import PrtbakeError
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver_exe = shutil.which("chromedriver")
+    if chromium is None or driver_exe is None:
+        raise PrtbakeError("bench view needs the system chromium and chromedriver on PATH "
+                           "(Debian: apt-get install chromium chromium-driver)")
+    profile = tempfile.mkdtemp(prefix="prtbake-chromium-")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in CHROMIUM_ARGS:
+        opts.add_argument(a)
+    opts.add_argument(f"--window-size={window[0]},{window[1]}")
+    opts.add_argument(f"--user-data-dir={profile}")
+    driver = webdriver.Chrome(options=opts, service=Service(executable_path=driver_exe))
+    driver.set_script_timeout(120)
+    driver.set_page_load_timeout(120)
+    return driver, profile
+
+
+def load_page(driver, url):
+    """Load the viewer page and wait for its first frame; raises PrtbakeError if the page fails."""
+    from ..errors import PrtbakeError
+
+    driver.get(url)
+    r = driver.execute_async_script(
+        "const done = arguments[arguments.length - 1];"
+        "const t = setInterval(() => { if (window.prtbakeView) { clearInterval(t);"
+        "  window.prtbakeView.ready.then(() => done('ok'), (e) => done(String(e))); }}, 10);")
+    if r != "ok":
+        raise PrtbakeError(f"the viewer page failed: {r}")
+
+
+def _measure(driver, seconds, spin):
+    """Frames per second the page draws in requestAnimationFrame over ``seconds``."""
+    driver.execute_script("const v = window.prtbakeView; v.setSpin(arguments[0]); v.setContinuous(!arguments[0]);",
+                          spin)
+    time.sleep(0.5)  # settle (JIT, first uploads)
+    a = driver.execute_script("return window.prtbakeView.frameStats()")
+    time.sleep(seconds)
+    b = driver.execute_script("return window.prtbakeView.frameStats()")
+    driver.execute_script("const v = window.prtbakeView; v.setSpin(false); v.setContinuous(false);")
+    return (b["frames"] - a["frames"]) / ((b["now"] - a["now"]) / 1000)
+
+
+def run(args) -> int:
+    from ..commands.render import parse_size
+    from ..errors import PrtbakeError
+    from ..transfer import load_transfer
+    from ..viewer.server import ViewerServer
+
+    if args.seconds <= 0 or args.repeats < 1:
+        raise PrtbakeError("--seconds must be > 0 and --repeats >= 1")
+    w, h = parse_size(args.size)
+    window = parse_size(args.window, "--window")
+    probe = args.probe or str(Path(__file__).resolve().parents[2] / "scenes" / "probes" / "sky.exr")
+    if args.transfer:
+        tf = load_transfer(args.transfer)
+        what = args.transfer
+    else:
+        from ..bake import bake
+
+        mesh = Path(args.mesh) if args.mesh else _default_mesh()
+        if not mesh.is_file():
+            raise FileNotFoundError(f"mesh not found: {mesh} (give --mesh or --transfer)")
+        t0 = time.perf_counter()
+        tf = bake(mesh, args.bands, "shadowed", samples=args.samples, seed=0)
+        what = f"{mesh.name} baked at {args.bands} bands, {args.samples} samples in {time.perf_counter() - t0:.1f} s"
+    driver, profile = start_chromium(window)
+    try:
+        with ViewerServer(tf, probe, exposure=args.exposure) as server:
+            base = f"{server.url}?size={w}x{h}"
+            load_page(driver, base)
+            info = driver.execute_script("return window.prtbakeView.glInfo()")
+            print(f"view: {what}: {tf.vertices.shape[0]} vertices, {len(tf.faces)} triangles, {tf.n_bands} bands, "
+                  f"canvas {w}x{h}")
+            print(f"browser: {driver.capabilities.get('browserVersion')}, {info['version']}, {info['renderer']}")
+            results = {}
+            for _ in range(args.repeats):
+                for path, url in (("attributes", base), ("texture", base + "&transfer=texture")):
+                    load_page(driver, url)
+                    got = driver.execute_script("return window.prtbakeView.transferPath()")
+                    if got != path:
+                        raise PrtbakeError(f"the page used the {got} path, expected {path}")
+                    for case, spin in (("light turning", True), ("camera only", False)):
+                        results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
+            print(f"{'case':16s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
+                  f"{'ratio to 30':>11s}")
+            for (case, path), v in results.items():
+                med = statistics.median(v)
+                print(f"{case:16s} {path:14s} {med:12.1f} {min(v):6.1f} {max(v):6.1f} {med / TARGET_FPS:11.2f}")
+            worst = statistics.median(results[("light turning", "attributes")])
+            print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
+                  f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
+                  f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
+            if args.screenshot:
+                from ..io import atomic_output
+
+                load_page(driver, server.url)
+                driver.execute_script("window.prtbakeView.setProbeRotation(60, 15, 0)")
+                time.sleep(0.8)  # the readout refreshes every 0.5 s
+                with atomic_output(args.screenshot) as tmp:
+                    Path(tmp).write_bytes(driver.get_screenshot_as_png())
+                print(f"wrote {args.screenshot}")
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+    return 0

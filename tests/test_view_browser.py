@@ -1,0 +1,303 @@
+"""The viewer page in a real browser (headless Chromium, software WebGL2) against ``prtbake render``.
+
+The page (prtbake/viewer/static) is loaded from :class:`prtbake.viewer.server.ViewerServer`, driven
+through its documented hook ``window.prtbakeView`` and its own controls (mouse drags, the wheel, the
+exposure slider), and its canvas is read back as PNG (``prtbakeView.snapshot()``: one frame drawn
+and ``toDataURL`` in the same task).  The reference is what ``prtbake render`` writes to PNG for the
+same mesh, camera, probe, rotation, exposure and tone map: :func:`prtbake.render.render` (Embree
+primary rays, barycentric interpolation of per-vertex radiance, the rotated probe as background)
+then :func:`prtbake.image.to_display`.
+
+Metric: the absolute difference of the 8-bit sRGB values, per pixel and channel, over the pixels
+*away from edges* — pixels whose 3 × 3 neighbourhood in the reference has both hits and misses
+(the silhouette) or a depth jump (one surface in front of another) are left out: there the
+rasteriser's coverage rule and a ray through the pixel centre may pick different surfaces by
+design.  Bounds (tests/tolerances.py): the mean, the 99th percentile and the largest value.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prtbake import procedural
+from prtbake.bake import bake
+from prtbake.image import to_display
+from prtbake.mesh import Mesh
+from prtbake.raycast import RayScene
+from prtbake.relight import relight, rotation_matrix
+from prtbake.render import Camera, constant_background, render
+from prtbake.scenes import resolve_probe
+from prtbake.transfer import load_transfer, save_transfer
+from prtbake.viewer.server import ViewerServer
+
+from tolerances import (VIEWER_EDGE_DEPTH_REL, VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT,
+                        VIEWER_P99_8BIT, VIEWER_RADIANCE_RTOL)
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[1]
+SKY = ROOT / "scenes" / "probes" / "sky.exr"
+STUDIO = ROOT / "scenes" / "probes" / "studio.exr"
+W, H = 320, 240
+
+
+# ----------------------------------------------------------------------------
+# scene, page, reference, metric
+# ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def bakes(tmp_path_factory):
+    """A sphere on a floor (331 vertices): a grey shadowed bake at 4 bands (.npz) and a coloured
+    (red floor) interreflected bake at 3 bands (.glb) of the same mesh; well under a second each."""
+    d = tmp_path_factory.mktemp("view-browser")
+    m = procedural.sphere_on_plane(2, 12)
+    grey = Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], m["albedo"])
+    albedo = m["albedo"].copy()
+    albedo[m["vertices"][:, 1] < 1e-9] = (0.75, 0.3, 0.2)
+    red = Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], albedo)
+    return {"shadowed": save_transfer(d / "shadowed.npz", bake(grey, 4, "shadowed", samples=64, seed=1, workers=2)),
+            "coloured": save_transfer(d / "coloured.glb", bake(red, 3, "interreflected", samples=64, seed=1,
+                                                                 workers=2)),
+            # 9 bands: 21 texels a vertex, beyond the 16 vertex attributes: the page's texture path
+            "nine": save_transfer(d / "nine.npz", bake(grey, 9, "shadowed", samples=64, seed=1, workers=2))}
+
+
+def _await_ready(browser):
+    return browser.execute_async_script(
+        "const done = arguments[arguments.length - 1];"
+        "const t = setInterval(() => { if (window.prtbakeView) { clearInterval(t);"
+        "  window.prtbakeView.ready.then((s) => done({ok: true, stats: s}), (e) => done({ok: false, error: String(e)}));"
+        "}}, 10);")
+
+
+@pytest.fixture
+def page(browser):
+    """Load a ViewerServer's page: ``page(server, size=(W, H))`` → the driver, after the first frame."""
+    def load(server, size=(W, H), query=""):
+        browser.get(server.url + query)
+        r = _await_ready(browser)
+        assert r["ok"], f"the page failed: {r.get('error')}; console: {browser.get_log('browser')}"
+        if size is not None:
+            browser.execute_script("window.prtbakeView.setSize(arguments[0], arguments[1])", *size)
+        return browser
+
+    return load
+
+
+def _snapshot(driver) -> np.ndarray:
+    from PIL import Image
+
+    url = driver.execute_script("return window.prtbakeView.snapshot()")
+    assert url.startswith("data:image/png;base64,")
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB")).astype(np.int64)
+
+
+def _camera(driver, size=(W, H)) -> Camera:
+    c = driver.execute_script("return window.prtbakeView.getCamera()")
+    return Camera(tuple(c["eye"]), tuple(c["target"]), tuple(c["up"]), c["fov"], *size)
+
+
+def _reference(tf, lighting, cam, rot, exposure, tonemap="aces", background=True):
+    """(uint8 sRGB image, edge mask) as `prtbake render ... -o x.png` makes it."""
+    R = rotation_matrix(*rot)
+    rs = RayScene(tf.vertices, tf.faces)
+    rad = relight(tf.transfer, lighting.coeffs, R, on_mismatch="ignore")
+    bg = lighting.background(R) if background else constant_background()
+    img = render(rs, tf.faces, rad, cam, bg)
+    o, d = cam.rays()
+    hits = rs.intersect(o, d)
+    return to_display(img, exposure, tonemap).astype(np.int64), _edges(hits, cam)
+
+
+def _edges(hits, cam) -> np.ndarray:
+    """(H, W) bool: the pixel or one of its 8 neighbours differs in hit/miss, or in depth by more
+    than VIEWER_EDGE_DEPTH_REL of its own depth (an occlusion edge)."""
+    hit = np.asarray(hits.hit).reshape(cam.height, cam.width)
+    t = np.where(hit, np.asarray(hits.t).reshape(hit.shape), 0.0)
+    edge = np.zeros_like(hit)
+    hp = np.pad(hit, 1, mode="edge")
+    tp = np.pad(t, 1, mode="edge")
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            hn = hp[1 + dy:1 + dy + hit.shape[0], 1 + dx:1 + dx + hit.shape[1]]
+            tn = tp[1 + dy:1 + dy + hit.shape[0], 1 + dx:1 + dx + hit.shape[1]]
+            edge |= hn != hit
+            edge |= hit & hn & (np.abs(tn - t) > VIEWER_EDGE_DEPTH_REL * t)
+    return edge
+
+
+def _metric(got, ref, edge):
+    """(mean, p99, max) of |got − ref| (8-bit sRGB, every channel) over the pixels off the edges."""
+    d = np.abs(got - ref)[~edge]
+    return float(d.mean()), float(np.percentile(d, 99)), int(d.max())
+
+
+def _check(got, ref, edge, what):
+    mean, p99, big = _metric(got, ref, edge)
+    print(f"{what}: mean {mean:.4f}, p99 {p99:.0f}, max {big} (8-bit sRGB; {int(edge.sum())} edge pixels left out)")
+    assert mean <= VIEWER_MEAN_8BIT and p99 <= VIEWER_P99_8BIT and big <= VIEWER_MAX_8BIT, (what, mean, p99, big)
+    return mean
+
+
+# ----------------------------------------------------------------------------
+# the image against prtbake render
+# ----------------------------------------------------------------------------
+def test_screenshot_matches_prtbake_render_at_two_rotations_and_the_shadow_moves(bakes, page):
+    tf = load_transfer(bakes["shadowed"])
+    lighting = resolve_probe(str(SKY), n_bands=4, up="y", window="lanczos")
+    rots = [(0.0, 0.0, 0.0), (150.0, 25.0, -10.0)]
+    with ViewerServer(tf, lighting, exposure=-1.5) as server:
+        d = page(server)
+        cam = _camera(d)
+        shots = []
+        for rot in rots:
+            d.execute_script("window.prtbakeView.setProbeRotation(...arguments[0])", list(rot))
+            assert d.execute_script("return window.prtbakeView.getProbeRotation()") == list(rot)
+            got = _snapshot(d)
+            ref, edge = _reference(tf, lighting, cam, rot, -1.5)
+            _check(got, ref, edge, f"shadowed, sky, rotation {rot}")
+            shots.append((got, ref, edge))
+    # turning the light moves the shadows: the floor and sphere change far beyond the match tolerance
+    (g0, r0, e0), (g1, r1, e1) = shots
+    mesh = ~(e0 | e1) & (np.asarray(RayScene(tf.vertices, tf.faces).intersect(*cam.rays()).hit).reshape(H, W))
+    moved = np.abs(g1 - g0)[mesh].mean()
+    print(f"rotating the light changed the mesh pixels by {moved:.1f} on average (8-bit)")
+    assert moved > VIEWER_MOVED_8BIT
+    assert np.abs(r1 - r0)[mesh].mean() > VIEWER_MOVED_8BIT  # and so does the reference
+
+
+def test_coloured_interreflected_mode_camera_and_tonemap(bakes, page):
+    """The second transfer mode (coloured (v, 3, c), 3 bands against a 4-band light), a camera set
+    through the hook, the reinhard tone map and an exposure set through the hook."""
+    grey, col = load_transfer(bakes["shadowed"]), load_transfer(bakes["coloured"])
+    lighting = resolve_probe(str(STUDIO), n_bands=4, up="y")
+    cam = Camera((2.5, 1.6, 3.5), (0.0, 0.8, 0.0), (0.0, 1.0, 0.0), 55.0, W, H)
+    rot = (-60.0, 10.0, 5.0)
+    with ViewerServer([grey, col], lighting) as server:
+        d = page(server)
+        assert d.execute_script("return window.prtbakeView.modes") == ["shadowed", "interreflected"]
+        d.execute_script("const v = window.prtbakeView; v.setMode('interreflected'); v.setTonemap('reinhard');"
+                         "v.setExposure(0.5); v.setProbeRotation(...arguments[0]);"
+                         "v.setCamera({eye: arguments[1], target: arguments[2], up: arguments[3], fov: arguments[4]});",
+                         list(rot), list(cam.eye), list(cam.target), list(cam.up), cam.fov)
+        assert d.execute_script("return window.prtbakeView.getMode()") == "interreflected"
+        got = _snapshot(d)
+        ref, edge = _reference(col, lighting, cam, rot, 0.5, "reinhard")
+        _check(got, ref, edge, "coloured interreflected, studio, reinhard")
+        # the floor is red under the grey studio: the coloured transfer reached the GPU per channel
+        floor = ref[~edge & (ref[..., 0] > ref[..., 2] + 30)]
+        assert len(floor) > 1000
+        with pytest.raises(Exception, match="no transfer mode"):
+            d.execute_script("window.prtbakeView.setMode('nope')")
+
+
+def test_analytic_light_without_background(bakes, page):
+    """An analytic light (sun-sky, closed-form SH) with the background off: black, as --background black."""
+    tf = load_transfer(bakes["shadowed"])
+    lighting = resolve_probe("sun-sky", n_bands=4, up="y")
+    with ViewerServer(tf, lighting, exposure=-1.0, tonemap="clip") as server:
+        d = page(server)
+        d.execute_script("window.prtbakeView.setBackground(false); window.prtbakeView.setProbeRotation(40, -15, 0)")
+        got = _snapshot(d)
+        ref, edge = _reference(tf, lighting, _camera(d), (40, -15, 0), -1.0, "clip", background=False)
+        _check(got, ref, edge, "shadowed, sun-sky, clip, black background")
+
+
+@pytest.mark.parametrize("force_texture", [False, True], ids=["default-path", "texture-path"])
+def test_gpu_vertex_radiance_is_prtbake_relight(bakes, page, force_texture):
+    """The PRT pass's per-vertex radiance (read back from its transform-feedback buffer) against
+    :func:`prtbake.relight.relight` with :func:`prtbake.rotation.sh_rotation`, for every mode:
+    grey 4 bands, coloured 3 bands under a 4-band light, grey 9 bands under a 9-band light."""
+    tfs = {k: load_transfer(bakes[k]) for k in ("shadowed", "coloured", "nine")}
+    for light_bands, names in ((4, ("shadowed", "coloured")), (9, ("nine",))):
+        lighting = resolve_probe(str(SKY), n_bands=light_bands, up="y")
+        with ViewerServer([bakes[k] for k in names], lighting) as server:
+            d = page(server, size=(64, 48), query="?transfer=texture" if force_texture else "")
+            for name, key in zip(d.execute_script("return window.prtbakeView.modes"), names):
+                tf = tfs[key]
+                path = "texture" if force_texture or key == "nine" else "attributes"
+                for rot in ((0, 0, 0), (73.0, -41.0, 12.0)):
+                    d.execute_script("const v = window.prtbakeView; v.setMode(arguments[0]);"
+                                     "v.setProbeRotation(...arguments[1]);", name, list(rot))
+                    assert d.execute_script("return window.prtbakeView.transferPath()") == path
+                    got = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))
+                    ref = relight(tf.transfer.astype(np.float64), lighting.coeffs, rotation_matrix(*rot),
+                                  on_mismatch="ignore")
+                    err = float(np.abs(got - ref).max() / np.abs(ref).max())
+                    print(f"{key} ({path}), rotation {rot}: max |GPU - relight| = {err:.2e} of max |B|")
+                    assert err <= VIEWER_RADIANCE_RTOL, (key, path, rot, err)
+
+
+# ----------------------------------------------------------------------------
+# controls and the readout
+# ----------------------------------------------------------------------------
+def test_mouse_and_slider_controls(bakes, page):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.actions.wheel_input import ScrollOrigin
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    tf = load_transfer(bakes["shadowed"])
+    with ViewerServer(tf, str(SKY)) as server:
+        d = page(server, size=None)  # the canvas fills the window; the panel sits top left
+        canvas = d.find_element(By.ID, "view")
+        before = _snapshot(d)
+        # drag right and down by (80, 40) px: yaw += 0.5 °/px, pitch += 0.5 °/px
+        ActionChains(d).move_to_element_with_offset(canvas, 150, 50).click_and_hold().move_by_offset(40, 20) \
+            .move_by_offset(40, 20).release().perform()
+        assert d.execute_script("return window.prtbakeView.getProbeRotation()") == [40.0, 20.0, 0.0]
+        assert np.abs(_snapshot(d) - before).mean() > 1.0
+        cam0 = d.execute_script("return window.prtbakeView.getCamera()")
+        # shift-drag orbits the camera about its target: same distance, another eye
+        ActionChains(d).move_to_element_with_offset(canvas, 150, 50).key_down(Keys.SHIFT).click_and_hold() \
+            .move_by_offset(60, 0).release().key_up(Keys.SHIFT).perform()
+        cam1 = d.execute_script("return window.prtbakeView.getCamera()")
+        assert d.execute_script("return window.prtbakeView.getProbeRotation()") == [40.0, 20.0, 0.0]
+        r0 = np.subtract(cam0["eye"], cam0["target"])
+        r1 = np.subtract(cam1["eye"], cam1["target"])
+        assert np.linalg.norm(r1) == pytest.approx(np.linalg.norm(r0), rel=1e-9)
+        turn = np.degrees(np.arctan2(r0[2], r0[0]) - np.arctan2(r1[2], r1[0])) % 360
+        assert min(turn, 360 - turn) == pytest.approx(30.0, abs=1e-6)  # 60 px × 0.5 °/px about up (+y)
+        assert r1[1] == pytest.approx(r0[1], rel=1e-9)  # a horizontal drag keeps the height
+        # the wheel dollies towards the target
+        ActionChains(d).scroll_from_origin(ScrollOrigin.from_element(canvas, 150, 50), 0, -200).perform()
+        time.sleep(0.1)
+        cam2 = d.execute_script("return window.prtbakeView.getCamera()")
+        assert np.linalg.norm(np.subtract(cam2["eye"], cam2["target"])) < np.linalg.norm(r1)
+        # the exposure slider (its own input event)
+        slider = d.find_element(By.ID, "exposure")
+        d.execute_script("arguments[0].value = '-2.5'; arguments[0].dispatchEvent(new Event('input'));", slider)
+        assert d.execute_script("return window.prtbakeView.getExposure()") == -2.5
+        assert d.find_element(By.ID, "exposure-value").text == "-2.5"
+        assert not d.find_element(By.ID, "mode-row").is_displayed()  # one transfer: no selector
+        # reset puts the camera and the light back
+        d.find_element(By.ID, "reset").click()
+        assert d.execute_script("return window.prtbakeView.getCamera()") == cam0
+        assert d.execute_script("return window.prtbakeView.getProbeRotation()") == [0.0, 0.0, 0.0]
+
+
+def test_readout_and_frame_stats(bakes, page):
+    from selenium.webdriver.common.by import By
+
+    tf = load_transfer(bakes["shadowed"])
+    with ViewerServer([tf, bakes["coloured"]], str(SKY)) as server:
+        d = page(server, size=(640, 480))
+        d.execute_script("window.prtbakeView.setContinuous(true)")
+        time.sleep(1.5)
+        s = d.execute_script("return window.prtbakeView.frameStats()")
+        d.execute_script("window.prtbakeView.setContinuous(false)")
+        print(f"frame stats (331 vertices, 640x480, software WebGL): {json.dumps(s)}")
+        assert s["frames"] > 10 and s["fps"] > 5 and s["ms"] == pytest.approx(1000 / s["fps"])
+        time.sleep(0.6)  # the readout refreshes every 0.5 s
+        text = d.find_element(By.ID, "stats").text
+        assert "shadowed: 4 bands (light 4)" in text and f"{tf.vertices.shape[0]} vertices" in text
+        assert "ms/frame" in text and "fps" in text
+        assert d.find_element(By.ID, "mode-row").is_displayed()
+        info = d.execute_script("return window.prtbakeView.glInfo()")
+        assert info["version"].startswith("WebGL 2.0")
