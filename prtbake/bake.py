@@ -323,13 +323,14 @@ def _direction_set(st: _Settings) -> _DirectionSet:
 @dataclass
 class _Plan:
     st: _Settings
-    scene: RayScene
+    scene: RayScene | None  # None in an index plan (chunking and directions only: the Dask client's)
     ds: _DirectionSet
     origins32: np.ndarray  # (u, 3) float32 internal-frame origins of the unique baked vertices
     frames: np.ndarray  # (u, 3, 3) tangent frames (local → world)
     P: np.ndarray  # (3, 3) world → SH frame
     order: np.ndarray  # (u,) unique vertices in Morton order; chunk k = order[k*C:(k+1)*C]
     n_chunks: int
+    eps: float  # the scene's origin offset (world units)
 
 
 def origin_pull(mesh: Mesh, rep: np.ndarray, inverse: np.ndarray) -> np.ndarray:
@@ -401,7 +402,25 @@ def _make_plan(mesh: Mesh, st: _Settings, rep: np.ndarray, robust: bool = False,
     origins = scene.offset_origins(mesh.vertices[rep], normals_u + origin_pull(mesh, rep, inverse))
     return _Plan(st=st, scene=scene, ds=_direction_set(st), origins32=scene.to_internal(origins),
                  frames=tangent_frames(normals_u), P=sh_frame_matrix(st.up), order=_morton_order(mesh.vertices[rep]),
-                 n_chunks=-(-len(rep) // CHUNK_VERTICES))
+                 n_chunks=-(-len(rep) // CHUNK_VERTICES), eps=scene.eps)
+
+
+def _scene_eps(mesh: Mesh) -> float:
+    """The origin offset :class:`~prtbake.raycast.RayScene` would have, without building it.
+
+    ``EPS_REL`` times the diagonal of the bounding box of the vertices that
+    faces use, computed exactly as RayScene does (the same float).
+    """
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    used = v[np.unique(mesh.faces)]
+    return EPS_REL * float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+
+
+def _index_plan(mesh: Mesh, st: _Settings, rep: np.ndarray) -> _Plan:
+    """A plan without the scene, origins or frames: the chunking and the direction set only."""
+    return _Plan(st=st, scene=None, ds=_direction_set(st), origins32=None, frames=None, P=sh_frame_matrix(st.up),
+                 order=_morton_order(mesh.vertices[rep]), n_chunks=-(-len(rep) // CHUNK_VERTICES),
+                 eps=_scene_eps(mesh))
 
 
 @dataclass
@@ -787,6 +806,10 @@ class _PlanInputs:
         self.__dict__.update(state)
         self._cache = None
         self._lock = threading.Lock()
+
+    def index_plan(self) -> _Plan:
+        """The chunking and direction set, with no scene (what a Dask client needs)."""
+        return _index_plan(self.mesh, self.st, self.rep)
 
     def built(self):
         """(plan, faces (f, 3) int64 contiguous), built once per process."""
@@ -1354,11 +1377,12 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         T_unit = np.zeros((V, c))
         if live.any():
             T_unit[live] = sh.rotate_zonal(zonal, mesh.normals[live] @ P.T)
-        scene = None
+        eps = None
     else:
         inputs = _PlanInputs(mesh, st, rep, inverse, robust)
-        plan, _ = inputs.built()
-        scene = plan.scene
+        # on Dask the workers build the scene; this process needs only the chunking and direction set
+        plan = inputs.built()[0] if scheduler is None else inputs.index_plan()
+        eps = plan.eps
         store = None
         if checkpoint is not None:
             store = _Checkpoint(checkpoint, _checkpoint_fields(mesh, st, robust), resume)
@@ -1420,7 +1444,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     stats.add(s)
         finally:
             prog.close()
-    if st.mode != "interreflected" or not st.bounces or scene is None:
+    if st.mode != "interreflected" or not st.bounces or eps is None:
         T_total = T_unit * rho[:, None] if grey else T_unit[:, None, :] * rho[:, :, None]
 
     meta_bands = None
@@ -1460,7 +1484,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         "radiometry": "transfer includes rho/pi: exit radiance = transfer . L (SH frame)",
         "unshadowed": "closed form (rho/pi) A_l y_l^m(n)" if st.mode == "unshadowed" else None,
         "eps_rel": EPS_REL,
-        "eps": scene.eps if scene is not None else None,
+        "eps": eps,
         "robust": bool(robust),
         "back_faces": "occluded (shadowed); dark (interreflected)",
         "normals_source": mesh.normals_source,

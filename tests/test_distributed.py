@@ -8,7 +8,10 @@ fixture closes it and checks that no worker process is left.
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,6 +109,7 @@ def test_same_bytes_as_threaded_bake(client, case):
     assert ref.meta["timing"]["route"] == "threads" and got.meta["timing"]["route"] == "dask"
     assert got.meta["rays"] == ref.meta["rays"]
     assert got.meta["n_bands"] == ref.meta["n_bands"]
+    assert got.meta["eps"] == ref.meta["eps"] and got.meta["mesh_hash"] == ref.meta["mesh_hash"]
 
 
 def test_scheduler_address_string(client):
@@ -320,3 +324,39 @@ def test_cli_local_cluster(mesh_file, tmp_path):
             break
         time.sleep(0.1)
     assert not left
+
+
+def test_cli_sigint_then_resume(client, tmp_path, capsys):
+    """SIGINT the CLI client mid-bake (a real interrupt): exit 130, no output, finished chunks kept;
+    --resume finishes with the same bytes and re-does only the missing chunks."""
+    mesh_path = tmp_path / "big.ply"
+    procedural.write_mesh_ply(mesh_path, procedural.sphere_on_plane(3, 80))  # 15 chunks a pass
+    out, ref_out = tmp_path / "out.npz", tmp_path / "ref.npz"
+    args = ["bake", str(mesh_path), "--mode", "interreflected", "--bounces", "2", "--samples", "256", "--quiet"]
+    folder = checkpoint_folder(out)
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "prtbake.cli", *args, "-o", str(out),
+                             "--scheduler", client.scheduler.address], env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if folder.is_dir() and len(_chunk_files(folder)) >= 2:
+                proc.send_signal(signal.SIGINT)
+                break
+            time.sleep(0.01)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err.decode()
+    assert not out.exists()
+    kept = _chunk_files(folder)
+    assert 2 <= len(kept) < 45
+    assert main([*args, "-o", str(ref_out), "--workers", "2"]) == 0
+    assert main([*args[:-1], "-o", str(out), "--scheduler", client.scheduler.address, "--resume"]) == 0
+    assert f"resumed {len(kept)} chunks" in capsys.readouterr().err
+    _same(load_transfer(ref_out), load_transfer(out))
+    assert not folder.exists()

@@ -45,13 +45,6 @@ def add_arguments(p):
     p.add_argument("--repeats", type=int, default=3, help="repeats; medians are reported (default 3)")
 
 
-def _data_dir() -> Path:
-    env = os.environ.get("PRTBAKE_DATA")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data"
-
-
 def _sizes(mesh, samples, n_bands, mode):
     """Bytes sent: plan inputs (once per worker), a chunk's task and result, a bounce's shared array."""
     from .. import bake as B
@@ -74,6 +67,7 @@ def run(args) -> int:
 
     from ..bake import bake
     from ..mesh import load_mesh
+    from .bake import _data_dir
 
     cores = os.cpu_count() or 1
     workers = args.workers or cores
