@@ -127,6 +127,7 @@ def test_scene_json(server, bakes):
     assert np.allclose(s["camera"]["eye"], cam.eye) and np.allclose(s["camera"]["target"], cam.target)
     assert s["camera"]["up"] == list(cam.up) and s["camera"]["fov"] == 40.0
     assert np.allclose(np.reshape(s["P"], (3, 3)), [[0, 0, 1], [1, 0, 0], [0, 1, 0]])
+    assert s["closed"] is False  # the floor has a boundary: the page never culls it by itself
     assert s["probe"] == {"width": 256, "height": 128, "kind": "image", "source_size": [128, 256],
                           "url": "/api/probe.bin"}
 

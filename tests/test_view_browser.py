@@ -72,7 +72,8 @@ def _await_ready(browser):
     return browser.execute_async_script(
         "const done = arguments[arguments.length - 1];"
         "const t = setInterval(() => { if (window.prtbakeView) { clearInterval(t);"
-        "  window.prtbakeView.ready.then((s) => done({ok: true, stats: s}), (e) => done({ok: false, error: String(e)}));"
+        "  window.prtbakeView.ready.then((s) => done({ok: true, stats: s}),"
+        "                               (e) => done({ok: false, error: String(e)}));"
         "}}, 10);")
 
 
@@ -219,7 +220,7 @@ def test_gpu_vertex_radiance_is_prtbake_relight(bakes, page, force_texture):
         lighting = resolve_probe(str(SKY), n_bands=light_bands, up="y")
         with ViewerServer([bakes[k] for k in names], lighting) as server:
             d = page(server, size=(64, 48), query="?transfer=texture" if force_texture else "")
-            for name, key in zip(d.execute_script("return window.prtbakeView.modes"), names):
+            for name, key in zip(d.execute_script("return window.prtbakeView.modes"), names, strict=True):
                 tf = tfs[key]
                 path = "texture" if force_texture or key == "nine" else "attributes"
                 for rot in ((0, 0, 0), (73.0, -41.0, 12.0)):
@@ -232,6 +233,29 @@ def test_gpu_vertex_radiance_is_prtbake_relight(bakes, page, force_texture):
                     err = float(np.abs(got - ref).max() / np.abs(ref).max())
                     print(f"{key} ({path}), rotation {rot}: max |GPU - relight| = {err:.2e} of max |B|")
                     assert err <= VIEWER_RADIANCE_RTOL, (key, path, rot, err)
+
+
+def test_closed_mesh_culls_back_faces_without_changing_the_image(page, tmp_path):
+    """A closed, outward-wound mesh (an icosphere) is culled while the eye is outside its box, and
+    the image is still `prtbake render`'s; inside the box the page stops culling."""
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    mesh = Mesh.from_arrays(ico.vertices + [0.0, 1.0, 0.0], ico.faces, ico.vertex_normals,
+                            np.full((len(ico.vertices), 3), 0.8))
+    tf = bake(mesh, 3, "shadowed", samples=32, seed=0, workers=2)
+    lighting = resolve_probe(str(SKY), n_bands=3, up="y")
+    with ViewerServer(tf, lighting, exposure=-1.0) as server:
+        d = page(server)
+        assert d.execute_script("return window.prtbakeView.scene.closed") is True
+        assert d.execute_script("return window.prtbakeView.getCull()") is True
+        got = _snapshot(d)
+        ref, edge = _reference(tf, lighting, _camera(d), (0, 0, 0), -1.0)
+        _check(got, ref, edge, "closed icosphere, back faces culled")
+        d.execute_script("window.prtbakeView.setCamera({eye: [0.1, 1.2, 0.3], target: [0, 1, -1]})")
+        assert d.execute_script("return window.prtbakeView.getCull()") is False
+        d.execute_script("window.prtbakeView.setCull(true)")  # forced
+        assert d.execute_script("return window.prtbakeView.getCull()") is True
 
 
 # ----------------------------------------------------------------------------

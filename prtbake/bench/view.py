@@ -10,7 +10,10 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 
 * ``light turning``: the light rotates every frame (``prtbakeView.setSpin(true)``), so every frame
   rotates the SH light in JavaScript, runs the per-vertex PRT pass and draws — what a drag costs;
-* ``camera only``: continuous redraw with the light still (orbiting), the PRT pass skipped.
+* ``camera only``: continuous redraw with the light still (orbiting), the PRT pass skipped;
+* ``light + culling``: the first with back faces culled (``setCull(true)``), which the page does by
+  itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
+  it shows the background through the holes, so it is a what-if, not the default.
 
 Each case is measured for both transfer paths the page has (vertex attributes, its default up to
 16 texels a vertex; the float texture it falls back to above that, forced with
@@ -19,7 +22,8 @@ the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is th
 The cores are shared with other work: quote the median, and rerun at a quiet moment.
 
 ``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
-``--window`` size: that is how docs/figures/viewer.png is made.
+``--browser-size``, the light turned by ``--rotate``: that is how docs/figures/viewer.png is made
+(docs/viewer.md gives the command).
 """
 
 from __future__ import annotations
@@ -53,11 +57,14 @@ def add_arguments(p):
     p.add_argument("--bands", type=int, default=4, help="bands to bake (default 4)")
     p.add_argument("--samples", type=int, default=64, help="samples to bake (default 64)")
     p.add_argument("--size", default="640x480", metavar="WxH", help="canvas size (default 640x480)")
-    p.add_argument("--window", default="1000x700", metavar="WxH", help="browser window size (default 1000x700)")
+    p.add_argument("--browser-size", default="1000x700", metavar="WxH", help="browser window size (default 1000x700)")
+    p.add_argument("--window", default="none", help="SH window of the light, as relight --window (default none)")
     p.add_argument("--seconds", type=float, default=2.0, help="measured seconds per case (default 2)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; the median is printed (default 3)")
     p.add_argument("--exposure", type=float, default=0.0, help="the page's exposure in stops (default 0)")
     p.add_argument("--screenshot", default=None, metavar="FILE.png", help="also save a screenshot of the page")
+    p.add_argument("--rotate", default="60,15,0", metavar="YAW,PITCH,ROLL",
+                   help="light rotation for --screenshot (default 60,15,0)")
 
 
 def start_chromium(window=(1000, 700)):
@@ -101,16 +108,44 @@ def load_page(driver, url):
         raise PrtbakeError(f"the viewer page failed: {r}")
 
 
+def _cpu_seconds(root_pid):
+    """CPU time (user + system, seconds) of ``root_pid`` and all its descendants (from /proc; 0 elsewhere)."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return 0.0
+    stats = {}
+    for d in proc.iterdir():
+        if d.name.isdigit():
+            try:
+                text = (d / "stat").read_text()
+            except OSError:
+                continue
+            f = text[text.rindex(")") + 2:].split()
+            stats[int(d.name)] = (int(f[1]), int(f[11]) + int(f[12]))  # ppid, utime + stime (ticks)
+    children = {}
+    for pid, (ppid, _) in stats.items():
+        children.setdefault(ppid, []).append(pid)
+    total, todo = 0, [root_pid]
+    while todo:
+        pid = todo.pop()
+        total += stats.get(pid, (0, 0))[1]
+        todo.extend(children.get(pid, []))
+    return total / os.sysconf("SC_CLK_TCK")
+
+
 def _measure(driver, seconds, spin):
-    """Frames per second the page draws in requestAnimationFrame over ``seconds``."""
+    """(frames per second the page draws in requestAnimationFrame over ``seconds``, CPU ms per frame
+    of the whole browser: what the frame costs, whatever else the machine runs)."""
     driver.execute_script("const v = window.prtbakeView; v.setSpin(arguments[0]); v.setContinuous(!arguments[0]);",
                           spin)
     time.sleep(0.5)  # settle (JIT, first uploads)
-    a = driver.execute_script("return window.prtbakeView.frameStats()")
+    pid = driver.service.process.pid
+    a, ca = driver.execute_script("return window.prtbakeView.frameStats()"), _cpu_seconds(pid)
     time.sleep(seconds)
-    b = driver.execute_script("return window.prtbakeView.frameStats()")
+    b, cb = driver.execute_script("return window.prtbakeView.frameStats()"), _cpu_seconds(pid)
     driver.execute_script("const v = window.prtbakeView; v.setSpin(false); v.setContinuous(false);")
-    return (b["frames"] - a["frames"]) / ((b["now"] - a["now"]) / 1000)
+    frames = b["frames"] - a["frames"]
+    return frames / ((b["now"] - a["now"]) / 1000), 1000 * (cb - ca) / max(frames, 1)
 
 
 def run(args) -> int:
@@ -122,7 +157,10 @@ def run(args) -> int:
     if args.seconds <= 0 or args.repeats < 1:
         raise PrtbakeError("--seconds must be > 0 and --repeats >= 1")
     w, h = parse_size(args.size)
-    window = parse_size(args.window, "--window")
+    window = parse_size(args.browser_size, "--browser-size")
+    from ..commands.view import parse_angles
+
+    shot_angles = parse_angles(args.rotate)
     probe = args.probe or str(Path(__file__).resolve().parents[2] / "scenes" / "probes" / "sky.exr")
     if args.transfer:
         tf = load_transfer(args.transfer)
@@ -138,7 +176,7 @@ def run(args) -> int:
         what = f"{mesh.name} baked at {args.bands} bands, {args.samples} samples in {time.perf_counter() - t0:.1f} s"
     driver, profile = start_chromium(window)
     try:
-        with ViewerServer(tf, probe, exposure=args.exposure) as server:
+        with ViewerServer(tf, probe, exposure=args.exposure, window=args.window) as server:
             base = f"{server.url}?size={w}x{h}"
             load_page(driver, base)
             info = driver.execute_script("return window.prtbakeView.glInfo()")
@@ -152,14 +190,25 @@ def run(args) -> int:
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
-                    for case, spin in (("light turning", True), ("camera only", False)):
+                    cases = [("light turning", True, None), ("camera only", False, None)]
+                    if path == "attributes":
+                        cases.append(("light + culling", True, True))
+                    for case, spin, cull in cases:
+                        driver.execute_script("window.prtbakeView.setCull(arguments[0])", cull)
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
+                    driver.execute_script("window.prtbakeView.setCull(null)")
             print(f"{'case':16s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
-                  f"{'ratio to 30':>11s}")
+                  f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
-                med = statistics.median(v)
-                print(f"{case:16s} {path:14s} {med:12.1f} {min(v):6.1f} {max(v):6.1f} {med / TARGET_FPS:11.2f}")
-            worst = statistics.median(results[("light turning", "attributes")])
+                fps = [x[0] for x in v]
+                med = statistics.median(fps)
+                cpu = statistics.median(x[1] for x in v)
+                print(f"{case:16s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
+                      f"{cpu:12.1f}")
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            print(f"CPU ms/frame: user + system time of every browser process per frame drawn "
+                  f"({os.cpu_count()} cores, load average {load:.1f} at the end)")
+            worst = statistics.median(x[0] for x in results[("light turning", "attributes")])
             print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
                   f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
@@ -167,7 +216,10 @@ def run(args) -> int:
                 from ..io import atomic_output
 
                 load_page(driver, server.url)
-                driver.execute_script("window.prtbakeView.setProbeRotation(60, 15, 0)")
+                driver.execute_script("window.prtbakeView.setSpin(true)")  # so the readout shows a frame rate
+                time.sleep(2.0)
+                driver.execute_script("const v = window.prtbakeView; v.setSpin(false);"
+                                      "v.setProbeRotation(...arguments[0]);", shot_angles)
                 time.sleep(0.8)  # the readout refreshes every 0.5 s
                 with atomic_output(args.screenshot) as tmp:
                     Path(tmp).write_bytes(driver.get_screenshot_as_png())

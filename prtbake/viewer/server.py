@@ -49,7 +49,7 @@ import numpy as np
 from ..errors import PrtbakeError
 
 __all__ = ["ViewerServer", "STATIC_DIR", "MAX_PROBE_WIDTH", "ANALYTIC_PROBE_HEIGHT", "TONEMAPS",
-           "downsample_latlong", "load_modes", "is_loopback"]
+           "downsample_latlong", "load_modes", "is_loopback", "closed_surface"]
 
 #: The page's files, shipped as package data.
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -141,6 +141,26 @@ def load_modes(transfers) -> list:
     if len({n for n, _ in out}) != len(out):
         raise PrtbakeError("two transfer files have the same mode and the same name: rename one")
     return out
+
+
+def closed_surface(vertices, faces) -> bool:
+    """True when the mesh bounds a volume with outward faces (watertight, consistently wound,
+    positive volume): seen from outside it, no back face is ever visible, so the page may cull them.
+
+    >>> import trimesh
+    >>> b = trimesh.creation.box()
+    >>> closed_surface(b.vertices, b.faces), closed_surface(b.vertices, b.faces[:, ::-1])
+    (True, False)
+    >>> closed_surface(b.vertices, b.faces[1:])  # a face missing: a hole
+    False
+    """
+    import trimesh
+
+    if len(faces) == 0:
+        return False
+    m = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False,
+                        validate=False)
+    return bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
 
 
 def _texels(c: int) -> int:
@@ -379,7 +399,8 @@ class ViewerServer:
             "mesh": {"url": "/api/mesh.bin", "layout": "float32 positions (v, 3), then uint32 faces (f, 3)"},
             "camera": {"eye": list(camera.eye), "target": list(camera.target), "up": list(camera.up),
                        "fov": float(camera.fov)},
-            "bounds": {"centre": centre.tolist(), "radius": radius},
+            "bounds": {"centre": centre.tolist(), "radius": radius, "lo": lo.tolist(), "hi": hi.tolist()},
+            "closed": closed_surface(V, F),
             "rotation": angles, "exposure": exposure, "tonemap": tonemap,
         }
         payloads["/api/scene.json"] = (json.dumps(scene).encode(), "application/json")

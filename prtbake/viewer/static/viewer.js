@@ -56,7 +56,7 @@ out vec4 outColor;
 void main() { outColor = vec4(0.0); }`;
 
 // Pass 1 with the transfer as vertex attributes (what SwiftShader fetches fastest), for transfers
-// that fit the 16 attributes WebGL2 guarantees (grey up to 7 bands, coloured up to 4): the loop is
+// that fit the 16 attributes WebGL2 guarantees (grey up to 8 bands, coloured up to 4): the loop is
 // unrolled, attribute aT<i> holding texel i of the vertex's row, the light a uniform array.
 const MAX_ATTRIB_TEXELS = 16;
 function prtAttribSource(K, coloured) {
@@ -358,7 +358,7 @@ async function main() {
   const st = {
     rot: scene.rotation.slice(), exposure: scene.exposure, tonemap: scene.tonemap, mode: 0, background: true,
     cam: { ...cam0, eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice() },
-    fixedSize: null, continuous: false, spin: false, lightDirty: true, dirty: true,
+    fixedSize: null, continuous: false, cullSetting: null, spin: false, lightDirty: true, dirty: true,
     frames: 0, times: [], drawMs: [], Rotated: null,
   };
   const url = new URL(window.location.href);
@@ -490,7 +490,11 @@ async function main() {
     gl.uniform1f(meshProg.u.uScale, scaleExp);
     gl.uniform1i(meshProg.u.uTonemap, tm);
     gl.bindVertexArray(vao);
+    const cull = cullNow();
+    if (cull) gl.enable(gl.CULL_FACE);
+    if (cullBox.checked !== cull) cullBox.checked = cull;
     gl.drawElements(gl.TRIANGLES, nf * 3, gl.UNSIGNED_INT, 0);
+    gl.disable(gl.CULL_FACE);
     // the background where the mesh left the depth at the far plane (else the clear's black)
     if (st.background) {
       gl.depthFunc(gl.LEQUAL);
@@ -517,6 +521,19 @@ async function main() {
     st.dirty = false;
   }
 
+  // Back faces of a closed, outward-wound mesh are never visible from outside it: culling them
+  // (about a fifth of the frame in SwiftShader) changes nothing there.  Auto: on for a closed mesh
+  // while the eye is outside its bounding box; setCull(true|false) overrides (an open mesh then
+  // shows the background through its holes instead of its inside).
+  function cullNow() {
+    if (st.cullSetting !== null) return st.cullSetting;
+    if (!scene.closed) return false;
+    const e = st.cam.eye, lo = scene.bounds.lo, hi = scene.bounds.hi;
+    const pad = 1e-6 * scene.bounds.radius;
+    const inside = [0, 1, 2].every((i) => e[i] >= lo[i] - pad && e[i] <= hi[i] + pad);
+    return !inside;
+  }
+
   function frameStats() {
     const n = st.times.length;
     const span = n > 1 ? st.times[n - 1] - st.times[0] : 0;
@@ -528,7 +545,7 @@ async function main() {
   // -- UI ---------------------------------------------------------------------------------------
   const $ = (id) => document.getElementById(id);
   const expo = $("exposure"), expoOut = $("exposure-value"), modeSel = $("mode"), tmSel = $("tonemap");
-  const rotOut = $("rotation"), statsOut = $("stats");
+  const rotOut = $("rotation"), statsOut = $("stats"), cullBox = $("cull");
   for (const [i, m] of modes.entries()) modeSel.add(new Option(`${m.name} (${m.n_bands} bands)`, String(i)));
   $("mode-row").hidden = modes.length < 2;
   function syncUI() {
@@ -553,6 +570,7 @@ async function main() {
   tmSel.addEventListener("change", () => { api.setTonemap(tmSel.value); });
   modeSel.addEventListener("change", () => { st.mode = Number(modeSel.value); invalidate(true); syncUI(); });
   $("background").addEventListener("change", (e) => { api.setBackground(e.target.checked); });
+  cullBox.addEventListener("change", (e) => { api.setCull(e.target.checked); });
   $("spin").addEventListener("change", (e) => { st.spin = e.target.checked; st.lastSpin = null; schedule(); });
   $("reset").addEventListener("click", () => {
     st.cam = { eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice(), fov: cam0.fov };
@@ -657,6 +675,8 @@ async function main() {
     getMode: () => modes[st.mode].name,
     transferPath: () => modes[st.mode].path,
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
+    setCull(on) { st.cullSetting = on === null || on === undefined ? null : Boolean(on); invalidate(); syncUI(); },
+    getCull: () => cullNow(),
     setSize(w, h) {
       if (w == null) { st.fixedSize = null; } else {
         if (!(Number.isInteger(w) && Number.isInteger(h) && w > 0 && h > 0 && w <= maxTex && h <= maxTex)) {
