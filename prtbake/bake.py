@@ -33,6 +33,13 @@ How it is computed
   (embreex releases the GIL; measured near-linear scaling), each taking
   whole chunks.  Memory is O(chunk × S) for rays plus O(v × c) for the
   result — never v × S × c.
+* **Dask** (``scheduler=``, :mod:`prtbake.distributed`): the same chunk
+  functions run as tasks on a cluster's worker processes, each building its
+  scene once from plan inputs scattered to it once; only the chunks' rows
+  come back, so the output is bit-identical to the threaded bake.
+* **Checkpoints** (``checkpoint=``, ``resume=``, either route): each
+  finished chunk is written atomically to a folder keyed by the mesh and
+  every setting, so an interrupted bake continues where it stopped.
 * **Bounces** re-trace each chunk's rays (same seed, same directions) with
   closest-hit queries instead of storing v × S hits.
 * **Identical vertices** (same position, normal and albedo: UV seams) are
@@ -807,6 +814,19 @@ class _PlanInputs:
         self._cache = None
         self._lock = threading.Lock()
 
+    def for_workers(self) -> "_PlanInputs":
+        """The same inputs with only what a plan reads from the mesh (positions, faces, normals), to send.
+
+        Albedo and the vertex map stay here (the albedo is folded in by this
+        process); faces travel as int32 when they fit.
+        """
+        m = self.mesh
+        faces = m.faces.astype(np.int32) if m.n_vertices < 2**31 else m.faces
+        none = np.zeros(0, dtype=np.int64)
+        slim = Mesh(vertices=m.vertices, faces=faces, normals=m.normals, albedo=np.zeros((0, 3)), vertex_node=none,
+                    vertex_index=none, node_names=[], up=m.up, orphan=m.orphan, source=m.source)
+        return _PlanInputs(slim, self.st, self.rep, self.inverse, self.robust)
+
     def index_plan(self) -> _Plan:
         """The chunking and direction set, with no scene (what a Dask client needs)."""
         return _index_plan(self.mesh, self.st, self.rep)
@@ -1304,7 +1324,8 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     tol : float > 0
         For "auto" samples/bands, a fraction of :data:`OPEN_NORM`.
     workers : int, optional
-        Threads (default: all cores).  The output does not depend on it.
+        Threads (default: all cores; unused with ``scheduler``).  The output
+        does not depend on it.
     progress : bool or callable
         True: a tqdm bar on stderr (vertices on threads, chunks on Dask).
         A callable is called as ``progress(chunks_done, chunks_total)``

@@ -31,8 +31,10 @@ seed and the chunk index alone, so a re-run gives the same bytes.
 
 from __future__ import annotations
 
+import asyncio
 import os
 import uuid
+from concurrent.futures import CancelledError
 
 from .errors import PrtbakeError
 
@@ -142,7 +144,7 @@ class DaskRunner:
                 raise PrtbakeError(f"{where} has no workers (waited {CONNECT_TIMEOUT:g} s: "
                                    f"{type(e).__name__})") from None
             self.threads = int(sum(self.client.nthreads().values()))
-            self._inputs = self.client.scatter([inputs], broadcast=True, hash=False)[0]
+            self._inputs = self.client.scatter([inputs.for_workers()], broadcast=True, hash=False)[0]
         except BaseException:
             self._close()
             raise
@@ -205,12 +207,19 @@ class DaskRunner:
                 except dd.KilledWorker as e:
                     raise PrtbakeError(f"chunk {k} of the {name} pass killed the Dask workers that ran it "
                                        f"({e}); see the workers' logs") from None
+                except (CancelledError, asyncio.CancelledError, OSError) as e:  # the cluster went away
+                    raise PrtbakeError(f"lost the Dask cluster during the {name} pass (chunk {k}: "
+                                       f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no detail'})"
+                                       ) from None
                 self._futures.discard(f)
                 f.release()
                 yield k, r
         finally:
-            if self._futures:
-                self.client.cancel(list(self._futures))
-                self._futures.clear()
-            for f in shared_f:
-                f.release()
+            try:
+                if self._futures:
+                    self.client.cancel(list(self._futures))
+                for f in shared_f:
+                    f.release()
+            except Exception:  # noqa: BLE001 - cleaning up after a failure: keep the failure's message
+                pass
+            self._futures.clear()

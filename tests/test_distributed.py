@@ -360,3 +360,12 @@ def test_cli_sigint_then_resume(client, tmp_path, capsys):
     assert f"resumed {len(kept)} chunks" in capsys.readouterr().err
     _same(load_transfer(ref_out), load_transfer(out))
     assert not folder.exists()
+
+
+def test_bench_dask_runs(mesh_file, capsys):
+    """`prtbake bench dask` on a small mesh: every route prints, the bytes are measured."""
+    assert main(["bench", "dask", "--mesh", str(mesh_file), "--samples", "16", "--repeats", "1",
+                 "--dask-workers", "1", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "threads (1)" in out and "dask LocalCluster (1 proc x 1 thr)" in out
+    assert "plan inputs (once per worker)" in out and "result rows of one chunk (512 vertices)" in out
