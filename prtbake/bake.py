@@ -86,6 +86,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import sys
 import threading
 import time
@@ -98,8 +99,8 @@ import numpy as np
 
 from . import __version__, sh
 from .errors import PrtbakeError
-from .io import atomic_output, write_bytes_atomic
 from .frames import UP_AXES, sh_frame_matrix
+from .io import atomic_output, write_bytes_atomic
 from .mesh import Mesh, load_mesh
 from .raycast import EPS_REL, RayScene
 from .sampling import SAMPLERS, sample_directions
@@ -436,7 +437,7 @@ class _Stats:
     ray_seconds: float = 0.0
     busy_seconds: float = 0.0
 
-    def add(self, other: "_Stats") -> None:
+    def add(self, other: _Stats) -> None:
         self.rays += other.rays
         self.ray_seconds += other.ray_seconds
         self.busy_seconds += other.busy_seconds
@@ -814,7 +815,7 @@ class _PlanInputs:
         self._cache = None
         self._lock = threading.Lock()
 
-    def for_workers(self) -> "_PlanInputs":
+    def for_workers(self) -> _PlanInputs:
         """The same inputs with only what a plan reads from the mesh (positions, faces, normals), to send.
 
         Albedo and the vertex map stay here (the albedo is folded in by this
@@ -1027,6 +1028,10 @@ class _Checkpoint:
             np.savez(tmp, **_encode_result(result))
 
 
+#: a checkpoint's own files: the key, chunk files, and atomic_output's temporaries of either
+_CHECKPOINT_FILE = re.compile(r"^\.?(key\.json|(pilot|direct|bounce\d+)-\d{6}\.npz)(\..+)?$")
+
+
 def remove_checkpoint(folder) -> None:
     """Remove a checkpoint folder made by :func:`bake` (only its own files; a folder holding others stays).
 
@@ -1038,8 +1043,7 @@ def remove_checkpoint(folder) -> None:
     if not f.is_dir():
         return
     for p in f.iterdir():
-        if p.name == _KEY_FILE or (p.suffix == ".npz" and p.stem.rsplit("-", 1)[0] in ("pilot", "direct")) \
-                or (p.suffix == ".npz" and p.stem.startswith("bounce")):
+        if p.is_file() and _CHECKPOINT_FILE.match(p.name):
             p.unlink()
     with contextlib.suppress(OSError):
         f.rmdir()

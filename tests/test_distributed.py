@@ -224,6 +224,7 @@ def test_resume_refuses_a_different_bake(tmp_path):
     got = bake(mesh, samples=16, seed=1, checkpoint=folder, resume=True)
     assert got.meta["timing"]["chunks_resumed"] == 2
     (folder / "notes.txt").write_text("mine")
+    (folder / ".direct-000001.npz.k2j4x.npz").write_bytes(b"")  # a temporary left by a killed client
     remove_checkpoint(folder)  # only its own files go
     assert [p.name for p in folder.iterdir()] == ["notes.txt"]
 

@@ -134,6 +134,10 @@ def run(args) -> int:
         if not args.quiet:
             print(f"prtbake: {msg}", file=sys.stderr)
 
+    if folder is None and checkpoint_folder(out).is_dir():
+        log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
+    elif args.resume and not folder.is_dir():
+        log(f"--resume: no {folder}; baking from the start")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up)
     light = None
