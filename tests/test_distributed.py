@@ -27,13 +27,6 @@ from prtbake.errors import PrtbakeError  # noqa: E402
 from prtbake.mesh import Mesh  # noqa: E402
 from prtbake.transfer import load_transfer  # noqa: E402
 
-pytestmark = [
-    # distributed's own shutdown notices (its comms closing while the loop stops), never prtbake's
-    pytest.mark.filterwarnings("ignore:.*[Cc]lient.*closed.*:RuntimeWarning"),
-    pytest.mark.filterwarnings("ignore:unclosed .*:ResourceWarning"),
-]
-
-
 def _mesh(floor_cells=40, coloured=False) -> Mesh:
     d = procedural.sphere_on_plane(3, floor_cells)
     alb = d["albedo"].copy()
