@@ -27,6 +27,7 @@ from prtbake.errors import PrtbakeError  # noqa: E402
 from prtbake.mesh import Mesh  # noqa: E402
 from prtbake.transfer import load_transfer  # noqa: E402
 
+
 def _mesh(floor_cells=40, coloured=False) -> Mesh:
     d = procedural.sphere_on_plane(3, floor_cells)
     alb = d["albedo"].copy()
