@@ -38,7 +38,7 @@ from prtbake.transfer import load_transfer, save_transfer
 from prtbake.viewer.server import ViewerServer
 
 from tolerances import (VIEWER_EDGE_DEPTH_REL, VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT,
-                        VIEWER_P99_8BIT, VIEWER_RADIANCE_RTOL)
+                        VIEWER_P99_8BIT, VIEWER_PATHS_8BIT, VIEWER_RADIANCE_RTOL)
 
 pytestmark = pytest.mark.slow
 
@@ -160,9 +160,18 @@ def test_screenshot_matches_prtbake_render_at_two_rotations_and_the_shadow_moves
         for rot in rots:
             d.execute_script("window.prtbakeView.setProbeRotation(...arguments[0])", list(rot))
             assert d.execute_script("return window.prtbakeView.getProbeRotation()") == list(rot)
-            got = _snapshot(d)
             ref, edge = _reference(tf, lighting, cam, rot, -1.5)
-            _check(got, ref, edge, f"shadowed, sky, rotation {rot}")
+            both = {}
+            for path in ("deferred", "forward"):  # camera still / camera moving: the same pixels
+                d.execute_script("window.prtbakeView.setRenderPath(arguments[0])", path)
+                both[path] = _snapshot(d)
+                assert d.execute_script("return window.prtbakeView.renderPath()") == path
+                _check(both[path], ref, edge, f"shadowed, sky, rotation {rot}, {path}")
+            diff = np.abs(both["deferred"] - both["forward"])
+            print(f"deferred vs forward: {int((diff > 0).any(axis=-1).sum())} pixels differ, max {int(diff.max())}")
+            assert diff.max() <= VIEWER_PATHS_8BIT
+            d.execute_script("window.prtbakeView.setRenderPath(null)")
+            got = both["deferred"]
             shots.append((got, ref, edge))
     # turning the light moves the shadows: the floor and sphere change far beyond the match tolerance
     (g0, r0, e0), (g1, r1, e1) = shots

@@ -40,3 +40,7 @@ VIEWER_MOVED_8BIT = 5.0
 #: (~6e-8 relative each): measured <= 3.1e-7 (9 bands), 1.2e-7 (4 bands); 10x the worst.  A float32
 #: step in the rotation itself or a coefficient in the wrong slot is >= 1e-4.
 VIEWER_RADIANCE_RTOL = 3e-6
+#: the page's two ways to the same pixels (forward while the camera moves, the hit buffer once it is
+#: still) interpolate in different float32 orders: measured identical (0 pixels differ, SwiftShader);
+#: one level allows another rasteriser's rounding, a wrong vertex or corner is tens of levels
+VIEWER_PATHS_8BIT = 1

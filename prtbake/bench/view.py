@@ -8,12 +8,15 @@ flags (``--headless --no-sandbox --disable-gpu --disable-background-networking -
 a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 ``requestAnimationFrame`` over ``--seconds``:
 
-* ``light turning``: the light rotates every frame (``prtbakeView.setSpin(true)``), so every frame
-  rotates the SH light in JavaScript, runs the per-vertex PRT pass and draws — what a drag costs;
-* ``camera only``: continuous redraw with the light still (orbiting), the PRT pass skipped;
-* ``light + culling``: the first with back faces culled (``setCull(true)``), which the page does by
-  itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
-  it shows the background through the holes, so it is a what-if, not the default.
+* ``light turning``: the light rotates every frame (``prtbakeView.setSpin("light")``), so every
+  frame rotates the SH light in JavaScript, runs the per-vertex PRT pass and the full-screen pass
+  that interpolates it and looks up the background — what dragging the light costs;
+* ``camera orbiting``: the camera orbits every frame (``setSpin("camera")``): the light is still,
+  so the PRT pass is skipped, but the triangles are rasterised again (which triangle each pixel
+  sees) — what shift-dragging costs;
+* ``orbit + culling``: the second with back faces culled (``setCull(true)``), which the page does
+  by itself only for a closed mesh seen from outside (exact there); on an open mesh such as the
+  bunny it shows the background through the holes, so it is a what-if, not the default.
 
 Each case is measured for both transfer paths the page has (vertex attributes, its default up to
 16 texels a vertex; the float texture it falls back to above that, forced with
@@ -135,9 +138,9 @@ def _cpu_seconds(root_pid):
 
 def _measure(driver, seconds, spin):
     """(frames per second the page draws in requestAnimationFrame over ``seconds``, CPU ms per frame
-    of the whole browser: what the frame costs, whatever else the machine runs)."""
-    driver.execute_script("const v = window.prtbakeView; v.setSpin(arguments[0]); v.setContinuous(!arguments[0]);",
-                          spin)
+    of the whole browser: what the frame costs, whatever else the machine runs).  ``spin``: "light"
+    (the light turns every frame) or "camera" (the camera orbits every frame)."""
+    driver.execute_script("window.prtbakeView.setSpin(arguments[0])", spin)
     time.sleep(0.5)  # settle (JIT, first uploads)
     pid = driver.service.process.pid
     a, ca = driver.execute_script("return window.prtbakeView.frameStats()"), _cpu_seconds(pid)
@@ -190,9 +193,9 @@ def run(args) -> int:
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
-                    cases = [("light turning", True, None), ("camera only", False, None)]
+                    cases = [("light turning", "light", None), ("camera orbiting", "camera", None)]
                     if path == "attributes":
-                        cases.append(("light + culling", True, True))
+                        cases.append(("orbit + culling", "camera", True))
                     for case, spin, cull in cases:
                         driver.execute_script("window.prtbakeView.setCull(arguments[0])", cull)
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))

@@ -14,7 +14,7 @@
 const TONEMAP_IDS = { aces: 0, reinhard: 1, clip: 2 };
 
 // The end of both PRT vertex shaders: the radiance is the captured varying, nothing is rasterised.
-const PRT_END = `  vRadiance = b;
+const PRT_END = `  vRadiance = vec4(b, 0.0);
   gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
   gl_PointSize = 1.0;
 }`;
@@ -30,7 +30,7 @@ uniform sampler2D uLight;      // RGBA32F, K x 3: row ch holds channel ch's coef
 uniform int uTexWidth;
 uniform int uK;                // texels per channel (ceil(c / 4))
 uniform int uColoured;
-out vec3 vRadiance;
+out vec4 vRadiance;
 vec4 transferTexel(int t) { return texelFetch(uTransfer, ivec2(t % uTexWidth, t / uTexWidth), 0); }
 void main() {
   int per = uColoured == 1 ? 3 * uK : uK;
@@ -71,22 +71,42 @@ function prtAttribSource(K, coloured) {
   return `#version 300 es
 precision highp float;
 uniform vec4 uL[${3 * K}];   // uL[ch * K + k]: channel ch's coefficients 4k .. 4k+3
-${decl}out vec3 vRadiance;
+${decl}out vec4 vRadiance;
 void main() {
   vec3 b = vec3(0.0);
 ${body}${PRT_END}`;
 }
 
-// Pass 2 (every frame): the mesh with the per-vertex radiance as an attribute, interpolated.
-const MESH_VS = `#version 300 es
+// Pass 2 (when the camera, the canvas size or the culling changes): which triangle each pixel
+// sees, and where in it — the rasteriser's answer to prtbake.render's primary rays.  Triangles are
+// drawn unindexed, 3 corners each carrying the triangle's vertex indices (a flat integer
+// attribute); the corners' (u, v) = (0, 0), (1, 0), (0, 1) interpolate (perspective-correct) to
+// the hit's barycentrics of corners 1 and 2, Embree's (u, v), stored bit for bit.
+const HIT_VS = `#version 300 es
 precision highp float;
+precision highp int;
 uniform mat4 uViewProj;
 in vec3 aPos;
-in vec3 aRadiance;
-out vec3 vRadiance;
+in uvec3 aFace;
+out vec2 vUV;
+flat out uvec3 vFace;
 void main() {
-  vRadiance = aRadiance;
+  int corner = gl_VertexID % 3;
+  vUV = vec2(corner == 1 ? 1.0 : 0.0, corner == 2 ? 1.0 : 0.0);
+  vFace = aFace;
   gl_Position = uViewProj * vec4(aPos, 1.0);
+}`;
+
+const HIT_FS = `#version 300 es
+precision highp float;
+precision highp int;
+in vec2 vUV;
+flat in uvec3 vFace;
+layout(location = 0) out uvec4 outFace;  // (v0, v1, v2, 1); cleared to 0: a miss
+layout(location = 1) out uvec2 outUV;    // bits of (u, v)
+void main() {
+  outFace = uvec4(vFace, 1u);
+  outUV = uvec2(floatBitsToUint(vUV.x), floatBitsToUint(vUV.y));
 }`;
 
 const DISPLAY_GLSL = `
@@ -118,16 +138,40 @@ out vec4 outColor;
 ${DISPLAY_GLSL}
 void main() { outColor = vec4(display(vRadiance), 1.0); }`;
 
-const BG_VS = `#version 300 es
+// Pass 3 (every frame the camera is still): one full-screen triangle.  A pixel that hit triangle
+// f at (u, v) shows (1 - u - v) B0 + u B1 + v B2 (prtbake.render.render); a miss shows the rotated
+// probe.  While the camera moves, passes 2 + 3 would rasterise the triangles every frame anyway,
+// so the page draws forward instead: the indexed mesh with the radiance as a vertex attribute
+// (the same interpolation, by the varyings), then the background (uMode 1) where the depth is
+// still at the far plane.  Both give the same pixels (tests/test_view_browser.py).
+const FULL_VS = `#version 300 es
 void main() {
   vec2 p = vec2(gl_VertexID == 1 ? 3.0 : -1.0, gl_VertexID == 2 ? 3.0 : -1.0);
-  gl_Position = vec4(p, 1.0, 1.0);  // at the far plane: drawn (LEQUAL) only where no mesh is
+  gl_Position = vec4(p, 1.0, 1.0);  // the far plane: forward, it is drawn (LEQUAL) where no mesh is
 }`;
 
-const BG_FS = `#version 300 es
+const MESH_VS = `#version 300 es
+precision highp float;
+uniform mat4 uViewProj;
+in vec3 aPos;
+in vec3 aRadiance;
+out vec3 vRadiance;
+void main() {
+  vRadiance = aRadiance;
+  gl_Position = uViewProj * vec4(aPos, 1.0);
+}`;
+
+const RESOLVE_FS = `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
+precision highp usampler2D;
+uniform usampler2D uHitFace;   // pass 2: (v0, v1, v2, hit)
+uniform usampler2D uHitUV;     // pass 2: bits of (u, v)
+uniform sampler2D uRadiance;   // RGBA32F: vertex i at (i mod 2^k, i >> k), the width 2^k (pass 1)
+uniform int uRadShift;
+uniform int uBackground;
+uniform int uMode;             // 0: resolve the hit buffer; 1: background only (forward)
 uniform vec3 uForward, uRight, uUp;
 uniform float uTanHalf;
 uniform vec2 uSize;            // canvas pixels (W, H)
@@ -137,7 +181,11 @@ out vec4 outColor;
 ${DISPLAY_GLSL}
 const float PI = 3.14159265358979323846;
 vec3 px(int r, int c) { return texelFetch(uProbe, ivec2(c, r), 0).rgb; }
-void main() {
+vec3 radianceOf(uint v) {
+  int i = int(v);
+  return texelFetch(uRadiance, ivec2(i & ((1 << uRadShift) - 1), i >> uRadShift), 0).rgb;
+}
+vec3 background() {
   // pixel centre (col + 1/2, row + 1/2), row 0 at the top, as prtbake.render.Camera.rays
   float x = (2.0 * gl_FragCoord.x / uSize.x - 1.0) * uTanHalf * (uSize.x / uSize.y);
   float y = (2.0 * gl_FragCoord.y / uSize.y - 1.0) * uTanHalf;
@@ -160,7 +208,20 @@ void main() {
   int c1 = (c0 + 1) % W;
   vec3 top = px(r0, c0) * (1.0 - fc) + px(r0, c1) * fc;
   vec3 bot = px(r1, c0) * (1.0 - fc) + px(r1, c1) * fc;
-  outColor = vec4(display(top * (1.0 - fr) + bot * fr), 1.0);
+  return top * (1.0 - fr) + bot * fr;
+}
+void main() {
+  ivec2 p = ivec2(gl_FragCoord.xy);
+  uvec4 f = uMode == 0 ? texelFetch(uHitFace, p, 0) : uvec4(0u);
+  vec3 b = vec3(0.0);
+  if (f.w == 1u) {
+    uvec2 uv = texelFetch(uHitUV, p, 0).xy;
+    float u = uintBitsToFloat(uv.x), v = uintBitsToFloat(uv.y);
+    b = (1.0 - u - v) * radianceOf(f.x) + u * radianceOf(f.y) + v * radianceOf(f.z);
+  } else if (uBackground == 1) {
+    b = background();
+  }
+  outColor = vec4(display(b), 1.0);
 }`;
 
 // ---------------------------------------------------------------------------------------------
@@ -222,12 +283,12 @@ function program(gl, vs, fs, varyings = null, attribs = []) {
   return { p, u };
 }
 
-function floatTexture(gl, unitIndex, internal, format, width, height, data) {
+function floatTexture(gl, unitIndex, internal, format, width, height, data, type = gl.FLOAT) {
   const t = gl.createTexture();
   gl.activeTexture(gl.TEXTURE0 + unitIndex);
   gl.bindTexture(gl.TEXTURE_2D, t);
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-  gl.texImage2D(gl.TEXTURE_2D, 0, internal, width, height, 0, format, gl.FLOAT, data);
+  gl.texImage2D(gl.TEXTURE_2D, 0, internal, width, height, 0, format, type, data);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
@@ -274,31 +335,85 @@ async function main() {
   if (meshBuf.byteLength !== nv * 12 + nf * 12) throw new Error(`mesh.bin has ${meshBuf.byteLength} bytes, expected ${nv * 12 + nf * 12}`);
   const positions = new Float32Array(meshBuf, 0, nv * 3);
   const indices = new Uint32Array(meshBuf, nv * 12, nf * 3);
+  // unindexed corners for pass 2: positions and, on each corner, the triangle's vertex indices
+  const corners = new Float32Array(nf * 9);
+  for (let k = 0; k < nf * 3; ++k) {
+    const v = indices[k];
+    corners[3 * k] = positions[3 * v]; corners[3 * k + 1] = positions[3 * v + 1]; corners[3 * k + 2] = positions[3 * v + 2];
+  }
+  const cornerFaces = new Uint32Array(nf * 9);
+  for (let k = 0; k < nf; ++k) {
+    for (let c = 0; c < 3; ++c) cornerFaces.set(indices.subarray(3 * k, 3 * k + 3), 9 * k + 3 * c);
+  }
+  const hitProg = program(gl, HIT_VS, HIT_FS, null, ["aPos", "aFace"]);
   const vao = gl.createVertexArray();
   gl.bindVertexArray(vao);
   const vbo = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, vbo);
-  gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
-  const ibo = gl.createBuffer();
-  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
-  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, indices, gl.STATIC_DRAW);
-  const meshProg = program(gl, MESH_VS, MESH_FS);
-  const aPos = gl.getAttribLocation(meshProg.p, "aPos");
-  gl.enableVertexAttribArray(aPos);
-  gl.vertexAttribPointer(aPos, 3, gl.FLOAT, false, 0, 0);
-  const radianceBuf = gl.createBuffer();  // (v, 3) float32, written by the PRT pass
-  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
-  gl.bufferData(gl.ARRAY_BUFFER, nv * 12, gl.DYNAMIC_COPY);
-  const aRad = gl.getAttribLocation(meshProg.p, "aRadiance");
-  gl.enableVertexAttribArray(aRad);
-  gl.vertexAttribPointer(aRad, 3, gl.FLOAT, false, 0, 0);
+  gl.bufferData(gl.ARRAY_BUFFER, corners, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(0);
+  gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+  const fbuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, fbuf);
+  gl.bufferData(gl.ARRAY_BUFFER, cornerFaces, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(1);
+  gl.vertexAttribIPointer(1, 3, gl.UNSIGNED_INT, 0, 0);
   gl.bindVertexArray(null);
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // the radiance table: vertex i at (i mod 2^k, i >> k), a power-of-two width (shifts, no division)
+  const radShift = Math.min(Math.log2(maxTex) | 0, Math.max(0, Math.ceil(Math.log2(Math.max(1, nv)))));
+  const radTex = { width: 1 << radShift };
+  radTex.height = Math.ceil(nv / radTex.width);
+  if (radTex.height > maxTex) throw new Error(`${nv} vertices do not fit a ${maxTex}² texture`);
+  radTex.tex = floatTexture(gl, 5, gl.RGBA32F, gl.RGBA, radTex.width, radTex.height,
+                            new Float32Array(radTex.width * radTex.height * 4));
+  // pass 1 writes (v, 4) float32 here by transform feedback; it is then copied into radTex
+  const radianceBuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+  gl.bufferData(gl.ARRAY_BUFFER, radTex.width * radTex.height * 16, gl.DYNAMIC_COPY);
+  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // the indexed mesh for the forward path: positions and pass 1's radiance as vertex attributes
+  const meshProg = program(gl, MESH_VS, MESH_FS, null, ["aPos", "aRadiance"]);
+  const meshVao = gl.createVertexArray();
+  gl.bindVertexArray(meshVao);
+  gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
+  gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(0);
+  gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+  gl.enableVertexAttribArray(1);
+  gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
+  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
+  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, indices, gl.STATIC_DRAW);
+  gl.bindVertexArray(null);
+  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // pass 2's target: the hit texture and a depth buffer, the canvas's size
+  const hitFbo = gl.createFramebuffer();
+  const hitDepth = gl.createRenderbuffer();
+  let hitFace = null, hitUV = null, hitSize = [0, 0];
+  function ensureHitTarget(w, h) {
+    if (hitSize[0] === w && hitSize[1] === h) return;
+    if (hitFace) { gl.deleteTexture(hitFace); gl.deleteTexture(hitUV); }
+    hitFace = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    hitUV = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, hitDepth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, hitFace, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, hitUV, 0);
+    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, hitDepth);
+    const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the hit buffer is incomplete (status ${status})`);
+    hitSize = [w, h];
+    st.hitKey = null;
+  }
   const prtProg = program(gl, PRT_VS, PRT_FS, ["vRadiance"]);
   const prtVao = gl.createVertexArray();  // no attributes: the vertex is gl_VertexID
   const feedback = gl.createTransformFeedback();
-  const bgVao = gl.createVertexArray();
-  const bgProg = program(gl, BG_VS, BG_FS);
+  const fullVao = gl.createVertexArray();
+  const resolveProg = program(gl, FULL_VS, RESOLVE_FS);
 
   // -- transfers (one texture per mode) ---------------------------------------------------------
   const modes = scene.modes.map((m, i) => {
@@ -358,7 +473,7 @@ async function main() {
   const st = {
     rot: scene.rotation.slice(), exposure: scene.exposure, tonemap: scene.tonemap, mode: 0, background: true,
     cam: { ...cam0, eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice() },
-    fixedSize: null, continuous: false, cullSetting: null, spin: false, lightDirty: true, dirty: true,
+    fixedSize: null, continuous: false, cullSetting: null, forcePath: null, lastPath: null, spin: false, lightDirty: true, dirty: true,
     frames: 0, times: [], drawMs: [], Rotated: null,
   };
   const url = new URL(window.location.href);
@@ -414,6 +529,11 @@ async function main() {
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
     gl.disable(gl.RASTERIZER_DISCARD);
     gl.bindVertexArray(null);
+    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
+    gl.activeTexture(gl.TEXTURE5);
+    gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
+    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
     st.radianceDirty = false;
   }
 
@@ -464,14 +584,37 @@ async function main() {
     if (st.radianceDirty) radiancePass();
     const w = canvas.width, h = canvas.height;
     const { vp, f, r, u, t } = viewProj(w, h);
-    gl.viewport(0, 0, w, h);
-    gl.clearColor(0, 0, 0, 1);
-    gl.clearDepth(1);
-    gl.disable(gl.CULL_FACE);
-    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    // background: M = R^T P (column-major for GL)
+    ensureHitTarget(w, h);
+    const cull = cullNow();
+    if (cullBox.checked !== cull) cullBox.checked = cull;
+    const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
+    const moved = camKey !== st.camKey;
+    st.camKey = camKey;
+    // deferred (passes 2 + 3) once the camera is still; forward while it moves
+    const path = st.forcePath || (st.hitKey === camKey || !moved ? "deferred" : "forward");
+    if (path === "deferred" && st.hitKey !== camKey) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+      gl.viewport(0, 0, w, h);
+      gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
+      gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
+      gl.clearBufferfv(gl.DEPTH, 0, new Float32Array([1]));
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthFunc(gl.LESS);
+      gl.depthMask(true);
+      if (cull) gl.enable(gl.CULL_FACE);
+      gl.useProgram(hitProg.p);
+      gl.uniformMatrix4fv(hitProg.u.uViewProj, false, vp);
+      gl.bindVertexArray(vao);
+      gl.drawArrays(gl.TRIANGLES, 0, nf * 3);
+      gl.disable(gl.CULL_FACE);
+      gl.disable(gl.DEPTH_TEST);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      st.hitKey = camKey;
+    }
+    st.lastPath = path;
+    // M = R^T P (column-major for GL) for the background
     const R = st.R;
     const M = new Float32Array(9);
     for (let i = 0; i < 3; ++i) {
@@ -481,36 +624,53 @@ async function main() {
         M[j * 3 + i] = s;
       }
     }
-    // the mesh: depth-tested, radiance from the PRT pass
-    gl.enable(gl.DEPTH_TEST);
-    gl.depthFunc(gl.LESS);
-    gl.depthMask(true);
-    gl.useProgram(meshProg.p);
-    gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
-    gl.uniform1f(meshProg.u.uScale, scaleExp);
-    gl.uniform1i(meshProg.u.uTonemap, tm);
-    gl.bindVertexArray(vao);
-    const cull = cullNow();
-    if (cull) gl.enable(gl.CULL_FACE);
-    if (cullBox.checked !== cull) cullBox.checked = cull;
-    gl.drawElements(gl.TRIANGLES, nf * 3, gl.UNSIGNED_INT, 0);
-    gl.disable(gl.CULL_FACE);
-    // the background where the mesh left the depth at the far plane (else the clear's black)
-    if (st.background) {
-      gl.depthFunc(gl.LEQUAL);
-      gl.depthMask(false);
-      gl.useProgram(bgProg.p);
-      gl.uniform3fv(bgProg.u.uForward, f);
-      gl.uniform3fv(bgProg.u.uRight, r);
-      gl.uniform3fv(bgProg.u.uUp, u);
-      gl.uniform1f(bgProg.u.uTanHalf, t);
-      gl.uniform2f(bgProg.u.uSize, w, h);
-      gl.uniformMatrix3fv(bgProg.u.uM, false, M);
-      gl.uniform1i(bgProg.u.uProbe, 2);
-      gl.uniform1f(bgProg.u.uScale, scaleExp);
-      gl.uniform1i(bgProg.u.uTonemap, tm);
-      gl.bindVertexArray(bgVao);
+    gl.viewport(0, 0, w, h);
+    function fullScreen(mode) {
+      gl.useProgram(resolveProg.p);
+      const U = resolveProg.u;
+      gl.uniform1i(U.uMode, mode);
+      gl.uniform1i(U.uHitFace, 3);
+      gl.uniform1i(U.uHitUV, 4);
+      gl.uniform1i(U.uRadiance, 5);
+      gl.uniform1i(U.uRadShift, radShift);
+      gl.uniform1i(U.uProbe, 2);
+      gl.uniform1i(U.uBackground, st.background ? 1 : 0);
+      gl.uniform3fv(U.uForward, f);
+      gl.uniform3fv(U.uRight, r);
+      gl.uniform3fv(U.uUp, u);
+      gl.uniform1f(U.uTanHalf, t);
+      gl.uniform2f(U.uSize, w, h);
+      gl.uniformMatrix3fv(U.uM, false, M);
+      gl.uniform1f(U.uScale, scaleExp);
+      gl.uniform1i(U.uTonemap, tm);
+      gl.bindVertexArray(fullVao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+    if (path === "deferred") {
+      gl.disable(gl.DEPTH_TEST);
+      fullScreen(0);
+    } else {
+      gl.clearColor(0, 0, 0, 1);
+      gl.clearDepth(1);
+      gl.depthMask(true);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthFunc(gl.LESS);
+      if (cull) gl.enable(gl.CULL_FACE);
+      gl.useProgram(meshProg.p);
+      gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
+      gl.uniform1f(meshProg.u.uScale, scaleExp);
+      gl.uniform1i(meshProg.u.uTonemap, tm);
+      gl.bindVertexArray(meshVao);
+      gl.drawElements(gl.TRIANGLES, nf * 3, gl.UNSIGNED_INT, 0);
+      gl.disable(gl.CULL_FACE);
+      if (st.background) {
+        gl.depthFunc(gl.LEQUAL);
+        gl.depthMask(false);
+        fullScreen(1);
+        gl.depthMask(true);
+      }
+      gl.disable(gl.DEPTH_TEST);
     }
     gl.bindVertexArray(null);
     const t1 = performance.now();
@@ -554,7 +714,7 @@ async function main() {
     tmSel.value = st.tonemap;
     modeSel.value = String(st.mode);
     $("background").checked = st.background;
-    $("spin").checked = st.spin;
+    $("spin").checked = st.spin === "light";
     rotOut.textContent = `light yaw ${st.rot[0].toFixed(1)}°  pitch ${st.rot[1].toFixed(1)}°  roll ${st.rot[2].toFixed(1)}°`;
   }
   function updateStats() {
@@ -571,7 +731,7 @@ async function main() {
   modeSel.addEventListener("change", () => { st.mode = Number(modeSel.value); invalidate(true); syncUI(); });
   $("background").addEventListener("change", (e) => { api.setBackground(e.target.checked); });
   cullBox.addEventListener("change", (e) => { api.setCull(e.target.checked); });
-  $("spin").addEventListener("change", (e) => { st.spin = e.target.checked; st.lastSpin = null; schedule(); });
+  $("spin").addEventListener("change", (e) => { api.setSpin(e.target.checked); });
   $("reset").addEventListener("click", () => {
     st.cam = { eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice(), fov: cam0.fov };
     st.rot = scene.rotation.slice();
@@ -627,9 +787,15 @@ async function main() {
   function frame(now) {
     scheduled = false;
     if (st.spin) {
-      if (st.lastSpin != null) { st.rot[0] = (st.rot[0] + ((now - st.lastSpin) / 1000) * 30) % 360; st.lightDirty = true; }
+      const deg = st.lastSpin != null ? ((now - st.lastSpin) / 1000) * 30 : 0;
       st.lastSpin = now;
-      syncUI();
+      if (st.spin === "camera") {
+        orbit(deg, 0);
+      } else {
+        st.rot[0] = (st.rot[0] + deg) % 360;
+        st.lightDirty = true;
+        syncUI();
+      }
     }
     if (st.dirty || st.lightDirty || st.continuous || st.spin) draw();
     if (st.continuous || st.spin) schedule();
@@ -674,6 +840,12 @@ async function main() {
     },
     getMode: () => modes[st.mode].name,
     transferPath: () => modes[st.mode].path,
+    // "forward" | "deferred" | null (auto: deferred once the camera is still, forward while it moves)
+    setRenderPath(p) {
+      if (![null, "forward", "deferred"].includes(p)) throw new TypeError(`render path must be "forward", "deferred" or null, got ${p}`);
+      st.forcePath = p; invalidate();
+    },
+    renderPath: () => st.lastPath,
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
     setCull(on) { st.cullSetting = on === null || on === undefined ? null : Boolean(on); invalidate(); syncUI(); },
     getCull: () => cullNow(),
@@ -687,15 +859,19 @@ async function main() {
       invalidate();
     },
     setContinuous(on) { st.continuous = Boolean(on); schedule(); },
-    setSpin(on) { st.spin = Boolean(on); st.lastSpin = null; syncUI(); schedule(); },
+    // true or "light": turn the light 30 °/s about the up axis; "camera": orbit the camera 30 °/s
+    setSpin(on) {
+      st.spin = on === "camera" ? "camera" : on ? "light" : false;
+      st.lastSpin = null; syncUI(); schedule();
+    },
     vertexRadiance() {
       if (st.lightDirty) updateLight();
       if (st.radianceDirty) radiancePass();
-      const out = new Float32Array(nv * 3);
+      const out = new Float32Array(nv * 4);
       gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
       gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
       gl.bindBuffer(gl.ARRAY_BUFFER, null);
-      return Array.from(out);
+      return Array.from(out.filter((_, i) => i % 4 !== 3));
     },
     frameStats,
     render() { draw(); gl.finish(); return frameStats(); },
