@@ -80,6 +80,43 @@ def _probe(address: str, timeout: float) -> None:
         raise box["e"]
 
 
+def _environment() -> dict:
+    """What a chunk's bytes depend on beyond its inputs: prtbake's code and the numeric libraries."""
+    import hashlib
+    from importlib import metadata
+
+    from . import __version__, bake
+
+    with open(bake.__file__, "rb") as fh:
+        digest = hashlib.sha256(fh.read()).hexdigest()[:16]
+    libs = {}
+    for name in ("numpy", "embreex"):
+        try:
+            libs[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - both are dependencies
+            libs[name] = None
+    return {"prtbake": __version__, "prtbake.bake sha256": digest, **libs}
+
+
+def _check_workers(client, log) -> None:
+    """Refuse workers that run other prtbake code; note other numpy / embreex versions."""
+    here = _environment()
+    try:
+        there = client.run(_environment)
+    except Exception as e:  # noqa: BLE001 - a worker without prtbake fails to unpickle the function
+        raise PrtbakeError(f"the Dask workers cannot run prtbake ({type(e).__name__}: "
+                           f"{str(e).splitlines()[0] if str(e) else 'no detail'}): install the same prtbake "
+                           f"on every worker") from None
+    for addr, env in sorted(there.items()):
+        for key in ("prtbake", "prtbake.bake sha256"):
+            if env.get(key) != here[key]:
+                raise PrtbakeError(f"Dask worker {addr} runs other prtbake code ({key} {env.get(key)} there, "
+                                   f"{here[key]} here): its chunks would not match; install the same prtbake")
+        diff = [f"{k} {env.get(k)} there, {here[k]} here" for k in ("numpy", "embreex") if env.get(k) != here[k]]
+        if diff and log is not None:
+            log(f"note: Dask worker {addr} has {', '.join(diff)}: the bytes may differ from a bake here")
+
+
 class DaskRunner:
     """Runs a bake's chunk passes on a Dask cluster; a context manager (closes what it started).
 
@@ -143,6 +180,7 @@ class DaskRunner:
             except (TimeoutError, OSError) as e:
                 raise PrtbakeError(f"{where} has no workers (waited {CONNECT_TIMEOUT:g} s: "
                                    f"{type(e).__name__})") from None
+            _check_workers(self.client, log)
             self.threads = int(sum(self.client.nthreads().values()))
             self._inputs = self.client.scatter([inputs.for_workers()], broadcast=True, hash=False)[0]
         except BaseException:

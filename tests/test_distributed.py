@@ -161,7 +161,8 @@ def _interrupt_after(n):
 
 
 def _chunk_files(folder):
-    return sorted(p.name for p in folder.iterdir() if p.suffix == ".npz")
+    """The finished chunk files (not atomic_output's hidden temporaries of ones being written)."""
+    return sorted(p.name for p in folder.iterdir() if p.suffix == ".npz" and not p.name.startswith("."))
 
 
 @pytest.mark.parametrize("route", ["threads", "dask"])
@@ -364,3 +365,26 @@ def test_bench_dask_runs(mesh_file, capsys):
     out = capsys.readouterr().out
     assert "threads (1)" in out and "dask LocalCluster (1 proc x 1 thr)" in out
     assert "plan inputs (once per worker)" in out and "result rows of one chunk (512 vertices)" in out
+
+
+def test_refuses_workers_with_other_prtbake_code(tmp_path):
+    """A worker importing a different prtbake.bake (a copy with one changed line) is refused by name."""
+    import shutil
+
+    copy = tmp_path / "site"
+    shutil.copytree(Path(B.__file__).parent, copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(copy / "prtbake" / "bake.py", "a") as fh:
+        fh.write("\n# a changed line\n")
+    cluster = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0")
+    env = dict(os.environ, PYTHONPATH=str(copy))
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+                               "--nthreads", "1", "--no-nanny", "--no-dashboard"], env=env, cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with pytest.raises(PrtbakeError, match=r"Dask worker tcp://127\.0\.0\.1:\d+ runs other prtbake code "
+                                               r"\(prtbake\.bake sha256 [0-9a-f]{16} there, [0-9a-f]{16} here\)"):
+            bake(_mesh(floor_cells=4), samples=4, scheduler=cluster.scheduler_address)
+    finally:
+        worker.terminate()
+        worker.wait(timeout=30)
+        cluster.close()
