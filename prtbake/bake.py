@@ -33,6 +33,13 @@ How it is computed
   (embreex releases the GIL; measured near-linear scaling), each taking
   whole chunks.  Memory is O(chunk × S) for rays plus O(v × c) for the
   result — never v × S × c.
+* **Dask** (``scheduler=``, :mod:`prtbake.distributed`): the same chunk
+  functions run as tasks on a cluster's worker processes, each building its
+  scene once from plan inputs scattered to it once; only the chunks' rows
+  come back, so the output is bit-identical to the threaded bake.
+* **Checkpoints** (``checkpoint=``, ``resume=``, either route): each
+  finished chunk is written atomically to a folder keyed by the mesh and
+  every setting, so an interrupted bake continues where it stopped.
 * **Bounces** re-trace each chunk's rays (same seed, same directions) with
   closest-hit queries instead of storing v × S hits.
 * **Identical vertices** (same position, normal and albedo: UV seams) are
@@ -84,6 +91,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import sys
 import threading
 import time
@@ -96,8 +104,8 @@ import numpy as np
 
 from . import __version__, sh
 from .errors import PrtbakeError
-from .io import atomic_output, write_bytes_atomic
 from .frames import UP_AXES, sh_frame_matrix
+from .io import atomic_output, write_bytes_atomic
 from .mesh import Mesh, load_mesh
 from .raycast import EPS_REL, RayScene
 from .sampling import SAMPLERS, sample_directions
@@ -365,13 +373,14 @@ def _direction_set(st: _Settings) -> _DirectionSet:
 @dataclass
 class _Plan:
     st: _Settings
-    scene: RayScene
+    scene: RayScene | None  # None in an index plan (chunking and directions only: the Dask client's)
     ds: _DirectionSet
     origins32: np.ndarray  # (u, 3) float32 internal-frame origins of the unique baked vertices
     frames: np.ndarray  # (u, 3, 3) tangent frames (local → world)
     P: np.ndarray  # (3, 3) world → SH frame
     order: np.ndarray  # (u,) unique vertices in Morton order; chunk k = order[k*C:(k+1)*C]
     n_chunks: int
+    eps: float  # the scene's origin offset (world units)
 
 
 def origin_pull(mesh: Mesh, rep: np.ndarray, inverse: np.ndarray) -> np.ndarray:
@@ -443,7 +452,25 @@ def _make_plan(mesh: Mesh, st: _Settings, rep: np.ndarray, robust: bool = False,
     origins = scene.offset_origins(mesh.vertices[rep], normals_u + origin_pull(mesh, rep, inverse))
     return _Plan(st=st, scene=scene, ds=_direction_set(st), origins32=scene.to_internal(origins),
                  frames=tangent_frames(normals_u), P=sh_frame_matrix(st.up), order=_morton_order(mesh.vertices[rep]),
-                 n_chunks=-(-len(rep) // CHUNK_VERTICES))
+                 n_chunks=-(-len(rep) // CHUNK_VERTICES), eps=scene.eps)
+
+
+def _scene_eps(mesh: Mesh) -> float:
+    """The origin offset :class:`~prtbake.raycast.RayScene` would have, without building it.
+
+    ``EPS_REL`` times the diagonal of the bounding box of the vertices that
+    faces use, computed exactly as RayScene does (the same float).
+    """
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    used = v[np.unique(mesh.faces)]
+    return EPS_REL * float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+
+
+def _index_plan(mesh: Mesh, st: _Settings, rep: np.ndarray) -> _Plan:
+    """A plan without the scene, origins or frames: the chunking and the direction set only."""
+    return _Plan(st=st, scene=None, ds=_direction_set(st), origins32=None, frames=None, P=sh_frame_matrix(st.up),
+                 order=_morton_order(mesh.vertices[rep]), n_chunks=-(-len(rep) // CHUNK_VERTICES),
+                 eps=_scene_eps(mesh))
 
 
 @dataclass
@@ -452,7 +479,7 @@ class _Stats:
     ray_seconds: float = 0.0
     busy_seconds: float = 0.0
 
-    def add(self, other: "_Stats") -> None:
+    def add(self, other: _Stats) -> None:
         self.rays += other.rays
         self.ray_seconds += other.ray_seconds
         self.busy_seconds += other.busy_seconds
@@ -965,6 +992,23 @@ class _PlanInputs:
         self._cache = None
         self._lock = threading.Lock()
 
+    def for_workers(self) -> _PlanInputs:
+        """The same inputs with only what a plan reads from the mesh (positions, faces, normals), to send.
+
+        Albedo and the vertex map stay here (the albedo is folded in by this
+        process); faces travel as int32 when they fit.
+        """
+        m = self.mesh
+        faces = m.faces.astype(np.int32) if m.n_vertices < 2**31 else m.faces
+        none = np.zeros(0, dtype=np.int64)
+        slim = Mesh(vertices=m.vertices, faces=faces, normals=m.normals, albedo=np.zeros((0, 3)), vertex_node=none,
+                    vertex_index=none, node_names=[], up=m.up, orphan=m.orphan, source=m.source)
+        return _PlanInputs(slim, self.st, self.rep, self.inverse, self.robust)
+
+    def index_plan(self) -> _Plan:
+        """The chunking and direction set, with no scene (what a Dask client needs)."""
+        return _index_plan(self.mesh, self.st, self.rep)
+
     def built(self):
         """(plan, faces (f, 3) int64 contiguous), built once per process."""
         with self._lock:
@@ -1161,6 +1205,10 @@ class _Checkpoint:
             np.savez(tmp, **_encode_result(result))
 
 
+#: a checkpoint's own files: the key, chunk files, and atomic_output's temporaries of either
+_CHECKPOINT_FILE = re.compile(r"^\.?(key\.json|(pilot|direct|bounce\d+)-\d{6}\.npz)(\..+)?$")
+
+
 def remove_checkpoint(folder) -> None:
     """Remove a checkpoint folder made by :func:`bake` (only its own files; a folder holding others stays).
 
@@ -1172,8 +1220,7 @@ def remove_checkpoint(folder) -> None:
     if not f.is_dir():
         return
     for p in f.iterdir():
-        if p.name == _KEY_FILE or (p.suffix == ".npz" and p.stem.rsplit("-", 1)[0] in ("pilot", "direct")) \
-                or (p.suffix == ".npz" and p.stem.startswith("bounce")):
+        if p.is_file() and _CHECKPOINT_FILE.match(p.name):
             p.unlink()
     with contextlib.suppress(OSError):
         f.rmdir()
@@ -1477,7 +1524,8 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     tol : float > 0
         For "auto" samples/bands, a fraction of :data:`OPEN_NORM`.
     workers : int, optional
-        Threads (default: all cores).  The output does not depend on it.
+        Threads (default: all cores; unused with ``scheduler``).  The output
+        does not depend on it.
     progress : bool or callable
         True: a tqdm bar on stderr (vertices on threads, chunks on Dask).
         A callable is called as ``progress(chunks_done, chunks_total)``
@@ -1552,11 +1600,12 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         T_unit = np.zeros((V, c))
         if live.any():
             T_unit[live] = sh.rotate_zonal(zonal, mesh.normals[live] @ P.T)
-        scene = None
+        eps = None
     else:
         inputs = _PlanInputs(mesh, st, rep, inverse, robust)
-        plan, _ = inputs.built()
-        scene = plan.scene
+        # on Dask the workers build the scene; this process needs only the chunking and direction set
+        plan = inputs.built()[0] if scheduler is None else inputs.index_plan()
+        eps = plan.eps
         store = None
         if checkpoint is not None:
             store = _Checkpoint(checkpoint, _checkpoint_fields(mesh, st, robust), resume)
@@ -1631,7 +1680,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     stats.add(s)
         finally:
             prog.close()
-    if st.mode != "interreflected" or not st.bounces or scene is None:
+    if st.mode != "interreflected" or not st.bounces or eps is None:
         T_total = T_unit * rho[:, None] if grey else T_unit[:, None, :] * rho[:, :, None]
 
     meta_bands = None
@@ -1682,7 +1731,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         "radiometry": "transfer includes rho/pi: exit radiance = transfer . L (SH frame)",
         "unshadowed": "closed form (rho/pi) A_l y_l^m(n)" if st.mode == "unshadowed" else None,
         "eps_rel": EPS_REL,
-        "eps": scene.eps if scene is not None else None,
+        "eps": eps,
         "robust": bool(robust),
         "back_faces": "occluded (shadowed); dark (interreflected)",
         "normals_source": mesh.normals_source,

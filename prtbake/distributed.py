@@ -31,8 +31,10 @@ seed and the chunk index alone, so a re-run gives the same bytes.
 
 from __future__ import annotations
 
+import asyncio
 import os
 import uuid
+from concurrent.futures import CancelledError
 
 from .errors import PrtbakeError
 
@@ -76,6 +78,43 @@ def _probe(address: str, timeout: float) -> None:
         raise TimeoutError(f"no answer in {timeout:g} s")
     if "e" in box:
         raise box["e"]
+
+
+def _environment() -> dict:
+    """What a chunk's bytes depend on beyond its inputs: prtbake's code and the numeric libraries."""
+    import hashlib
+    from importlib import metadata
+
+    from . import __version__, bake
+
+    with open(bake.__file__, "rb") as fh:
+        digest = hashlib.sha256(fh.read()).hexdigest()[:16]
+    libs = {}
+    for name in ("numpy", "embreex"):
+        try:
+            libs[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - both are dependencies
+            libs[name] = None
+    return {"prtbake": __version__, "prtbake.bake sha256": digest, **libs}
+
+
+def _check_workers(client, log) -> None:
+    """Refuse workers that run other prtbake code; note other numpy / embreex versions."""
+    here = _environment()
+    try:
+        there = client.run(_environment)
+    except Exception as e:  # noqa: BLE001 - a worker without prtbake fails to unpickle the function
+        raise PrtbakeError(f"the Dask workers cannot run prtbake ({type(e).__name__}: "
+                           f"{str(e).splitlines()[0] if str(e) else 'no detail'}): install the same prtbake "
+                           f"on every worker") from None
+    for addr, env in sorted(there.items()):
+        for key in ("prtbake", "prtbake.bake sha256"):
+            if env.get(key) != here[key]:
+                raise PrtbakeError(f"Dask worker {addr} runs other prtbake code ({key} {env.get(key)} there, "
+                                   f"{here[key]} here): its chunks would not match; install the same prtbake")
+        diff = [f"{k} {env.get(k)} there, {here[k]} here" for k in ("numpy", "embreex") if env.get(k) != here[k]]
+        if diff and log is not None:
+            log(f"note: Dask worker {addr} has {', '.join(diff)}: the bytes may differ from a bake here")
 
 
 class DaskRunner:
@@ -141,8 +180,9 @@ class DaskRunner:
             except (TimeoutError, OSError) as e:
                 raise PrtbakeError(f"{where} has no workers (waited {CONNECT_TIMEOUT:g} s: "
                                    f"{type(e).__name__})") from None
+            _check_workers(self.client, log)
             self.threads = int(sum(self.client.nthreads().values()))
-            self._inputs = self.client.scatter([inputs], broadcast=True, hash=False)[0]
+            self._inputs = self.client.scatter([inputs.for_workers()], broadcast=True, hash=False)[0]
         except BaseException:
             self._close()
             raise
@@ -205,12 +245,19 @@ class DaskRunner:
                 except dd.KilledWorker as e:
                     raise PrtbakeError(f"chunk {k} of the {name} pass killed the Dask workers that ran it "
                                        f"({e}); see the workers' logs") from None
+                except (CancelledError, asyncio.CancelledError, OSError) as e:  # the cluster went away
+                    raise PrtbakeError(f"lost the Dask cluster during the {name} pass (chunk {k}: "
+                                       f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no detail'})"
+                                       ) from None
                 self._futures.discard(f)
                 f.release()
                 yield k, r
         finally:
-            if self._futures:
-                self.client.cancel(list(self._futures))
-                self._futures.clear()
-            for f in shared_f:
-                f.release()
+            try:
+                if self._futures:
+                    self.client.cancel(list(self._futures))
+                for f in shared_f:
+                    f.release()
+            except Exception:  # noqa: BLE001 - cleaning up after a failure: keep the failure's message
+                pass
+            self._futures.clear()

@@ -8,7 +8,10 @@ fixture closes it and checks that no worker process is left.
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,12 +26,6 @@ from prtbake.cli import main  # noqa: E402
 from prtbake.errors import PrtbakeError  # noqa: E402
 from prtbake.mesh import Mesh  # noqa: E402
 from prtbake.transfer import load_transfer  # noqa: E402
-
-pytestmark = [
-    # distributed's own shutdown notices (its comms closing while the loop stops), never prtbake's
-    pytest.mark.filterwarnings("ignore:.*[Cc]lient.*closed.*:RuntimeWarning"),
-    pytest.mark.filterwarnings("ignore:unclosed .*:ResourceWarning"),
-]
 
 
 def _mesh(floor_cells=40, coloured=False) -> Mesh:
@@ -106,6 +103,7 @@ def test_same_bytes_as_threaded_bake(client, case):
     assert ref.meta["timing"]["route"] == "threads" and got.meta["timing"]["route"] == "dask"
     assert got.meta["rays"] == ref.meta["rays"]
     assert got.meta["n_bands"] == ref.meta["n_bands"]
+    assert got.meta["eps"] == ref.meta["eps"] and got.meta["mesh_hash"] == ref.meta["mesh_hash"]
 
 
 def test_scheduler_address_string(client):
@@ -163,7 +161,8 @@ def _interrupt_after(n):
 
 
 def _chunk_files(folder):
-    return sorted(p.name for p in folder.iterdir() if p.suffix == ".npz")
+    """The finished chunk files (not atomic_output's hidden temporaries of ones being written)."""
+    return sorted(p.name for p in folder.iterdir() if p.suffix == ".npz" and not p.name.startswith("."))
 
 
 @pytest.mark.parametrize("route", ["threads", "dask"])
@@ -220,6 +219,7 @@ def test_resume_refuses_a_different_bake(tmp_path):
     got = bake(mesh, samples=16, seed=1, checkpoint=folder, resume=True)
     assert got.meta["timing"]["chunks_resumed"] == 2
     (folder / "notes.txt").write_text("mine")
+    (folder / ".direct-000001.npz.k2j4x.npz").write_bytes(b"")  # a temporary left by a killed client
     remove_checkpoint(folder)  # only its own files go
     assert [p.name for p in folder.iterdir()] == ["notes.txt"]
 
@@ -320,3 +320,71 @@ def test_cli_local_cluster(mesh_file, tmp_path):
             break
         time.sleep(0.1)
     assert not left
+
+
+def test_cli_sigint_then_resume(client, tmp_path, capsys):
+    """SIGINT the CLI client mid-bake (a real interrupt): exit 130, no output, finished chunks kept;
+    --resume finishes with the same bytes and re-does only the missing chunks."""
+    mesh_path = tmp_path / "big.ply"
+    procedural.write_mesh_ply(mesh_path, procedural.sphere_on_plane(3, 80))  # 15 chunks a pass
+    out, ref_out = tmp_path / "out.npz", tmp_path / "ref.npz"
+    args = ["bake", str(mesh_path), "--mode", "interreflected", "--bounces", "2", "--samples", "256", "--quiet"]
+    folder = checkpoint_folder(out)
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "prtbake.cli", *args, "-o", str(out),
+                             "--scheduler", client.scheduler.address], env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if folder.is_dir() and len(_chunk_files(folder)) >= 2:
+                proc.send_signal(signal.SIGINT)
+                break
+            time.sleep(0.01)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err.decode()
+    assert not out.exists()
+    kept = _chunk_files(folder)
+    assert 2 <= len(kept) < 45
+    assert main([*args, "-o", str(ref_out), "--workers", "2"]) == 0
+    assert main([*args[:-1], "-o", str(out), "--scheduler", client.scheduler.address, "--resume"]) == 0
+    assert f"resumed {len(kept)} chunks" in capsys.readouterr().err
+    _same(load_transfer(ref_out), load_transfer(out))
+    assert not folder.exists()
+
+
+def test_bench_dask_runs(mesh_file, capsys):
+    """`prtbake bench dask` on a small mesh: every route prints, the bytes are measured."""
+    assert main(["bench", "dask", "--mesh", str(mesh_file), "--samples", "16", "--repeats", "1",
+                 "--dask-workers", "1", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "threads (1)" in out and "dask LocalCluster (1 proc x 1 thr)" in out
+    assert "plan inputs (once per worker)" in out and "result rows of one chunk (512 vertices)" in out
+
+
+def test_refuses_workers_with_other_prtbake_code(tmp_path):
+    """A worker importing a different prtbake.bake (a copy with one changed line) is refused by name."""
+    import shutil
+
+    copy = tmp_path / "site"
+    shutil.copytree(Path(B.__file__).parent, copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(copy / "prtbake" / "bake.py", "a") as fh:
+        fh.write("\n# a changed line\n")
+    cluster = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0")
+    env = dict(os.environ, PYTHONPATH=str(copy))
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+                               "--nthreads", "1", "--no-nanny", "--no-dashboard"], env=env, cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with pytest.raises(PrtbakeError, match=r"Dask worker tcp://127\.0\.0\.1:\d+ runs other prtbake code "
+                                               r"\(prtbake\.bake sha256 [0-9a-f]{16} there, [0-9a-f]{16} here\)"):
+            bake(_mesh(floor_cells=4), samples=4, scheduler=cluster.scheduler_address)
+    finally:
+        worker.terminate()
+        worker.wait(timeout=30)
+        cluster.close()
