@@ -672,7 +672,7 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         sel = np.flatnonzero(rank[pick] // CHUNK_VERTICES == kk)
         M[sel] = Mk[rank[pick][sel] - kk * CHUNK_VERTICES]
     sub = _Plan(st=st, scene=plan.scene, ds=plan.ds, origins32=plan.origins32[pick], frames=plan.frames[pick],
-                P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES))
+                P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES), eps=plan.eps)
     ms = list(AUTO_CALIBRATION_BATCHES)
     m_all = len(plan.ds.batch_slices)
     c = plan.ds.WY32.shape[1]
@@ -934,7 +934,8 @@ def _bands_probe(plan: _Plan):
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(2,)))
     pick = plan.order[np.sort(rng.choice(u, size=k, replace=False))]  # in Morton order
     sub = _Plan(st=st, scene=plan.scene, ds=_direction_set(st), origins32=plan.origins32[pick],
-                frames=plan.frames[pick], P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES))
+                frames=plan.frames[pick], P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES),
+                eps=plan.eps)
     c = st.n_bands ** 2
     T, noise, energy = np.zeros((k, c)), np.zeros((k, c)), np.zeros(k)
     rays = 0
@@ -1623,6 +1624,10 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         def run_pass(name, kind, per_chunk=None, shared=()):
             return _run_pass(runner, store, prog, counts, name, kind, all_chunks, ids_of, per_chunk, shared)
 
+        def local_plan():
+            """The plan with its scene, in this process (the auto modes' calibration traces here, on threads)."""
+            return plan if plan.scene is not None else inputs.built()[0]
+
         try:
             with runner:
                 route, workers_used = runner.route, runner.threads
@@ -1645,7 +1650,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     noisy = r_u != 1.0
                     a_u = _smooth_pilot(a_u, noisy, inverse[mesh.faces])
                     m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
-                    cal = _auto_calibrate(plan, a_u, noisy)
+                    cal = _auto_calibrate(local_plan(), a_u, noisy)
                     check = None
                     if cal is not None:  # this mesh's measured scale and rate (noisy vertices)
                         kappa, rate, pick, err_c, calibration = cal
@@ -1667,7 +1672,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                 per_chunk = None
                 samples_used = nb_of * plan.ds.batch_size
                 if _uses_bands_probe(st):  # on this machine's threads, whatever the route
-                    probe = _bands_probe(plan)
+                    probe = _bands_probe(local_plan())
                     stats.rays += probe[4]
                 pass_times.append(time.perf_counter() - t0)
                 T_unit = np.zeros((V, c))
