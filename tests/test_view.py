@@ -385,6 +385,30 @@ def test_view_errors_are_one_line_exit_2(bakes, tmp_path, capsys, argv, message)
     assert "serving" not in out
 
 
+def test_view_warns_off_loopback_and_stops_on_sigint(bakes, capsys, monkeypatch):
+    """`--host` that is not loopback warns that the page is reachable from the network.  (The server
+    is bound to 127.0.0.1 here all the same, so the test opens nothing to the network.)"""
+    import prtbake.viewer.server as vs
+
+    class LoopbackOnly(vs.ViewerServer):
+        def __init__(self, *a, host, **kw):
+            super().__init__(*a, host="127.0.0.1", **kw)
+            self.host = host
+
+        def start(self):
+            super().start()
+            os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends; run()'s handler stops the loop
+            return self
+
+    monkeypatch.setattr(vs, "ViewerServer", LoopbackOnly)
+    rc = main(["view", str(bakes["shadowed"]), "--probe", str(SKY), "--host", "0.0.0.0", "--port", "0",
+               "--no-browser"])
+    out, err = capsys.readouterr()
+    assert rc == 0 and out.strip().splitlines()[-1] == "stopped"
+    assert "warning: listening on 0.0.0.0: the page and the bake are reachable from the network" in err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # run() put the handler back
+
+
 def test_view_busy_port_is_an_error(bakes, capsys):
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

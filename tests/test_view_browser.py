@@ -334,3 +334,23 @@ def test_readout_and_frame_stats(bakes, page):
         assert d.find_element(By.ID, "mode-row").is_displayed()
         info = d.execute_script("return window.prtbakeView.glInfo()")
         assert info["version"].startswith("WebGL 2.0")
+
+
+def test_a_broken_page_says_why(bakes, browser, tmp_path):
+    """Without shrot.js the page cannot rotate the light: `ready` rejects and the page shows the error."""
+    import shutil
+
+    from selenium.webdriver.common.by import By
+
+    from prtbake.viewer.server import STATIC_DIR
+
+    static = tmp_path / "static"
+    static.mkdir()
+    for name in ("index.html", "viewer.js", "viewer.css"):
+        shutil.copy(STATIC_DIR / name, static / name)
+    with ViewerServer(bakes["shadowed"], str(SKY), static_dir=static) as server:
+        browser.get(server.url)
+        r = _await_ready(browser)
+        assert not r["ok"] and "shrot.js" in r["error"]
+        box = browser.find_element(By.ID, "error")
+        assert box.is_displayed() and box.text.startswith("prtbake view: ") and "shrot.js" in box.text

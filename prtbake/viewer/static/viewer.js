@@ -328,6 +328,10 @@ async function main() {
   const gl = canvas.getContext("webgl2", { antialias: false, alpha: false, depth: true, premultipliedAlpha: false,
                                            preserveDrawingBuffer: false, powerPreference: "high-performance" });
   if (!gl) throw new Error("WebGL2 is not available in this browser");
+  canvas.addEventListener("webglcontextlost", (e) => {
+    e.preventDefault();
+    showError(new Error("the WebGL context was lost (the GPU was reset or ran out of memory): reload the page"));
+  });
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
 
   // -- geometry --------------------------------------------------------------------------------
