@@ -1,10 +1,13 @@
 // prtbake viewer: per-vertex PRT relighting on the GPU (WebGL2), the probe as background.
 //
 // What the page computes is what `prtbake render` computes (prtbake/render.py, prtbake/image.py):
-//  * exit radiance per vertex B = T . L' in the vertex shader (T fetched from a float texture by
-//    gl_VertexID, grey (v, c) or coloured (v, 3, c); L' = D(R) L the rotated SH-frame light, D from
-//    shrot.js, the port of prtbake.rotation), interpolated across each triangle by the (perspective-
-//    correct) varyings = the ray hit's barycentrics;
+//  * exit radiance per vertex B = T . L' (pass 1, transform feedback, once per light change): T from
+//    vertex attributes (or a float texture by gl_VertexID above 16 texels a vertex), grey (v, c) or
+//    coloured (v, 3, c); L' = D(R) L the rotated SH-frame light, D from shrot.js (the port of
+//    prtbake.rotation);
+//  * B interpolated across each triangle as (1 - u - v) B0 + u B1 + v B2 with the perspective-correct
+//    barycentrics the rasteriser finds (= the ray hit's): from a hit buffer (pass 2, once per camera
+//    change) in one full-screen pass (pass 3) while the camera is still, forward while it moves;
 //  * rays that miss show the probe: L'(w) = L(R^T P w), bilinear in the lat-long image with the azimuth
 //    wrapped and the rows clamped (prtbake.render.latlong_lookup), texel by texel with texelFetch;
 //  * exposure 2^stops, the tone map (aces | reinhard | clip) and the sRGB curve of prtbake.image;
