@@ -309,10 +309,18 @@ def test_mouse_and_slider_controls(bakes, page):
         assert d.execute_script("return window.prtbakeView.getExposure()") == -2.5
         assert d.find_element(By.ID, "exposure-value").text == "-2.5"
         assert not d.find_element(By.ID, "mode-row").is_displayed()  # one transfer: no selector
+        # while the camera moves the frames may be half resolution; once it stops, the exact frame
+        d.execute_script("window.prtbakeView.setSpin('camera')")
+        time.sleep(0.4)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "forward-half"
+        d.execute_script("window.prtbakeView.setSpin(false)")
+        time.sleep(0.5)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "deferred"
         # reset puts the camera and the light back
         d.find_element(By.ID, "reset").click()
         assert d.execute_script("return window.prtbakeView.getCamera()") == cam0
         assert d.execute_script("return window.prtbakeView.getProbeRotation()") == [0.0, 0.0, 0.0]
+        assert not d.find_element(By.ID, "spin").is_selected() and d.find_element(By.ID, "lod").is_selected()
 
 
 def test_readout_and_frame_stats(bakes, page):

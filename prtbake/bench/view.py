@@ -12,11 +12,13 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   frame rotates the SH light in JavaScript, runs the per-vertex PRT pass and the full-screen pass
   that interpolates it and looks up the background — what dragging the light costs;
 * ``camera orbiting``: the camera orbits every frame (``setSpin("camera")``): the light is still,
-  so the PRT pass is skipped, but the triangles are rasterised again (which triangle each pixel
-  sees) — what shift-dragging costs;
-* ``orbit + culling``: the second with back faces culled (``setCull(true)``), which the page does
-  by itself only for a closed mesh seen from outside (exact there); on an open mesh such as the
-  bunny it shows the background through the holes, so it is a what-if, not the default.
+  so the PRT pass is skipped, but the triangles are rasterised again — what shift-dragging costs,
+  with the page's default of half-resolution frames while the camera moves (the exact frame follows
+  when it stops);
+* ``orbit, full res``: the same with every frame at full resolution (``setLod(false)``);
+* ``orbit full + cull``: that with back faces culled (``setCull(true)``), which the page does by
+  itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
+  it shows the background through the holes, so it is a what-if, not the default.
 
 Each case is measured for both transfer paths the page has (vertex attributes, its default up to
 16 texels a vertex; the float texture it falls back to above that, forced with
@@ -193,20 +195,22 @@ def run(args) -> int:
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
-                    cases = [("light turning", "light", None), ("camera orbiting", "camera", None)]
+                    cases = [("light turning", "light", None, True), ("camera orbiting", "camera", None, True),
+                             ("orbit, full res", "camera", None, False)]
                     if path == "attributes":
-                        cases.append(("orbit + culling", "camera", True))
-                    for case, spin, cull in cases:
-                        driver.execute_script("window.prtbakeView.setCull(arguments[0])", cull)
+                        cases.append(("orbit full + cull", "camera", True, False))
+                    for case, spin, cull, lod in cases:
+                        driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
+                                              "window.prtbakeView.setLod(arguments[1])", cull, lod)
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
-                    driver.execute_script("window.prtbakeView.setCull(null)")
-            print(f"{'case':16s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
+                    driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
+            print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
                 fps = [x[0] for x in v]
                 med = statistics.median(fps)
                 cpu = statistics.median(x[1] for x in v)
-                print(f"{case:16s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
+                print(f"{case:18s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
                       f"{cpu:12.1f}")
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"CPU ms/frame: user + system time of every browser process per frame drawn "

@@ -395,6 +395,24 @@ async function main() {
   gl.bindVertexArray(null);
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
   // pass 2's target: the hit texture and a depth buffer, the canvas's size
+  // the half-resolution target of moving-camera frames
+  const lodFbo = gl.createFramebuffer();
+  const lodColor = gl.createRenderbuffer(), lodDepth = gl.createRenderbuffer();
+  let lodSize = [0, 0];
+  function ensureLodTarget(w, h) {
+    if (lodSize[0] === w && lodSize[1] === h) return;
+    gl.bindRenderbuffer(gl.RENDERBUFFER, lodColor);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, lodDepth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, lodFbo);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, lodColor);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, lodDepth);
+    const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the half-resolution buffer is incomplete (status ${status})`);
+    lodSize = [w, h];
+  }
   const hitFbo = gl.createFramebuffer();
   const hitDepth = gl.createRenderbuffer();
   let hitFace = null, hitUV = null, hitSize = [0, 0];
@@ -480,7 +498,8 @@ async function main() {
   const st = {
     rot: scene.rotation.slice(), exposure: scene.exposure, tonemap: scene.tonemap, mode: 0, background: true,
     cam: { ...cam0, eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice() },
-    fixedSize: null, continuous: false, cullSetting: null, forcePath: null, lastPath: null, spin: false, lightDirty: true, dirty: true,
+    fixedSize: null, continuous: false, cullSetting: null, forcePath: null, lastPath: null, lod: true,
+    movingUntil: 0, spin: false, lightDirty: true, dirty: true,
     frames: 0, times: [], drawMs: [], Rotated: null,
   };
   const url = new URL(window.location.href);
@@ -620,7 +639,9 @@ async function main() {
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       st.hitKey = camKey;
     }
-    st.lastPath = path;
+    const lod = path === "forward" && st.lod && st.forcePath === null && performance.now() < st.movingUntil;
+    const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
+    st.lastPath = lod ? "forward-half" : path;
     // M = R^T P (column-major for GL) for the background
     const R = st.R;
     const M = new Float32Array(9);
@@ -631,7 +652,11 @@ async function main() {
         M[j * 3 + i] = s;
       }
     }
-    gl.viewport(0, 0, w, h);
+    if (lod) {
+      ensureLodTarget(rw, rh);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, lodFbo);
+    }
+    gl.viewport(0, 0, rw, rh);
     function fullScreen(mode) {
       gl.useProgram(resolveProg.p);
       const U = resolveProg.u;
@@ -646,7 +671,7 @@ async function main() {
       gl.uniform3fv(U.uRight, r);
       gl.uniform3fv(U.uUp, u);
       gl.uniform1f(U.uTanHalf, t);
-      gl.uniform2f(U.uSize, w, h);
+      gl.uniform2f(U.uSize, rw, rh);
       gl.uniformMatrix3fv(U.uM, false, M);
       gl.uniform1f(U.uScale, scaleExp);
       gl.uniform1i(U.uTonemap, tm);
@@ -678,6 +703,12 @@ async function main() {
         gl.depthMask(true);
       }
       gl.disable(gl.DEPTH_TEST);
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
     }
     gl.bindVertexArray(null);
     const t1 = performance.now();
@@ -722,6 +753,7 @@ async function main() {
     modeSel.value = String(st.mode);
     $("background").checked = st.background;
     $("spin").checked = st.spin === "light";
+    $("lod").checked = st.lod;
     rotOut.textContent = `light yaw ${st.rot[0].toFixed(1)}°  pitch ${st.rot[1].toFixed(1)}°  roll ${st.rot[2].toFixed(1)}°`;
   }
   function updateStats() {
@@ -738,6 +770,7 @@ async function main() {
   modeSel.addEventListener("change", () => { st.mode = Number(modeSel.value); invalidate(true); syncUI(); });
   $("background").addEventListener("change", (e) => { api.setBackground(e.target.checked); });
   cullBox.addEventListener("change", (e) => { api.setCull(e.target.checked); });
+  $("lod").addEventListener("change", (e) => { api.setLod(e.target.checked); });
   $("spin").addEventListener("change", (e) => { api.setSpin(e.target.checked); });
   $("reset").addEventListener("click", () => {
     st.cam = { eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice(), fov: cam0.fov };
@@ -774,6 +807,7 @@ async function main() {
     const nd = Math.min(Math.max(d * Math.exp(e.deltaY * 0.0015), scene.bounds.radius * 0.05),
                         scene.bounds.radius * 200);
     st.cam.eye = add(st.cam.target, scale(off, nd / d));
+    cameraMoving();
     invalidate();
   }, { passive: false });
 
@@ -785,7 +819,18 @@ async function main() {
     const next = rotateAbout(off, right, (pitchDeg * Math.PI) / 180);
     if (Math.abs(dot(unit(next), up)) < 0.995) off = next;  // stop short of the poles
     st.cam.eye = add(st.cam.target, off);
+    cameraMoving();
     invalidate();
+  }
+
+  // While the camera moves (orbit, dolly, camera spin) the forward frames may be drawn at half the
+  // resolution and scaled up (st.lod, the panel's box); 150 ms after the last move one exact frame
+  // at full resolution follows.  Frames set through the hook (setCamera) are always exact.
+  let settleTimer = null;
+  function cameraMoving() {
+    st.movingUntil = performance.now() + 150;
+    clearTimeout(settleTimer);
+    settleTimer = setTimeout(() => invalidate(), 160);
   }
 
   // -- frame loop -------------------------------------------------------------------------------
@@ -853,6 +898,7 @@ async function main() {
       st.forcePath = p; invalidate();
     },
     renderPath: () => st.lastPath,
+    setLod(on) { st.lod = Boolean(on); syncUI(); invalidate(); },
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
     setCull(on) { st.cullSetting = on === null || on === undefined ? null : Boolean(on); invalidate(); syncUI(); },
     getCull: () => cullNow(),
