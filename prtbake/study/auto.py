@@ -413,7 +413,7 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
         ax.axhline(tol, color="grey", lw=0.7, ls=":")
     ax.set_xlabel("n_bands kept", fontsize=8)
     ax.set_ylabel("truncation error / OPEN_NORM", fontsize=8)
-    ax.set_title("--bands auto (☆) on the measured truncation curve (—; baker's estimate ⋯)", fontsize=8)
+    ax.set_title("--bands auto (☆): measured curve (—), baker's (⋯)", fontsize=8)
     # (c) light-aware truncation
     ax = axes[1][0]
     for i, r in enumerate(light_rows):
@@ -433,7 +433,8 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
             continue
         ax.loglog([p["time_median_s"] for p in nv], [p["transfer_rel_l2"] for p in nv], "-o", ms=3, lw=1,
                   color=f"C{i}", label=f"{m}: naive")
-        sb = sorted([r for r in curve_rows if r["mesh"] == m and r["curve"].startswith("sobol fixed")],
+        sb = sorted([r for r in curve_rows if r["mesh"] == m and r["curve"].startswith("sobol fixed")
+                     and r["samples"] & (r["samples"] - 1) == 0],  # the nets (powers of two) only
                     key=lambda p: p["samples"])
         ax.loglog([p["time_median_s"] for p in sb], [p["transfer_rel_l2"] for p in sb], "--", lw=0.8,
                   color=f"C{i}")
