@@ -29,17 +29,17 @@ def atomic_output(path, suffix: str | None = None):
         raise FileNotFoundError(f"output folder does not exist: {folder}")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix if suffix is not None else path.suffix,
                                dir=folder)
-    os.close(fd)
-    # mkstemp makes the file 0600; give the result the permissions a plain
-    # open() would (0666 less the umask), or keep those of the file replaced.
-    try:
-        mode = path.stat().st_mode & 0o777
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        mode = 0o666 & ~umask
-    os.chmod(tmp, mode)
-    try:
+    try:  # from here on, whatever happens (an interrupt included), the temporary goes
+        os.close(fd)
+        # mkstemp makes the file 0600; give the result the permissions a plain
+        # open() would (0666 less the umask), or keep those of the file replaced.
+        try:
+            mode = path.stat().st_mode & 0o777
+        except FileNotFoundError:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
         yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:
