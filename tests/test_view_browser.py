@@ -362,3 +362,22 @@ def test_a_broken_page_says_why(bakes, browser, tmp_path):
         assert not r["ok"] and "shrot.js" in r["error"]
         box = browser.find_element(By.ID, "error")
         assert box.is_displayed() and box.text.startswith("prtbake view: ") and "shrot.js" in box.text
+
+
+def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):
+    """`prtbake bench view` on a small bake, briefly (its numbers are not checked: timed tests are not
+    the place for a frame-rate target; the benchmark prints the ratio to 30 fps)."""
+    from prtbake.cli import main
+
+    shot = tmp_path / "page.png"
+    rc = main(["bench", "view", "--transfer", str(bakes["shadowed"]), "--probe", str(SKY), "--repeats", "1",
+               "--seconds", "0.3", "--size", "160x120", "--browser-size", "640x400", "--screenshot", str(shot)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    for case in ("light turning", "camera orbiting", "orbit, full res", "orbit full + cull"):
+        assert case in out
+    assert "x the 30 fps target" in out and "SwiftShader" in out
+    from PIL import Image
+
+    with Image.open(shot) as im:
+        assert im.size[0] == 640 and im.getextrema() != ((0, 0),) * len(im.getbands())

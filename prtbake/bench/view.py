@@ -143,7 +143,7 @@ def _measure(driver, seconds, spin):
     of the whole browser: what the frame costs, whatever else the machine runs).  ``spin``: "light"
     (the light turns every frame) or "camera" (the camera orbits every frame)."""
     driver.execute_script("window.prtbakeView.setSpin(arguments[0])", spin)
-    time.sleep(0.5)  # settle (JIT, first uploads)
+    time.sleep(min(0.5, seconds))  # settle (JIT, first uploads)
     pid = driver.service.process.pid
     a, ca = driver.execute_script("return window.prtbakeView.frameStats()"), _cpu_seconds(pid)
     time.sleep(seconds)
@@ -224,7 +224,7 @@ def run(args) -> int:
 
                 load_page(driver, server.url)
                 driver.execute_script("window.prtbakeView.setSpin(true)")  # so the readout shows a frame rate
-                time.sleep(2.0)
+                time.sleep(max(0.5, 2 * args.seconds))
                 driver.execute_script("const v = window.prtbakeView; v.setSpin(false);"
                                       "v.setProbeRotation(...arguments[0]);", shot_angles)
                 time.sleep(0.8)  # the readout refreshes every 0.5 s
