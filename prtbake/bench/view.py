@@ -77,10 +77,13 @@ def start_chromium(window=(1000, 700)):
 
     Returns (driver, profile folder); quit the driver and remove the folder when done.
     """
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
     from ..errors import PrtbakeError
+
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        raise PrtbakeError("bench view needs selenium (pip install -e '.[test]')") from None
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     driver_exe = shutil.which("chromedriver")
