@@ -260,6 +260,7 @@ class _Settings:
     tol: float
     workers: int
     up: str
+    bands_probe: bool = False  # the settings of _bands_probe's own bake (never a user's)
 
 
 def _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up) -> _Settings:
@@ -312,7 +313,7 @@ def _replicate_halves(st: _Settings) -> bool:
     (Not for the shadowed mode, which decides on :func:`_bands_probe`'s own bake.)
     """
     return (st.bands_auto and not st.samples_auto and st.samples >= 4 and st.samples % 2 == 0
-            and (st.mode != "shadowed" or st.samples == AUTO_BANDS_PROBE_SAMPLES))
+            and (st.mode != "shadowed" or st.bands_probe))
 
 
 def _uses_bands_probe(st: _Settings) -> bool:
@@ -329,7 +330,7 @@ def _with_energy(st: _Settings) -> bool:
     energy beyond the baked bands as ‖f‖² − Σ_{l < n_max} ‖T_l‖², measured
     rather than extrapolated (:func:`_band_errors`).
     """
-    return _replicate_halves(st) and st.mode == "shadowed"
+    return st.bands_probe and _replicate_halves(st)
 
 
 def _direction_set(st: _Settings) -> _DirectionSet:
@@ -928,7 +929,7 @@ def _bands_probe(plan: _Plan):
     Returns (pick (k,) indices into the baked vertices, T (k, c) unit albedo,
     noise (k, c), energy (k,), rays traced).
     """
-    st = replace(plan.st, samples=AUTO_BANDS_PROBE_SAMPLES)
+    st = replace(plan.st, samples=AUTO_BANDS_PROBE_SAMPLES, bands_probe=True)
     u = len(plan.order)
     k = min(AUTO_BANDS_PROBE_VERTICES, u)
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(2,)))
