@@ -53,7 +53,11 @@ from . import _bakekit as kit
 NAME = "auto"
 HELP = "--samples auto / --bands auto against the measured curves; default vs naive baseline factors"
 
-REF_BANDS = 12
+#: bands of the converged reference: beyond the baker's cap (AUTO_MAX_BANDS = 12), so that a choice of
+#: 12 bands can be judged (the relit truncation error of keeping 12 is measured against 16)
+REF_BANDS = 16
+#: the most bands --bands auto keeps (prtbake.bake.AUTO_MAX_BANDS)
+CAP = 12
 NAIVE_BANDS = 5
 #: the issue's targets
 SPEED_TARGET = 4.0
@@ -247,14 +251,14 @@ def measure(plan, log=print):
             tf = kit.timed_bake(mesh, seed=1, n_bands="auto", samples=DEFAULT_SAMPLES, tol=tol)[1]
             ba = tf.meta["bands_auto"]
             chosen = int(ba["chosen"])
-            n_star = _fewest(trunc, tol)
+            n_star = _fewest(trunc[:CAP], tol)
             meets = trunc[chosen - 1] <= tol
             within = n_star is not None and chosen * chosen <= COST_SLACK * n_star * n_star
-            refused = n_star is None and not ba["met_tol"] and chosen == REF_BANDS
+            refused = n_star is None and not ba["met_tol"] and chosen == CAP
             if meets and within:
                 bound = ""
             elif refused:
-                bound = f"unreachable within {REF_BANDS} bands on the measured curve; the baker keeps {REF_BANDS} and says so"
+                bound = f"unreachable within {CAP} bands on the measured curve; the baker keeps {CAP} and says so"
             elif not meets:
                 bound = "the baker's estimate is below the measured error: it stops too early"
             else:
@@ -265,9 +269,9 @@ def measure(plan, log=print):
                                    cheapest_measured=n_star if n_star else "",
                                    meets_tol=bool(meets), within_10pct=bool(within), passed=bool(meets and within),
                                    unreachable_said_so=bool(refused), bound=bound,
-                                   **{f"measured_{n}": float(trunc[n - 1]) for n in range(1, REF_BANDS + 1)},
+                                   **{f"measured_{n}": float(trunc[n - 1]) for n in range(1, CAP + 1)},
                                    **{f"baker_{n}": float(ba["error_by_bands"][str(n)])
-                                      for n in range(1, REF_BANDS + 1)}))
+                                      for n in range(1, CAP + 1)}))
         # 3. light-aware band need under the scene's own light and under the real pair
         lights = []
         if sm.scene is not None:
@@ -285,11 +289,13 @@ def measure(plan, log=print):
             la = kit.timed_bake(mesh, seed=1, n_bands="auto", samples=DEFAULT_SAMPLES, tol=RELIT_TOL,
                                 light=L)[1].meta["bands_auto"]
             ch = int(la["chosen"])
+            beyond = need is None or need > CAP  # more than the baker's cap needed: it should keep 12 and say so
             light_rows.append(dict(mesh=sm.name, light=kind, probe=lab, relit_tol=RELIT_TOL,
                                    bands_needed=need or f">{REF_BANDS - 1}",
-                                   bands_auto_choice=ch,
-                                   bands_auto_meets_tol=bool(ch < REF_BANDS and rt[ch - 1] <= RELIT_TOL),
+                                   bands_auto_choice=ch, bands_auto_met_tol=bool(la["met_tol"]),
+                                   bands_auto_meets_tol=bool(rt[ch - 1] <= RELIT_TOL),
                                    bands_auto_within_10pct=bool(need is not None and ch * ch <= COST_SLACK * need * need),
+                                   unreachable_said_so=bool(beyond and ch == CAP and not la["met_tol"]),
                                    bands_auto_transfer_only=bands_default,
                                    **{f"relit_trunc_{n}": float(rt[n - 1]) for n in range(1, REF_BANDS)}))
         # 4. targets against the naive baseline, under the sun-lit real probe
@@ -403,7 +409,7 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
     ax = axes[0][1]
     for i, m in enumerate(meshes):
         r0 = next(r for r in bands_rows if r["mesh"] == m)
-        ns = list(range(1, REF_BANDS + 1))
+        ns = list(range(1, CAP + 1))
         ax.semilogy(ns, [max(r0[f"measured_{n}"], 1e-6) for n in ns], "-o", ms=3, lw=1, color=f"C{i}", label=m)
         ax.semilogy(ns, [max(r0[f"baker_{n}"], 1e-6) for n in ns], ":", lw=0.8, color=f"C{i}")
         for r in (r for r in bands_rows if r["mesh"] == m):
@@ -422,7 +428,7 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
                     label=f"{r['mesh']}: {r['light']} ({str(r['probe']).split('/')[-1]})")
     ax.axhline(RELIT_TOL, color="grey", lw=0.7, ls=":")
     ax.set_xlabel("n_bands", fontsize=8)
-    ax.set_ylabel("relit truncation error vs 12 bands", fontsize=8)
+    ax.set_ylabel(f"relit truncation error vs {REF_BANDS} bands", fontsize=8)
     ax.set_title("band need depends on the light (dotted: 5 %)", fontsize=8)
     # (d) targets: naive vs default, relit vs GT
     ax = axes[1][1]
@@ -502,23 +508,26 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
     for r in bands_rows:
         L.append(f"| {r['mesh']} | {r['tol']:g} | {r['chosen']} ({'yes' if r['baker_met_tol'] else 'no'}) | "
                  f"{f(r['baker_error_at_chosen'])} | {f(r['measured_error_at_chosen'])} | "
-                 f"{r['cheapest_measured'] or f'none ≤ {REF_BANDS}'} | {yn(r['meets_tol'])} | "
+                 f"{r['cheapest_measured'] or f'none ≤ {CAP}'} | {yn(r['meets_tol'])} | "
                  f"{yn(r['within_10pct'])} | {r['bound']} |")
     n_un = sum(r["unreachable_said_so"] for r in bands_rows)
     L += ["", f"Passed {sum(r['passed'] for r in bands_rows)} of {len(bands_rows) - n_un} reachable tolerances; "
-              f"{n_un} more unreachable within {REF_BANDS} bands, and the baker said so.", "",
+              f"{n_un} more unreachable within {CAP} bands, and the baker said so.", "",
           "## Does a low-frequency scene get fewer bands than a sun-lit one?", "",
-          f"Relit truncation error (against 12 bands) ≤ {RELIT_TOL:.0%}: the bands each light needs on the "
+          f"Relit truncation error (against {REF_BANDS} bands) ≤ {RELIT_TOL:.0%}: the bands each light needs on the "
           f"reference, what `--bands auto --tol {RELIT_TOL:g}` chose given that light (`bake(light=...)`, "
           f"`bake --probe`, scene files), and the transfer-only choice (no light, tol {plan['band_tols'][0]:g}).", "",
-          "| mesh | light | probe | bands needed (relit) | --bands auto with the light | meets tol | within 10 % | "
-          "transfer-only choice |", "|---|---|---|---|---|---|---|---|"]
+          "| mesh | light | probe | bands needed (relit) | --bands auto with the light (baker says met) | meets tol | "
+          "within 10 % | transfer-only choice |", "|---|---|---|---|---|---|---|---|"]
     for r in light_rows:
         L.append(f"| {r['mesh']} | {r['light']} | {str(r['probe']).split('/')[-1]} | {r['bands_needed']} | "
-                 f"{r['bands_auto_choice']} | {yn(r['bands_auto_meets_tol'])} | {yn(r['bands_auto_within_10pct'])} | "
+                 f"{r['bands_auto_choice']} ({'yes' if r['bands_auto_met_tol'] else 'no'}) | "
+                 f"{yn(r['bands_auto_meets_tol'])} | {yn(r['bands_auto_within_10pct'])} | "
                  f"{r['bands_auto_transfer_only']} |")
-    L += ["", f"Light-aware choice passed {sum(r['bands_auto_meets_tol'] and r['bands_auto_within_10pct'] for r in light_rows)} "
-              f"of {len(light_rows)}."]
+    n_lun = sum(r["unreachable_said_so"] for r in light_rows)
+    n_lok = sum(r["bands_auto_meets_tol"] and r["bands_auto_within_10pct"] for r in light_rows)
+    L += ["", f"Light-aware choice passed {n_lok} of {len(light_rows) - n_lun} lights whose need is within {CAP} "
+              f"bands; {n_lun} more need more than {CAP}, and the baker kept {CAP} and said so."]
     for mesh in dict.fromkeys(r["mesh"] for r in light_rows):
         by = {r["light"]: r for r in light_rows if r["mesh"] == mesh}
         if "low-frequency" not in by or "sun-lit" not in by:
