@@ -37,8 +37,9 @@ from prtbake.scenes import resolve_probe
 from prtbake.transfer import load_transfer, save_transfer
 from prtbake.viewer.server import ViewerServer
 
-from tolerances import (VIEWER_EDGE_DEPTH_REL, VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT,
-                        VIEWER_P99_8BIT, VIEWER_PATHS_8BIT, VIEWER_RADIANCE_RTOL)
+from tolerances import (VIEWER_EDGE_DEPTH_REL, VIEWER_LOD_FOLD_PIXELS, VIEWER_LOD_MEAN_8BIT, VIEWER_MAX_8BIT,
+                        VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT, VIEWER_P99_8BIT, VIEWER_PATHS_8BIT,
+                        VIEWER_RADIANCE_RTOL)
 
 pytestmark = pytest.mark.slow
 
@@ -381,3 +382,127 @@ def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):
 
     with Image.open(shot) as im:
         assert im.size[0] == 640 and im.getextrema() != ((0, 0),) * len(im.getbands())
+
+
+# ----------------------------------------------------------------------------
+# the coarse proxy drawn while the camera moves (level of detail)
+# ----------------------------------------------------------------------------
+def _cluster_reference(vertices32, faces, g):
+    """The page's vertex clustering (viewer.js ``clusterFaces``) in numpy: cells of a g³ grid over
+    the bounding box, each cell's representative the vertex nearest the cell's mean (the first on a
+    tie), faces remapped, collapsed and repeated (same three corners) faces dropped.  Returns the
+    set of sorted corner triples."""
+    p = vertices32.astype(np.float64)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    ext = float((hi - lo).max()) or 1.0
+    cell = np.minimum(g - 1, np.floor((p - lo) * (g / ext))).astype(np.int64)
+    _, cluster = np.unique(cell[:, 0] + g * (cell[:, 1] + g * cell[:, 2]), return_inverse=True)
+    n = cluster.max() + 1
+    mean = np.zeros((n, 3))
+    np.add.at(mean, cluster, p)
+    mean /= np.bincount(cluster, minlength=n)[:, None]
+    d = ((p - mean[cluster]) ** 2).sum(axis=1)
+    order = np.lexsort((np.arange(len(p)), d, cluster))  # by cluster, then distance, then index
+    first = order[np.r_[True, cluster[order][1:] != cluster[order][:-1]]]
+    rep = np.empty(n, dtype=np.int64)
+    rep[cluster[first]] = first
+    f = rep[cluster[faces]]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    return {tuple(t) for t in np.sort(f, axis=1).tolist()}
+
+
+@pytest.fixture(scope="module")
+def rock_bake():
+    """An 81 920-triangle rock (ridged noise: crevices, self-shadowing), above the page's 24 000-triangle
+    threshold for a proxy; 3 bands, 16 samples (well under a second)."""
+    m = procedural.rock(6)
+    return bake(Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], m["albedo"]), 3, "shadowed",
+                samples=16, seed=0, workers=2)
+
+
+def test_coarse_proxy_while_the_camera_moves_and_the_exact_frame_after(rock_bake, page):
+    """A large mesh gets a proxy (the page's clustering equals a numpy one); the proxy frame is
+    `prtbake render` of the proxy mesh with the exact per-vertex radiance, and close to the exact
+    frame; it is drawn only while the camera moves, and the exact frame follows."""
+    from selenium.webdriver.common.by import By
+
+    tf = rock_bake
+    lighting = resolve_probe(str(SKY), n_bands=3, up="y")
+    rot = (70.0, 20.0, 0.0)
+    with ViewerServer(tf, lighting, exposure=-1.0) as server:
+        d = page(server)
+        lod = d.execute_script("return window.prtbakeView.getLod()")
+        proxy = lod["proxy"]
+        print(f"rock, {len(tf.faces)} triangles: proxy {proxy}")
+        assert lod["half"] is True and lod["mesh"] is True and proxy is not None
+        faces = np.reshape(d.execute_script("return window.prtbakeView.proxyFaces()"), (-1, 3))
+        assert len(faces) == proxy["triangles"] and 2000 < len(faces) <= 12000
+        assert faces.min() >= 0 and faces.max() < len(tf.vertices)
+        key = np.sort(faces, axis=1)
+        assert (key[:, 0] != key[:, 1]).all() and (key[:, 1] != key[:, 2]).all()
+        assert len(np.unique(key, axis=0)) == len(faces)  # no repeated faces
+        assert {tuple(t) for t in key.tolist()} == _cluster_reference(tf.vertices.astype(np.float32), tf.faces,
+                                                                       proxy["grid"])
+        # the next grid up would exceed the 12 000 target: the largest grid within it was taken
+        assert len(_cluster_reference(tf.vertices.astype(np.float32), tf.faces, proxy["grid"] + 1)) > 12000
+        # the proxy frame (forced) is prtbake render of the proxy mesh, culling off as render does
+        d.execute_script("const v = window.prtbakeView; v.setCull(false); v.setProbeRotation(...arguments[0]);"
+                         "v.setRenderPath('coarse')", list(rot))
+        coarse = _snapshot(d)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "forward-coarse"
+        cam = _camera(d)
+        ptf = type("ProxyTransfer", (), {"vertices": tf.vertices, "faces": faces, "transfer": tf.transfer})
+        ref, edge = _reference(ptf, lighting, cam, rot, -1.0)
+        mean, p99, big = _metric(coarse, ref, edge)
+        far = int((np.abs(coarse - ref).max(axis=-1)[~edge] > VIEWER_MAX_8BIT).sum())
+        print(f"the coarse proxy against prtbake render of the proxy mesh: mean {mean:.4f}, p99 {p99:.0f}, "
+              f"max {big}, {far} pixels above {VIEWER_MAX_8BIT} levels ({int(edge.sum())} edge pixels left out)")
+        assert mean <= VIEWER_MEAN_8BIT and p99 <= VIEWER_P99_8BIT and far <= VIEWER_LOD_FOLD_PIXELS
+        # ... and close to the exact frame, over the pixels either mesh covers
+        d.execute_script("window.prtbakeView.setRenderPath('deferred')")
+        exact = _snapshot(d)
+        o, dirs = cam.rays()
+        on = (np.asarray(RayScene(tf.vertices, tf.faces).intersect(o, dirs).hit)
+              | np.asarray(RayScene(tf.vertices, faces).intersect(o, dirs).hit)).reshape(H, W)
+        gap = float(np.abs(coarse - exact)[on].mean())
+        print(f"coarse vs exact frame: mean {gap:.2f} levels over {int(on.sum())} mesh pixels")
+        assert 0 < gap <= VIEWER_LOD_MEAN_8BIT
+        # while the camera moves: the proxy (at half resolution, the defaults); then the exact frame
+        d.execute_script("const v = window.prtbakeView; v.setRenderPath(null); v.setCull(null); v.setSpin('camera')")
+        time.sleep(0.4)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "forward-coarse-half"
+        for setting, path in (({"half": False}, "forward-coarse"), ({"half": True, "mesh": False}, "forward-half"),
+                              (False, "forward")):
+            d.execute_script("window.prtbakeView.setLod(arguments[0])", setting)
+            time.sleep(0.3)
+            assert d.execute_script("return window.prtbakeView.renderPath()") == path, setting
+        d.execute_script("const v = window.prtbakeView; v.setLod(true); v.setSpin(false)")
+        time.sleep(0.5)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "deferred"
+        # a camera set through the hook is drawn exactly: the whole mesh, full resolution
+        d.execute_script("window.prtbakeView.setCamera({eye: [3, 2, 3]}); window.prtbakeView.render()")
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "forward"
+        # the panel's box is the mesh setting
+        box = d.find_element(By.ID, "lod-mesh")
+        assert box.is_displayed() and box.is_selected()
+        box.click()
+        assert d.execute_script("return window.prtbakeView.getLod()")["mesh"] is False
+        assert d.execute_script("return window.prtbakeView.getLod()")["half"] is True
+        text = d.find_element(By.ID, "stats").text
+        assert f"moving: {proxy['triangles']} triangles" in text
+
+
+def test_a_small_mesh_gets_no_proxy(bakes, page):
+    from selenium.webdriver.common.by import By
+
+    with ViewerServer(bakes["shadowed"], str(SKY)) as server:
+        d = page(server)
+        assert d.execute_script("return window.prtbakeView.getLod()") == {"half": True, "mesh": True, "proxy": None}
+        assert d.execute_script("return window.prtbakeView.proxyFaces()") is None
+        assert not d.find_element(By.ID, "lod-mesh-row").is_displayed()
+        with pytest.raises(Exception, match="no coarse proxy"):
+            d.execute_script("window.prtbakeView.setRenderPath('coarse')")
+        d.execute_script("window.prtbakeView.setSpin('camera')")
+        time.sleep(0.4)
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "forward-half"
+        d.execute_script("window.prtbakeView.setSpin(false)")

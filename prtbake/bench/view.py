@@ -13,9 +13,11 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   that interpolates it and looks up the background — what dragging the light costs;
 * ``camera orbiting``: the camera orbits every frame (``setSpin("camera")``): the light is still,
   so the PRT pass is skipped, but the triangles are rasterised again — what shift-dragging costs,
-  with the page's default of half-resolution frames while the camera moves (the exact frame follows
-  when it stops);
-* ``orbit, full res``: the same with every frame at full resolution (``setLod(false)``);
+  with the page's defaults while the camera moves: half-resolution frames and, for a mesh of more
+  than 24 000 triangles, the coarse proxy (the exact frame follows when it stops);
+* ``orbit, half res``: half resolution, every triangle (``setLod({half: true, mesh: false})``);
+* ``orbit, coarse``: the proxy at full resolution (``setLod({half: false, mesh: true})``);
+* ``orbit, full res``: the exact mesh at full resolution every frame (``setLod(false)``);
 * ``orbit full + cull``: that with back faces culled (``setCull(true)``), which the page does by
   itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
   it shows the background through the holes, so it is a what-if, not the default.
@@ -191,6 +193,10 @@ def run(args) -> int:
             print(f"view: {what}: {tf.vertices.shape[0]} vertices, {len(tf.faces)} triangles, {tf.n_bands} bands, "
                   f"canvas {w}x{h}")
             print(f"browser: {driver.capabilities.get('browserVersion')}, {info['version']}, {info['renderer']}")
+            proxy = driver.execute_script("return window.prtbakeView.getLod().proxy")
+            print("coarse proxy while the camera moves: " + (
+                f"{proxy['triangles']} triangles ({proxy['clusters']} vertices, a {proxy['grid']}^3 grid, "
+                f"built in {proxy['ms']:.0f} ms at load)" if proxy else "none (a small mesh)"))
             results = {}
             for _ in range(args.repeats):
                 for path, url in (("attributes", base), ("texture", base + "&transfer=texture")):
@@ -201,6 +207,8 @@ def run(args) -> int:
                     cases = [("light turning", "light", None, True), ("camera orbiting", "camera", None, True),
                              ("orbit, full res", "camera", None, False)]
                     if path == "attributes":
+                        cases[2:2] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
+                                      ("orbit, coarse", "camera", None, {"half": False, "mesh": True})]
                         cases.append(("orbit full + cull", "camera", True, False))
                     for case, spin, cull, lod in cases:
                         driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
@@ -222,6 +230,9 @@ def run(args) -> int:
             print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
                   f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
+            orbit = statistics.median(x[0] for x in results[("camera orbiting", "attributes")])
+            print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
+                  f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
             if args.screenshot:
                 from ..io import atomic_output
 

@@ -8,6 +8,9 @@
 //  * B interpolated across each triangle as (1 - u - v) B0 + u B1 + v B2 with the perspective-correct
 //    barycentrics the rasteriser finds (= the ray hit's): from a hit buffer (pass 2, once per camera
 //    change) in one full-screen pass (pass 3) while the camera is still, forward while it moves;
+//  * while the camera moves, frames may be drawn at half resolution and with a coarse proxy of a
+//    large mesh (vertex clustering, an index buffer into the same vertices and radiance); the exact
+//    frame follows 150 ms after the camera stops;
 //  * rays that miss show the probe: L'(w) = L(R^T P w), bilinear in the lat-long image with the azimuth
 //    wrapped and the rows clamped (prtbake.render.latlong_lookup), texel by texel with texelFetch;
 //  * exposure 2^stops, the tone map (aces | reinhard | clip) and the sRGB curve of prtbake.image;
@@ -308,6 +311,90 @@ const fetchJSON = async (url) => (await fetchOk(url)).json();
 const fetchBytes = async (url) => (await fetchOk(url)).arrayBuffer();
 
 // ---------------------------------------------------------------------------------------------
+// the coarse proxy drawn while the camera moves (level of detail)
+// ---------------------------------------------------------------------------------------------
+// Rasterising the triangles bounds the frame rate of a moving camera in software WebGL (SwiftShader:
+// ~50-60 ms for the bunny's 69 k, whatever the shader), so frames drawn while the camera moves may
+// use a proxy: vertex clustering (Rossignac & Borrel) on a g x g x g grid over the bounding box.
+// The vertices in one cell merge into one representative, the one nearest the cell's mean, which
+// is an original vertex: the proxy is an index buffer into the same vertex buffer, so its corners
+// carry the exact per-vertex radiance of pass 1 (no extra PRT work when the light turns).  Faces
+// are remapped; the ones that collapse (two corners in one cell) and repeats of the same three
+// corners are dropped.  g is the largest grid (bisection) with at most LOD_TARGET_TRIANGLES faces;
+// meshes of at most LOD_MIN_TRIANGLES faces get no proxy.
+const LOD_TARGET_TRIANGLES = 12000;
+const LOD_MIN_TRIANGLES = 2 * LOD_TARGET_TRIANGLES;
+const LOD_MAX_GRID = 1024;
+
+function clusterFaces(positions, indices, g) {
+  const nv = positions.length / 3, nf = indices.length / 3;
+  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  for (let i = 0; i < nv; ++i) {
+    for (let a = 0; a < 3; ++a) {
+      const x = positions[3 * i + a];
+      if (x < lo[a]) lo[a] = x;
+      if (x > hi[a]) hi[a] = x;
+    }
+  }
+  const ext = Math.max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) || 1;
+  const s = g / ext;
+  const cellOf = (i, a) => Math.min(g - 1, Math.floor((positions[3 * i + a] - lo[a]) * s));
+  const cluster = new Int32Array(nv);
+  const ids = new Map();
+  for (let i = 0; i < nv; ++i) {
+    const key = cellOf(i, 0) + g * (cellOf(i, 1) + g * cellOf(i, 2));
+    let c = ids.get(key);
+    if (c === undefined) { c = ids.size; ids.set(key, c); }
+    cluster[i] = c;
+  }
+  const nc = ids.size;
+  const mean = new Float64Array(nc * 3), count = new Float64Array(nc);
+  for (let i = 0; i < nv; ++i) {
+    const c = cluster[i];
+    count[c] += 1;
+    for (let a = 0; a < 3; ++a) mean[3 * c + a] += positions[3 * i + a];
+  }
+  for (let c = 0; c < nc; ++c) for (let a = 0; a < 3; ++a) mean[3 * c + a] /= count[c];
+  const rep = new Int32Array(nc).fill(-1), best = new Float64Array(nc).fill(Infinity);
+  for (let i = 0; i < nv; ++i) {
+    const c = cluster[i];
+    let d = 0;
+    for (let a = 0; a < 3; ++a) d += (positions[3 * i + a] - mean[3 * c + a]) ** 2;
+    if (d < best[c]) { best[c] = d; rep[c] = i; }
+  }
+  // a face is its three corners sorted; as one number while nv^3 stays below 2^53 (exact), else a string
+  const exact = nv < 2 ** 17;
+  const out = [], seen = new Set();
+  for (let k = 0; k < nf; ++k) {
+    const a = rep[cluster[indices[3 * k]]], b = rep[cluster[indices[3 * k + 1]]], c = rep[cluster[indices[3 * k + 2]]];
+    if (a === b || b === c || a === c) continue;
+    const x = Math.min(a, b, c), z = Math.max(a, b, c), y = a + b + c - x - z;
+    const key = exact ? (x * nv + y) * nv + z : `${x},${y},${z}`;
+    if (seen.has(key)) continue;
+    seen.add(key);
+    out.push(a, b, c);
+  }
+  return { faces: Uint32Array.from(out), clusters: nc };
+}
+
+// The proxy for a mesh of more than LOD_MIN_TRIANGLES faces (null otherwise): the largest grid
+// whose clustering keeps at most LOD_TARGET_TRIANGLES faces.
+function buildProxy(positions, indices) {
+  const nf = indices.length / 3;
+  if (nf <= LOD_MIN_TRIANGLES) return null;
+  const t0 = performance.now();
+  let lo = 1, hi = LOD_MAX_GRID, found = clusterFaces(positions, indices, 1), grid = 1;
+  while (hi - lo > 1) {
+    const mid = (lo + hi) >> 1;
+    const p = clusterFaces(positions, indices, mid);
+    if (p.faces.length / 3 <= LOD_TARGET_TRIANGLES) { lo = mid; found = p; grid = mid; } else { hi = mid; }
+  }
+  if (found.faces.length === 0) return null;
+  return { faces: found.faces, triangles: found.faces.length / 3, clusters: found.clusters, grid,
+           ms: performance.now() - t0 };
+}
+
+// ---------------------------------------------------------------------------------------------
 // the viewer
 // ---------------------------------------------------------------------------------------------
 let resolveReady, rejectReady;
@@ -381,19 +468,29 @@ async function main() {
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
   // the indexed mesh for the forward path: positions and pass 1's radiance as vertex attributes
   const meshProg = program(gl, MESH_VS, MESH_FS, null, ["aPos", "aRadiance"]);
-  const meshVao = gl.createVertexArray();
-  gl.bindVertexArray(meshVao);
-  gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
+  const posBuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
   gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
-  gl.enableVertexAttribArray(0);
-  gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
-  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
-  gl.enableVertexAttribArray(1);
-  gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
-  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
-  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, indices, gl.STATIC_DRAW);
-  gl.bindVertexArray(null);
-  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  function meshVertexArray(faces) {  // positions and the radiance as attributes, indexed by faces
+    const a = gl.createVertexArray();
+    gl.bindVertexArray(a);
+    gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+    gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.enableVertexAttribArray(1);
+    gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, faces, gl.STATIC_DRAW);
+    gl.bindVertexArray(null);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return a;
+  }
+  const meshVao = meshVertexArray(indices);
+  // the coarse proxy drawn while the camera moves (large meshes only): the same vertex buffers, its
+  // own index buffer
+  const proxy = buildProxy(positions, indices);
+  const proxyVao = proxy ? meshVertexArray(proxy.faces) : null;
   // pass 2's target: the hit texture and a depth buffer, the canvas's size
   // the half-resolution target of moving-camera frames
   const lodFbo = gl.createFramebuffer();
@@ -498,7 +595,7 @@ async function main() {
   const st = {
     rot: scene.rotation.slice(), exposure: scene.exposure, tonemap: scene.tonemap, mode: 0, background: true,
     cam: { ...cam0, eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice() },
-    fixedSize: null, continuous: false, cullSetting: null, forcePath: null, lastPath: null, lod: true,
+    fixedSize: null, continuous: false, cullSetting: null, forcePath: null, lastPath: null, lod: true, lodMesh: true,
     movingUntil: 0, spin: false, lightDirty: true, dirty: true,
     frames: 0, times: [], drawMs: [], Rotated: null,
   };
@@ -619,7 +716,8 @@ async function main() {
     const moved = camKey !== st.camKey;
     st.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
-    const path = st.forcePath || (st.hitKey === camKey || !moved ? "deferred" : "forward");
+    const path = (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+      (st.hitKey === camKey || !moved ? "deferred" : "forward");
     if (path === "deferred" && st.hitKey !== camKey) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
       gl.viewport(0, 0, w, h);
@@ -639,9 +737,12 @@ async function main() {
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       st.hitKey = camKey;
     }
-    const lod = path === "forward" && st.lod && st.forcePath === null && performance.now() < st.movingUntil;
+    // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
+    const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
+    const lod = moving && st.lod;
+    const coarse = proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
-    st.lastPath = lod ? "forward-half" : path;
+    st.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : path;
     // M = R^T P (column-major for GL) for the background
     const R = st.R;
     const M = new Float32Array(9);
@@ -693,8 +794,8 @@ async function main() {
       gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
       gl.uniform1f(meshProg.u.uScale, scaleExp);
       gl.uniform1i(meshProg.u.uTonemap, tm);
-      gl.bindVertexArray(meshVao);
-      gl.drawElements(gl.TRIANGLES, nf * 3, gl.UNSIGNED_INT, 0);
+      gl.bindVertexArray(coarse ? proxyVao : meshVao);
+      gl.drawElements(gl.TRIANGLES, coarse ? proxy.faces.length : nf * 3, gl.UNSIGNED_INT, 0);
       gl.disable(gl.CULL_FACE);
       if (st.background) {
         gl.depthFunc(gl.LEQUAL);
@@ -754,6 +855,7 @@ async function main() {
     $("background").checked = st.background;
     $("spin").checked = st.spin === "light";
     $("lod").checked = st.lod;
+    $("lod-mesh").checked = st.lodMesh;
     rotOut.textContent = `light yaw ${st.rot[0].toFixed(1)}°  pitch ${st.rot[1].toFixed(1)}°  roll ${st.rot[2].toFixed(1)}°`;
   }
   function updateStats() {
@@ -761,6 +863,7 @@ async function main() {
     const m = modes[st.mode];
     statsOut.textContent = `${m.name}: ${m.n_bands} bands (light ${nl})` +
       `${m.coloured ? ", coloured" : ""}\n${nv} vertices, ${nf} triangles\n` +
+      `${proxy ? `moving: ${proxy.triangles} triangles\n` : ""}` +
       `${s.ms.toFixed(1)} ms/frame  ${s.fps.toFixed(1)} fps`;
   }
   const invalidate = (lightToo = false) => { st.dirty = true; if (lightToo) st.lightDirty = true; schedule(); };
@@ -770,7 +873,10 @@ async function main() {
   modeSel.addEventListener("change", () => { st.mode = Number(modeSel.value); invalidate(true); syncUI(); });
   $("background").addEventListener("change", (e) => { api.setBackground(e.target.checked); });
   cullBox.addEventListener("change", (e) => { api.setCull(e.target.checked); });
-  $("lod").addEventListener("change", (e) => { api.setLod(e.target.checked); });
+  $("lod").addEventListener("change", (e) => { api.setLod({ half: e.target.checked }); });
+  $("lod-mesh").addEventListener("change", (e) => { api.setLod({ mesh: e.target.checked }); });
+  $("lod-mesh-row").hidden = proxy === null;
+  if (proxy) $("lod-mesh-row").title = `${proxy.triangles} of ${nf} triangles (vertex clustering, a ${proxy.grid}³ grid); the exact mesh follows as soon as the camera stops`;
   $("spin").addEventListener("change", (e) => { api.setSpin(e.target.checked); });
   $("reset").addEventListener("click", () => {
     st.cam = { eye: cam0.eye.slice(), target: cam0.target.slice(), up: cam0.up.slice(), fov: cam0.fov };
@@ -824,8 +930,9 @@ async function main() {
   }
 
   // While the camera moves (orbit, dolly, camera spin) the forward frames may be drawn at half the
-  // resolution and scaled up (st.lod, the panel's box); 150 ms after the last move one exact frame
-  // at full resolution follows.  Frames set through the hook (setCamera) are always exact.
+  // resolution and scaled up (st.lod, the panel's box) and with the coarse proxy instead of the
+  // mesh (st.lodMesh, large meshes only); 150 ms after the last move one exact frame at full
+  // resolution follows.  Frames set through the hook (setCamera) are always exact.
   let settleTimer = null;
   function cameraMoving() {
     st.movingUntil = performance.now() + 150;
@@ -892,13 +999,29 @@ async function main() {
     },
     getMode: () => modes[st.mode].name,
     transferPath: () => modes[st.mode].path,
-    // "forward" | "deferred" | null (auto: deferred once the camera is still, forward while it moves)
+    // "forward" | "deferred" | "coarse" (forward, the proxy, full resolution) | null (auto: deferred
+    // once the camera is still, forward while it moves)
     setRenderPath(p) {
-      if (![null, "forward", "deferred"].includes(p)) throw new TypeError(`render path must be "forward", "deferred" or null, got ${p}`);
+      if (![null, "forward", "deferred", "coarse"].includes(p)) {
+        throw new TypeError(`render path must be "forward", "deferred", "coarse" or null, got ${p}`);
+      }
+      if (p === "coarse" && !proxy) throw new RangeError(`this mesh has no coarse proxy (${nf} <= ${LOD_MIN_TRIANGLES} triangles)`);
       st.forcePath = p; invalidate();
     },
     renderPath: () => st.lastPath,
-    setLod(on) { st.lod = Boolean(on); syncUI(); invalidate(); },
+    // true / false: both levels of detail of a moving camera; {half, mesh}: either one
+    setLod(on) {
+      if (on !== null && typeof on === "object") {
+        if ("half" in on) st.lod = Boolean(on.half);
+        if ("mesh" in on) st.lodMesh = Boolean(on.mesh);
+      } else {
+        st.lod = st.lodMesh = Boolean(on);
+      }
+      syncUI(); invalidate();
+    },
+    getLod: () => ({ half: st.lod, mesh: st.lodMesh,
+                     proxy: proxy && { triangles: proxy.triangles, clusters: proxy.clusters, grid: proxy.grid, ms: proxy.ms } }),
+    proxyFaces: () => (proxy ? Array.from(proxy.faces) : null),
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
     setCull(on) { st.cullSetting = on === null || on === undefined ? null : Boolean(on); invalidate(); syncUI(); },
     getCull: () => cullNow(),
