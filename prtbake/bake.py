@@ -637,6 +637,13 @@ def _auto_pilot(plan: _Plan, k: int):
     return state.ids, k, state, a, r, cap.astype(np.int64), stats
 
 
+def _sub_plan(plan: _Plan, pick: np.ndarray, st: _Settings, ds: _DirectionSet) -> _Plan:
+    """A plan over the baked vertices ``pick`` only (same scene), in that order, with ``st`` and ``ds``."""
+    k = len(pick)
+    return _Plan(st=st, scene=plan.scene, ds=ds, origins32=plan.origins32[pick], frames=plan.frames[pick], P=plan.P,
+                 order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES), eps=plan.eps)
+
+
 def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
     """This mesh's error model for ``samples="auto"``, measured: (kappa, rate, pick, err, notes) or None.
 
@@ -672,8 +679,7 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         Mk, _ = _chunk_rotations(plan, int(kk), ids)
         sel = np.flatnonzero(rank[pick] // CHUNK_VERTICES == kk)
         M[sel] = Mk[rank[pick][sel] - kk * CHUNK_VERTICES]
-    sub = _Plan(st=st, scene=plan.scene, ds=plan.ds, origins32=plan.origins32[pick], frames=plan.frames[pick],
-                P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES), eps=plan.eps)
+    sub = _sub_plan(plan, pick, st, plan.ds)
     ms = list(AUTO_CALIBRATION_BATCHES)
     m_all = len(plan.ds.batch_slices)
     c = plan.ds.WY32.shape[1]
@@ -934,9 +940,7 @@ def _bands_probe(plan: _Plan):
     k = min(AUTO_BANDS_PROBE_VERTICES, u)
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(2,)))
     pick = plan.order[np.sort(rng.choice(u, size=k, replace=False))]  # in Morton order
-    sub = _Plan(st=st, scene=plan.scene, ds=_direction_set(st), origins32=plan.origins32[pick],
-                frames=plan.frames[pick], P=plan.P, order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES),
-                eps=plan.eps)
+    sub = _sub_plan(plan, pick, st, _direction_set(st))
     c = st.n_bands ** 2
     T, noise, energy = np.zeros((k, c)), np.zeros((k, c)), np.zeros(k)
     rays = 0
@@ -1702,8 +1706,6 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
             energy_rows = Ep * r ** 2 if grey else (Ep[:, None] * r ** 2).reshape(-1)
         elif st.mode == "unshadowed":  # exact: ‖f‖² = ρ² ∫ (cos⁺/π)² = ρ² OPEN_NORM² on every baked vertex
             energy_rows = ((rho ** 2) * (live if grey else live[:, None])).reshape(-1) * OPEN_NORM ** 2
-        if probe is not None:
-            pass  # noise_rows is the probe's
         elif noise_v is not None and noise_v.shape[1] == c:  # the noise vector (v, c): albedo as the transfer's
             noise_rows = noise_v * rho[:, None] if grey else noise_v[:, None, :] * rho[:, :, None]
         elif noise_v is not None:  # per-band noise energy (v, n_bands)
