@@ -146,11 +146,13 @@ DEFAULT_TOL = 0.05
 MAX_BANDS = 16
 #: the largest sample count accepted (per vertex, per pass)
 MAX_SAMPLES = 1 << 16
+#: samplers whose directions are independent draws: their control variate leaves each ray out (_estimate)
+IID_SAMPLERS = ("uniform", "cosine")
 #: fixed chunk of vertices (never derived from the worker count: determinism)
 CHUNK_VERTICES = 512
 #: adaptive sampling: batch size, and the range of samples per vertex
-AUTO_BATCH = 32
-AUTO_MIN_SAMPLES = 64
+AUTO_BATCH = 16
+AUTO_MIN_SAMPLES = 32
 AUTO_MAX_SAMPLES = 4096
 #: adaptive sampling: the error of the first m batches of one scrambled Sobol
 #: sequence falls as m^-AUTO_QMC_RATE times the spread of single-batch means
@@ -179,7 +181,11 @@ AUTO_UNIFORM_CAP = 256
 #: 64 … 512 samples against all 4096 gives this mesh's scale and rate (:func:`_auto_calibrate`)
 AUTO_CALIBRATION_VERTICES = 256
 #: ... the batch counts (of AUTO_BATCH) at which the calibration measures the error
-AUTO_CALIBRATION_BATCHES = (2, 4, 8, 16)
+AUTO_CALIBRATION_BATCHES = (2, 4, 8, 16, 32, 64)
+#: ... and this many of the all-open/blocked vertices, whose one-ray model (the error of a ray
+#: flipping) is a bound, not a measure: the control variate makes a truly open vertex exact, so what
+#: is left is the occluders the pilot missed, and how many vertices have them is a property of the mesh
+AUTO_CALIBRATION_UNIFORM = 64
 #: ``n_bands="auto"`` bakes this many bands and truncates
 AUTO_MAX_BANDS = 12
 #: ``n_bands="auto"`` keeps the fewest bands whose estimated error is at most this × tol
@@ -261,9 +267,11 @@ class _Settings:
     workers: int
     up: str
     bands_probe: bool = False  # the settings of _bands_probe's own bake (never a user's)
+    control_variate: bool = True  # subtract the direction set's known error on an open vertex (_open_errors)
 
 
-def _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up) -> _Settings:
+def _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up,
+              control_variate: bool = True) -> _Settings:
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     bands_auto = n_bands == "auto"
@@ -287,7 +295,10 @@ def _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up) 
     workers = (os.cpu_count() or 1) if workers is None else _int_arg(workers, "workers (--workers)", 1, 1024)
     if up not in UP_AXES:
         raise ValueError(f"up (--up) must be 'y' or 'z', got {up!r}")
-    return _Settings(nb, bands_auto, mode, bounces, s, samples_auto, sampler, seed, float(tol), int(workers), up)
+    if not isinstance(control_variate, (bool, np.bool_)):
+        raise ValueError(f"control_variate must be True or False, got {control_variate!r}")
+    return _Settings(nb, bands_auto, mode, bounces, s, samples_auto, sampler, seed, float(tol), int(workers), up,
+                     control_variate=bool(control_variate))
 
 
 # ----------------------------------------------------------------------------
@@ -305,6 +316,11 @@ class _DirectionSet:
     batch_slices: list  # per batch: slice into the arrays
     batch_size: int  # samples per batch (the divisor of its estimate)
     energy: bool = False  # WY32's last column estimates ∫ (V cos⁺/π)² dω (see _with_energy)
+    #: (n_batches, columns of WY32) float64: each batch's own estimate of a fully open vertex minus the
+    #: exact value (its quadrature error, known without a ray: see :func:`_open_errors`)
+    open_error: np.ndarray | None = None
+    open_cum: np.ndarray | None = None  # (n_batches + 1, columns): cumulative sums of open_error
+    open_t: np.ndarray | None = None  # (columns,) the exact transfer of a fully open vertex (local frame)
 
 
 def _replicate_halves(st: _Settings) -> bool:
@@ -367,8 +383,91 @@ def _direction_set(st: _Settings) -> _DirectionSet:
     WY = Y * w[:, None]
     energy = _with_energy(st)
     WY32 = np.concatenate([WY, (w * dirs[:, 2] / np.pi)[:, None]], axis=1) if energy else WY
+    WY32 = WY32.astype(np.float32)
+    open_error, open_t = _open_errors(WY32, slices, B, st.n_bands, energy)
+    if not st.control_variate:  # the plain estimator: (1/N) Σ V w y, every correction below zero
+        open_error = np.zeros_like(open_error)
+    open_cum = np.concatenate([np.zeros((1, open_error.shape[1])), np.cumsum(open_error, axis=0)])
     return _DirectionSet(dirs32=np.ascontiguousarray(dirs, dtype=np.float32), weight=w, Y=Y, WY=WY,
-                         WY32=WY32.astype(np.float32), batch_slices=slices, batch_size=B, energy=energy)
+                         WY32=WY32, batch_slices=slices, batch_size=B, energy=energy,
+                         open_error=open_error, open_cum=open_cum, open_t=open_t)
+
+
+def _open_errors(WY32: np.ndarray, slices: list, batch_size: int, n_bands: int, energy: bool):
+    """((n_batches, columns) each batch's estimate for a fully open vertex minus the exact open transfer,
+    (columns,) that exact transfer).
+
+    A vertex that sees the whole hemisphere has the transfer of the clamped
+    cosine, (1/π) A_l y_l^0 in its local frame (B.37; the energy column:
+    ∫ cos²θ/π² dω = OPEN_NORM²).  Every vertex shares the direction set, so
+    the set's quadrature error on it is one fixed vector per batch, the same
+    for every open vertex of the mesh — and not small: 64 scrambled Sobol
+    directions miss it by 2.4–5.0 % of OPEN_NORM over seeds 1–4 (measured
+    on far-apart open triangles), 32 by 4.2–8.4 %.  :func:`_estimate`
+    subtracts it as a control variate, scaled by the vertex's escaped
+    fraction; :func:`_trace_chunk` does the same per batch for the batches'
+    spread, the adaptive pilot's noise estimate.
+    """
+    c = n_bands * n_bands
+    open_t = np.zeros(WY32.shape[1])
+    open_t[:c] = sh.rotate_zonal(sh.clamped_cosine_zonal(n_bands) / np.pi, np.array([0.0, 0.0, 1.0]))
+    if energy:
+        open_t[c] = OPEN_NORM ** 2
+    # (a batch with no direction above the horizon estimates 0: its error is −open_t)
+    return np.stack([WY32[sl].astype(np.float64).sum(axis=0) / batch_size - open_t for sl in slices]), open_t
+
+
+def _estimate(plan: _Plan, state: _ChunkState) -> np.ndarray:
+    """(K, columns) local-frame transfer of a traced chunk: the mean of its rays with the control variate.
+
+    With g_k = w_k y(ω_k) the N = m·B samples of the vertex's m batches, n of
+    them traced (above the horizon) and E of those escaped, the plain
+    estimate is raw = (1/N) Σ V_k g_k, and the open vertex's
+    T_o = E[g] is known (:func:`_open_errors`).  Subtracted:
+
+        C = (1/N) Σ_k β₋ₖ (g_k − T_o),   β₋ₖ = (E − V_k)/(n − 1),
+
+    the escaped fraction of the *other* traced rays (β₋ₖ = E/n for a sample
+    below the horizon), for the samplers of independent directions
+    (:data:`IID_SAMPLERS`): leaving sample k out makes β₋ₖ independent of
+    g_k, so E[C] = 0 and raw − C is unbiased, where β = E/n for every k has
+    the ratio estimator's bias Cov(V, g)/N (measured: 5–7 standard errors at
+    8 uniform samples over 400 seeds; 1 with the leave-one-out form).  For
+    stratified and scrambled-net samples the points are not independent and
+    the leave-one-out term itself is an O(1/N) bias (measured for Sobol on a
+    half-open well: 0.4–0.6 of the RMS error at 256–1024 samples), while
+    β = E/n for every k is biased only by Cov(β, Δ_m), a product of two
+    quadrature errors (measured over 200 seeds on wells open to 45° and 72°:
+    |mean − closed form| 0.03–0.11 of the RMS error at 8–1024 samples, the
+    noise of a 200-seed mean, as without the control variate), so those
+    take C = (E/n) Δ_m, Δ_m = open_cum[m]/m.
+    Pooled over all the vertex's batches, not per batch (which keeps each
+    small batch's covariance, a floor that does not fall with m).  Both are
+    exact for a fully open (E = n) and a fully blocked (E = 0) vertex.  The
+    leave-one-out form from the chunk's sums (Σ_{traced} g_k = N (Δ_m + T_o)):
+
+        N C = [E (N (Δ_m + T_o) − n T_o) − N raw + E T_o] / (n − 1) − (N − n) (E/n) T_o.
+    """
+    ds = plan.ds
+    nb = state.nb
+    m = np.maximum(nb, 1).astype(np.float64)
+    raw = (state.sums + state.cv) / m[:, None]
+    if not plan.st.control_variate:
+        return raw
+    N = nb.astype(np.float64) * ds.batch_size
+    n = state.traced.astype(np.float64)
+    E = state.escaped.astype(np.float64)
+    To = ds.open_t[None, :]
+    delta = ds.open_cum[nb] / m[:, None]
+    if plan.st.sampler not in IID_SAMPLERS:
+        # stratified and scrambled-net samples: β = E/n for all (see above)
+        return raw - np.where(n > 0, E / np.maximum(n, 1.0), 0.0)[:, None] * delta
+    ok = n >= 2  # one traced ray leaves no other ray to take β from: the plain estimate
+    n1 = np.where(ok, n - 1.0, 1.0)[:, None]
+    NC = ((E[:, None] * (N[:, None] * (delta + To) - n[:, None] * To) - N[:, None] * raw + E[:, None] * To) / n1
+          - ((N - n) * np.where(n > 0, E / np.maximum(n, 1.0), 0.0))[:, None] * To)
+    C = NC / np.maximum(N, 1.0)[:, None]
+    return np.where(ok[:, None], raw - C, raw)
 
 
 @dataclass
@@ -566,6 +665,11 @@ class _ChunkState:
     hit_any: np.ndarray
     miss_any: np.ndarray
     first_half: np.ndarray | None = None
+    # the control variate (:func:`_open_errors`): rays traced and escaped per vertex, and Σ_b β_b δ_b of
+    # the per-batch corrections folded into sums (undone by :func:`_estimate` for the pooled one)
+    traced: np.ndarray | None = None
+    escaped: np.ndarray | None = None
+    cv: np.ndarray | None = None
 
 
 def _new_state(plan: _Plan, k: int) -> _ChunkState:
@@ -581,6 +685,10 @@ def _trace_chunk(plan: _Plan, state: _ChunkState, until: np.ndarray, stats: _Sta
     st, ds = plan.st, plan.ds
     c = ds.WY32.shape[1]
     ids = state.ids
+    if state.traced is None:
+        state.traced = np.zeros(len(ids), dtype=np.int64)
+        state.escaped = np.zeros(len(ids), dtype=np.int64)
+        state.cv = np.zeros((len(ids), c))
     start = int(state.nb.min()) if len(ids) else 0
     for b in range(start, int(until.max()) if len(ids) else 0):
         active = np.flatnonzero((state.nb == b) & (until > b))
@@ -596,6 +704,14 @@ def _trace_chunk(plan: _Plan, state: _ChunkState, until: np.ndarray, stats: _Sta
             stats.rays += len(o)
             occ = occ.reshape(len(active), n)
             est = _project(~occ, ds.WY32[sl]) / ds.batch_size
+            # the batch's own control variate (its spread then measures the corrected estimate's noise;
+            # the transfer itself takes the pooled one: _estimate)
+            esc = n - np.count_nonzero(occ, axis=1)
+            corr = (esc / n)[:, None] * ds.open_error[b][None, :]
+            est -= corr
+            state.cv[active] += corr
+            state.traced[active] += n
+            state.escaped[active] += esc
             if st.samples_auto:
                 state.hit_any[active] |= occ.any(axis=1)
                 state.miss_any[active] |= ~occ.all(axis=1)
@@ -645,41 +761,56 @@ def _sub_plan(plan: _Plan, pick: np.ndarray, st: _Settings, ds: _DirectionSet) -
 
 
 def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
-    """This mesh's error model for ``samples="auto"``, measured: (kappa, rate, pick, err, notes) or None.
+    """This mesh's error model for ``samples="auto"``, measured: a dict, or None (too few vertices).
 
-    The pilot predicts vertex i's error after m batches as a_i m^-r (r =
-    AUTO_ALLOC_RATE, a spread-of-batches estimate at the pilot's m0).  On
-    :data:`AUTO_CALIBRATION_VERTICES` noisy vertices (a seeded draw) the
-    bake's own rays — same direction set, same turn about the normal, so
-    their first m0 batches *are* their pilot — are traced to all
+    The pilot predicts vertex i's error after m batches as a_i m^-r (noisy
+    vertices: r = AUTO_ALLOC_RATE, a spread-of-batches estimate at the
+    pilot's m0; all-open/blocked ones: the one-ray bound, r = 1).  On
+    :data:`AUTO_CALIBRATION_VERTICES` noisy vertices and
+    :data:`AUTO_CALIBRATION_UNIFORM` all-open/blocked ones (seeded draws)
+    the bake's own rays — same direction set, same turn about the normal,
+    so their first m0 batches *are* their pilot — are traced to all
     AUTO_MAX_SAMPLES, and the error of their first m batches against all of
-    them is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` (beyond the last,
-    extrapolated per vertex at the fitted rate).  The RMS is fitted
-    (log-log least squares) as κ · RMS_i(a_i m0^-r) · (m/m0)^-rate, and the
-    allocation uses κ a_i m0^-r (m/m0)^-rate: the pilot's relative spread
-    between vertices, this mesh's measured scale and rate.  ``err`` (k, J),
-    the measured errors of the picked vertices at every candidate count
-    m0·2^j, lets :func:`_auto_allocate` check its budget on measured errors
-    (which also catches the vertices whose pilot happened to read low).
-    Deterministic; threads of this machine whatever the route.
+    them is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` (beyond the
+    last, extrapolated per vertex at the fitted rate).  For each class the
+    RMS is fitted (log-log least squares) as κ · RMS_i(a_i m0^-r) ·
+    (m/m0)^-rate, and the allocation uses κ a_i m0^-r (m/m0)^-rate: the
+    pilot's relative spread between vertices, this mesh's measured scale and
+    rate.  The all-open/blocked class's κ is at least √(3/k) of its bound
+    (k picked: were none of them wrong, the rule of three still allows 3/k
+    of the class to hide an occluder the pilot missed).
+
+    Returns {"noisy": (κ, rate, pick, err) or None, "uniform": (κ, rate) or
+    None, "notes": {...}}: ``err`` (k, J), the measured errors of the picked
+    noisy vertices at every candidate count m0·2^j, lets
+    :func:`_auto_allocate` check its budget on measured errors (which also
+    catches the vertices whose pilot happened to read low).  Deterministic;
+    threads of this machine whatever the route.
     """
     st = plan.st
-    cand = np.flatnonzero(noisy)
-    k = min(AUTO_CALIBRATION_VERTICES, len(cand))
-    if k < 16:
+    m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
+    picks = []
+    for key, mask, want, spawn in (("noisy", noisy, AUTO_CALIBRATION_VERTICES, 3),
+                                   ("uniform", ~noisy, AUTO_CALIBRATION_UNIFORM, 4)):
+        cand = np.flatnonzero(mask)
+        k = min(want, len(cand))
+        if k >= 16:
+            rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(spawn,)))
+            picks.append((key, np.sort(rng.choice(cand, size=k, replace=False))))
+    if not picks:
         return None
-    rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(3,)))
-    pick = np.sort(rng.choice(cand, size=k, replace=False))
+    pick_all = np.concatenate([p for _, p in picks])
+    k = len(pick_all)
     # the bake's own turn about the normal of each picked vertex (its chunk's draw)
     rank = np.zeros(len(plan.order), dtype=np.int64)
     rank[plan.order] = np.arange(len(plan.order))
     M = np.zeros((k, 3, 3))
-    for kk in np.unique(rank[pick] // CHUNK_VERTICES):
+    for kk in np.unique(rank[pick_all] // CHUNK_VERTICES):
         ids = _chunk_ids(plan, int(kk))
         Mk, _ = _chunk_rotations(plan, int(kk), ids)
-        sel = np.flatnonzero(rank[pick] // CHUNK_VERTICES == kk)
-        M[sel] = Mk[rank[pick][sel] - kk * CHUNK_VERTICES]
-    sub = _sub_plan(plan, pick, st, plan.ds)
+        sel = np.flatnonzero(rank[pick_all] // CHUNK_VERTICES == kk)
+        M[sel] = Mk[rank[pick_all][sel] - kk * CHUNK_VERTICES]
+    sub = _sub_plan(plan, pick_all, st, plan.ds)
     ms = list(AUTO_CALIBRATION_BATCHES)
     m_all = len(plan.ds.batch_slices)
     c = plan.ds.WY32.shape[1]
@@ -694,33 +825,56 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         snaps = []
         for m in ms + [m_all]:
             _trace_chunk(sub, state, np.full(K, m, dtype=np.int64), stats)
-            snaps.append(state.sums / state.nb[:, None])
-        # T_m − T_all = e_m − e_all: all m_all batches are a net far finer than the first m
-        # (e_all ≈ (m_all/m)^-rate e_m, 0.19 e_m at 512 of 4096), so this is e_m to a few per cent
+            snaps.append(_estimate(sub, state))
+        # ‖T_m − T_all‖: the nested prefixes of one sequence refine each other, so (measured on the knot
+        # and the rock against an independent reference) ‖T_m − T_all‖² ≈ e_m² − e_all², which reads
+        # 3 % low at 512 of 4096 and 9 % at 1024; undone below once the rate is known
         e = np.stack([np.linalg.norm(t - snaps[-1], axis=1) for t in snaps[:-1]], axis=1) / OPEN_NORM
         return ids, e, stats
 
-    err = np.zeros((k, len(ms)))
+    err_all = np.zeros((k, len(ms)))
     rays = 0
     for _, (ids, e, s) in _run_chunks(run, range(sub.n_chunks), st.workers):
-        err[ids] = e
+        err_all[ids] = e
         rays += s.rays
-    m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
-    r0 = AUTO_ALLOC_RATE if st.sampler == "sobol" else 0.5
-    pred0 = math.sqrt(float(np.mean((a[pick] * float(m0) ** -r0) ** 2)))
     x = np.log(np.asarray(ms, dtype=np.float64) / m0)
-    y = np.log(np.sqrt(np.mean(err ** 2, axis=0)))
-    slope, icpt = np.polyfit(x, y, 1)
-    rate = float(np.clip(-slope, 0.4, 1.5))
-    kappa = float(np.clip(math.exp(icpt) / max(pred0, 1e-300), 0.25, 4.0))
-    # measured errors at every candidate count m0·2^j (beyond the measured ones: the last, at the fitted rate)
     cand_m = m0 * 2 ** np.arange(int(np.log2(m_all // m0)) + 1)
     at = {m: i for i, m in enumerate(ms)}
-    err_c = np.stack([err[:, at[m]] if m in at else err[:, -1] * (m / ms[-1]) ** -rate for m in cand_m], axis=1)
-    notes = {"vertices": int(k), "rays": int(rays), "kappa": kappa, "rate": rate,
-             "rms_error_at": {str(m * AUTO_BATCH): float(v) for m, v in zip(ms, np.exp(y))},
-             "pilot_predicted_at_min": pred0}
-    return kappa, rate, pick, err_c, notes
+    out = {"noisy": None, "uniform": None}
+    notes = {"vertices": int(k), "rays": int(rays)}
+    start = 0
+    for key, pick in picks:
+        err = err_all[start:start + len(pick)]
+        start += len(pick)
+        r0 = (AUTO_ALLOC_RATE if st.sampler == "sobol" else 0.5) if key == "noisy" else 1.0
+        pred0 = math.sqrt(float(np.mean((a[pick] * float(m0) ** -r0) ** 2)))
+        rms = np.sqrt(np.mean(err ** 2, axis=0))
+        floor = 0.25 if key == "noisy" else math.sqrt(3.0 / len(pick))
+        nested = r0
+        if np.all(rms > 0):
+            nested = float(np.clip(-np.polyfit(x, np.log(rms), 1)[0], 0.4, 1.5))
+            # e_m² = ‖T_m − T_all‖² + e_all², e_all = e_m (m_all/m)^-rate
+            err = err / np.sqrt(1.0 - (np.asarray(ms, dtype=np.float64) / m_all) ** (2.0 * nested))[None, :]
+            rms = np.sqrt(np.mean(err ** 2, axis=0))
+            slope, icpt = np.polyfit(x, np.log(rms), 1)
+            rate = float(np.clip(-slope, 0.4, 1.5))
+            kappa = float(np.clip(math.exp(icpt) / max(pred0, 1e-300), floor, 4.0))
+        else:  # some count read exactly right on every picked vertex (truly open or blocked ones)
+            rate, kappa = r0, float(np.clip(float(rms.max()) / max(pred0, 1e-300), floor, 4.0))
+        sfx = "" if key == "noisy" else "_uniform"
+        notes.update({f"vertices_{key}": int(len(pick)), f"kappa{sfx}": kappa, f"rate{sfx}": rate,
+                      f"nested_rate{sfx}": nested,
+                      f"rms_error_at{sfx}": {str(m * AUTO_BATCH): float(v) for m, v in zip(ms, rms)},
+                      f"pilot_predicted_at_min{sfx}": pred0})
+        if key == "noisy":
+            # measured errors at every candidate count m0·2^j (beyond the measured ones: the last, at the fitted rate)
+            err_c = np.stack([err[:, at[m]] if m in at else err[:, -1] * (m / ms[-1]) ** -rate for m in cand_m],
+                             axis=1)
+            out["noisy"] = (kappa, rate, pick, err_c)
+        else:
+            out["uniform"] = (kappa, rate)
+    out["notes"] = notes
+    return out
 
 
 def _smooth_pilot(a: np.ndarray, noisy: np.ndarray, faces_u: np.ndarray) -> np.ndarray:
@@ -760,11 +914,11 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
     log space (a deterministic global pass).  Where even the caps miss
     ``tol``, every vertex gets its cap.
 
-    ``check`` = (pick (k,), err (k, J)): measured errors of some vertices at
-    every candidate (:func:`_auto_calibrate`).  The budget is then judged on
-    the model's sum scaled, over the vertices that ``pick`` stands for (those
-    with the same rate, i.e. the noisy ones), by Σ measured² / Σ model² on
-    the picked vertices at the counts this λ gives them.
+    ``check`` = (group (n,) bool, pick (k,), err (k, J)): measured errors of
+    some vertices of ``group`` at every candidate (:func:`_auto_calibrate`).
+    The budget is then judged on the model's sum scaled, over ``group``, by
+    Σ measured² / Σ model² on the picked vertices at the counts this λ gives
+    them.
 
     >>> _auto_allocate(np.array([1.0, 1.0]), np.array([0.5, 0.5]), 2, np.array([100, 100]), 0.25).tolist()
     [16, 16]
@@ -781,8 +935,7 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
     rows = np.arange(n)
 
     if check is not None:
-        cpick, cerr = check
-        group = r == r[cpick[0]]  # the vertices the picked ones stand for
+        group, cpick, cerr = check  # the picked vertices stand for the group
         cJ = min(cerr.shape[1], e2.shape[1])
 
     def total(j):
@@ -822,7 +975,7 @@ def _finish_chunk(plan: _Plan, state: _ChunkState):
     rate = AUTO_QMC_RATE if st.sampler == "sobol" else 0.5
     sums, sumsq, nb = state.sums, state.sumsq, state.nb
     c = st.n_bands ** 2
-    T_local = sums / nb[:, None]
+    T_local = _estimate(plan, state)
     T = _to_sh(T_local[:, :c], state.R_sh, st.n_bands)
     noise = None
     if st.bands_auto and not st.samples_auto and n_batches == 2:
@@ -1100,7 +1253,7 @@ def _checkpoint_fields(mesh: Mesh, st: _Settings, robust: bool) -> dict:
             "mesh_normals_albedo": h.hexdigest(), "n_bands": st.n_bands, "bands_auto": st.bands_auto,
             "mode": st.mode, "bounces": st.bounces, "samples": "auto" if st.samples_auto else st.samples,
             "sampler": st.sampler, "seed": st.seed, "tol": st.tol if used_tol else None, "up": st.up,
-            "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES}
+            "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES, "control_variate": st.control_variate}
 
 
 def _fields_key(fields_: dict) -> str:
@@ -1510,7 +1663,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
          sampler: str = DEFAULT_SAMPLER, seed: int = 0, tol: float = DEFAULT_TOL, workers=None,
          progress=False, *, up: str | None = None, robust: bool = False,
          log=None, light=None, scheduler=None, dask_workers=None, checkpoint=None,
-         resume: bool = False) -> TransferFile:
+         resume: bool = False, control_variate: bool = True) -> TransferFile:
     """Bake per-vertex SH transfer (see the module docstring).
 
     Parameters
@@ -1568,6 +1721,11 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         Continue from ``checkpoint``'s chunks (refused, naming what differs,
         when they are from another mesh, seed or setting); without it an
         existing checkpoint folder is refused.
+    control_variate : bool
+        Subtract the direction set's known quadrature error on a fully open
+        vertex, scaled by each vertex's escaped fraction (default; see
+        :func:`_open_errors`).  False gives the plain Monte-Carlo estimator
+        (1/N) Σ V w y, for comparisons.
 
     Returns
     -------
@@ -1579,7 +1737,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     if not isinstance(mesh, Mesh):
         mesh = load_mesh(mesh, up=up or "y")
     up = up or mesh.up
-    st = _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up)
+    st = _settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up, control_variate)
     L_auto = _light_arg(light, st.n_bands) if (light is not None and st.bands_auto) else None
     V = mesh.n_vertices
     c = st.n_bands ** 2
@@ -1657,12 +1815,15 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
                     cal = _auto_calibrate(local_plan(), a_u, noisy)
                     check = None
-                    if cal is not None:  # this mesh's measured scale and rate (noisy vertices)
-                        kappa, rate, pick, err_c, calibration = cal
-                        a_u = np.where(noisy, kappa * a_u * float(m0) ** (rate - r_u), a_u)
-                        r_u = np.where(noisy, rate, r_u)
+                    if cal is not None:  # this mesh's measured scale and rate, for each class of vertices
+                        calibration = cal["notes"]
                         stats.rays += calibration["rays"]
-                        check = (pick, err_c)
+                        for mask, fit in ((noisy, cal["noisy"]), (~noisy, cal["uniform"])):
+                            if fit is not None:
+                                a_u = np.where(mask, fit[0] * a_u * float(m0) ** (fit[1] - r_u), a_u)
+                                r_u = np.where(mask, fit[1], r_u)
+                        if cal["noisy"] is not None:
+                            check = (noisy, cal["noisy"][2], cal["noisy"][3])
                     until_u = _auto_allocate(a_u, r_u, m0, cap_u, AUTO_SAFETY * st.tol, check=check)
                     per_chunk = [(pl[0], until_u[pl[0].ids]) for pl in pilots]
                 for _, (ids, T, ns, s, nz) in run_pass("direct", "direct", per_chunk):
@@ -1727,6 +1888,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         "bounces": st.bounces,
         "samples": "auto" if st.samples_auto else (0 if st.mode == "unshadowed" else st.samples),
         "sampler": st.sampler,
+        "control_variate": st.control_variate if st.mode != "unshadowed" else None,
         "seed": st.seed,
         "tol": st.tol if (st.samples_auto or st.bands_auto) else None,
         "up": st.up,

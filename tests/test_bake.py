@@ -186,7 +186,8 @@ def test_bounce_normalisation_is_sampler_independent():
 
 @pytest.mark.slow
 def test_convergence_rate_per_sampler():
-    """RMS error against the closed form on an unoccluded sphere falls at each sampler's rate."""
+    """RMS error of the plain estimator against the closed form on an unoccluded sphere falls at each
+    sampler's rate (the control variate makes that sphere exact: the next test)."""
     m = _sphere(1)
     ref = bake(m, mode="unshadowed").transfer
     ns = [64, 256, 1024]
@@ -194,13 +195,62 @@ def test_convergence_rate_per_sampler():
     for sampler in ("uniform", "cosine", "stratified", "sobol"):
         rms = []
         for n in ns:
-            e = [np.sum((bake(m, samples=n, sampler=sampler, seed=s, workers=1).transfer - ref) ** 2, axis=1).mean()
+            e = [np.sum((bake(m, samples=n, sampler=sampler, seed=s, workers=1,
+                              control_variate=False).transfer - ref) ** 2, axis=1).mean()
                  for s in range(6)]
             rms.append(np.sqrt(np.mean(e)))
         slopes[sampler] = np.polyfit(np.log(ns), np.log(rms), 1)[0]
     assert -0.7 < slopes["uniform"] < -0.3 and -0.7 < slopes["cosine"] < -0.3, slopes
     assert slopes["stratified"] < -0.8, slopes  # O(n^-1)
     assert slopes["sobol"] < -1.2, slopes  # O(n^-3/2) measured -1.39 over 64 … 4096
+
+
+@pytest.mark.parametrize("sampler", ["uniform", "cosine", "stratified", "sobol"])
+def test_control_variate_makes_an_open_vertex_exact(sampler):
+    """Every ray of a convex mesh escapes: the control variate leaves the closed form, to float32."""
+    m = _sphere(1)
+    ref = bake(m, mode="unshadowed").transfer
+    # (uniform: directions over the sphere, of which fewer than 2 above the horizon leave no other ray for
+    # the leave-one-out β: the plain estimate; 16 and 100 have enough)
+    for n in ((16, 100) if sampler == "uniform" else (2, 16, 100)):
+        got = bake(m, samples=n, sampler=sampler, seed=3, workers=1)
+        # float32 products of the projection: ~1e-7 of the largest coefficient (0.28 ρ)
+        np.testing.assert_allclose(got.transfer, ref, atol=2e-6)
+        assert got.meta["control_variate"] is True
+        plain = bake(m, samples=n, sampler=sampler, seed=3, workers=1, control_variate=False)
+        assert np.abs(plain.transfer - ref).max() > 1e-3 and plain.meta["control_variate"] is False
+
+
+def _well_cone_transfer(radius, depth=1.0, rho=0.8):
+    """The closed-form transfer of the well's floor centre (4 bands): the visible cone of half-angle atan(r/h)."""
+    mu0 = np.cos(np.arctan(radius / depth))
+    x, w = np.polynomial.legendre.leggauss(8)  # exact for the degree-4 polynomial μ P_l(μ)
+    mu = mu0 + (1 - mu0) * (x + 1) / 2
+    wm = w * (1 - mu0) / 2
+    ref = np.zeros(16)
+    for l in range(4):
+        ref[l * (l + 1)] = rho / np.pi * 2 * np.pi * np.sqrt((2 * l + 1) / (4 * np.pi)) * np.sum(
+            wm * mu * special.eval_legendre(l, mu))
+    return ref
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sampler,n", [("uniform", 8), ("cosine", 8), ("stratified", 16), ("sobol", 16)])
+def test_control_variate_is_unbiased_and_lowers_the_error(sampler, n):
+    """The well's floor centre sees a cone open to 72°: over 300 seeds at a few samples, the mean of the
+    control-variate estimate is the closed form within 4 standard errors per coefficient (a biased β — the
+    same for every ray, for the independent samplers — read 5–7 there), and its RMS error is below the plain
+    estimator's (measured 0.62–0.95 × at 8–32 samples)."""
+    m = _well(3.0, 1.0)
+    ref = _well_cone_transfer(3.0)
+    S = 300
+    est = {cv: np.array([bake(m, n_bands=4, samples=n, seed=s, sampler=sampler, workers=1,
+                              control_variate=cv).transfer[0] for s in range(S)]) for cv in (True, False)}
+    se = est[True].std(0, ddof=1) / np.sqrt(S)
+    # 16 coefficients, 4 of them non-zero: 4 standard errors, plus the 256-gon's 1e-4 relative cone error
+    assert np.all(np.abs(est[True].mean(0) - ref) <= 4 * se + 2e-4 + 1e-3 * np.abs(ref)), (est[True].mean(0), ref)
+    rms = {cv: np.sqrt(np.mean(np.sum((e - ref) ** 2, axis=1))) for cv, e in est.items()}
+    assert rms[True] < rms[False], rms
 
 
 # ----------------------------------------------------------------------------
@@ -292,7 +342,7 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     m = Mesh.from_arrays(v, f, up="z")
     cal = bake(m, samples="auto", tol=0.05, seed=1).meta["samples_auto"]["calibration"]
     k = min(B.AUTO_CALIBRATION_VERTICES, m.n_vertices)
-    assert cal["vertices"] <= k and cal["rays"] == cal["vertices"] * B.AUTO_MAX_SAMPLES
+    assert cal["vertices"] <= k + B.AUTO_CALIBRATION_UNIFORM and cal["rays"] == cal["vertices"] * B.AUTO_MAX_SAMPLES
     # a scrambled net's error falls faster than 1/√N (independent batches) and no faster than 1/N^1.5
     assert 0.5 < cal["rate"] < 1.5 and 0.25 < cal["kappa"] < 4.0
     errs = [cal["rms_error_at"][str(mm * B.AUTO_BATCH)] for mm in B.AUTO_CALIBRATION_BATCHES]
@@ -304,18 +354,22 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     m0 = B.AUTO_MIN_SAMPLES // B.AUTO_BATCH
     state = B._new_state(plan, 0)
     B._trace_chunk(plan, state, np.full(len(state.ids), m0), B._Stats())
-    pilot = dict(zip(state.ids.tolist(), state.sums / m0))
+    pilot = dict(zip(state.ids.tolist(), B._estimate(plan, state)))
     noisy = state.hit_any & state.miss_any
     a_u = np.ones(len(rep))
     a_u[state.ids] = np.where(noisy, 1.0, 0.5)
     is_noisy = np.zeros(len(rep), dtype=bool)
     is_noisy[state.ids] = noisy
-    _, _, pick, err_c, _ = B._auto_calibrate(plan, a_u, is_noisy)
+    cal = B._auto_calibrate(plan, a_u, is_noisy)
+    kappa, rate, pick, err_c = cal["noisy"]
     full = B._new_state(plan, 0)
     B._trace_chunk(plan, full, np.full(len(full.ids), len(plan.ds.batch_slices)), B._Stats())
-    T_all = dict(zip(full.ids.tolist(), full.sums / full.nb[:, None]))
+    T_all = dict(zip(full.ids.tolist(), B._estimate(plan, full)))
     want = np.array([np.linalg.norm(pilot[i] - T_all[i]) / OPEN_NORM for i in pick.tolist()])
-    np.testing.assert_allclose(err_c[:, 0], want, rtol=1e-12)
+    # the nested prefixes' difference, undone for the error of the full set: e² = d² / (1 − (m/m_all)^(2 rate))
+    m_all = len(plan.ds.batch_slices)
+    nested = cal["notes"]["nested_rate"]  # the raw fit's rate, which the correction used
+    np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_all) ** (2 * nested)), rtol=1e-12)
 
 
 def test_adaptive_allocation_judges_its_budget_on_measured_errors():
@@ -330,17 +384,19 @@ def test_adaptive_allocation_judges_its_budget_on_measured_errors():
     plain = _auto_allocate(a, r, 2, cap, 0.03)
     # measured errors twice the model's on a sample of the vertices: the allocation takes more
     pick = np.arange(0, n, 4)
-    checked = _auto_allocate(a, r, 2, cap, 0.03, check=(pick, 2 * model[pick]))
+    everyone = np.ones(n, dtype=bool)
+    checked = _auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, 2 * model[pick]))
     assert checked.sum() > plain.sum()
     j = np.log2(checked / 2).astype(int)
     assert np.sqrt(np.mean((2 * model[np.arange(n), j]) ** 2)) <= 0.03  # on the measured errors
     # measured equal to the model: the same allocation
-    np.testing.assert_array_equal(_auto_allocate(a, r, 2, cap, 0.03, check=(pick, model[pick])), plain)
+    np.testing.assert_array_equal(_auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, model[pick])), plain)
 
 
 def test_fully_open_and_blocked_vertices_stop_early():
     m = _sphere(1)  # convex: every ray escapes
-    # the one-ray error n / (√(4π) N) / OPEN_NORM at 4 bands and 64 rays is 0.038 < 0.2: the minimum
+    # the one-ray error n / (√(4π) N) / OPEN_NORM at 4 bands and 32 rays is 0.077 < 0.2 (before its
+    # calibration, which on a convex mesh measures no error and keeps √(3/k) of it): the minimum
     assert bake(m, samples="auto", tol=0.2, seed=0).meta["samples_auto"]["at_min"] == m.n_vertices
     # whatever the tolerance, an all-open vertex stops at AUTO_UNIFORM_CAP, far below the maximum
     sa = bake(m, samples="auto", tol=1e-6, seed=0).meta["samples_auto"]

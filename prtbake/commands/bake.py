@@ -53,6 +53,9 @@ def register(sub):
                         f"(default {DEFAULT_TOL})")
     p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=SAMPLERS,
                    help=f"direction sampler (default: {DEFAULT_SAMPLER})")
+    p.add_argument("--no-control-variate", dest="control_variate", action="store_false",
+                   help="the plain Monte-Carlo estimator, without subtracting the direction set's known error on "
+                        "an open vertex (for comparisons; noisier)")
     p.add_argument("--seed", default="0", metavar="S", help="random seed (default 0)")
     p.add_argument("--up", default="y", choices=("y", "z"), help="world axis that is the SH pole (default y)")
     p.add_argument("--workers", default=None, metavar="N", help="worker threads (default: all cores)")
@@ -154,7 +157,7 @@ def run(args) -> int:
         result = bake(mesh, n_bands=bands, mode=args.mode, bounces=bounces, samples=samples,
                       sampler=args.sampler, seed=seed, tol=tol, workers=workers, progress=not args.quiet,
                       robust=args.robust, log=log, light=light, scheduler=scheduler, dask_workers=dask_workers,
-                      checkpoint=folder, resume=args.resume)
+                      checkpoint=folder, resume=args.resume, control_variate=args.control_variate)
     except BaseException as exc:
         refused = isinstance(exc, PrtbakeError) and str(exc).startswith(("--resume", "checkpoint"))
         if folder is not None and folder.is_dir() and not refused and not args.quiet:
