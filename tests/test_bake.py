@@ -11,7 +11,7 @@ from prtbake import sh
 from prtbake.bake import AUTO_MAX_BANDS, AUTO_MIN_SAMPLES, AUTO_UNIFORM_CAP, OPEN_NORM, bake, sh_frame_matrix
 from prtbake.cli import main
 from prtbake.errors import PrtbakeError
-from prtbake.mesh import Mesh
+from prtbake.mesh import Mesh, load_mesh
 from prtbake.transfer import load_transfer, mesh_hash, save_transfer, validate_meta
 from tolerances import BANDS_PROBE_OPEN_ATOL, FLOAT32_TRANSFER
 
@@ -559,6 +559,14 @@ def test_cli_bake_npz_and_glb(tmp_path, tri_obj, capsys):
     assert capsys.readouterr().err == ""
     tf = load_transfer(out)
     assert tf.transfer.shape == (4, 9) and tf.meta["samples"] == 32 and tf.meta["up"] == "y"
+    assert tf.meta["control_variate"] is True
+    plain = tmp_path / "plain.npz"
+    assert main(["bake", str(tri_obj), "-o", str(plain), "--samples", "32", "--bands", "3", "--quiet",
+                 "--no-control-variate"]) == 0
+    tp = load_transfer(plain)
+    assert tp.meta["control_variate"] is False
+    want = bake(load_mesh(tri_obj), samples=32, n_bands=3, control_variate=False).transfer
+    np.testing.assert_array_equal(tp.transfer, want)
     glb = tmp_path / "o.glb"
     assert main(["bake", str(tri_obj), "-o", str(glb), "--mode", "interreflected", "--bounces", "1",
                  "--samples", "16", "--up", "z", "--bands", "auto", "--tol", "0.2"]) == 0
