@@ -30,7 +30,8 @@ criterion and the measured error are the same quantity:
    low-frequency and a sun-lit real probe: does a low-frequency scene need
    (and get) fewer bands than a sun-lit one?
 4. Targets against the naive baseline (uniform directions, fixed count,
-   5 bands): at equal error the default bake (sobol, 256 samples, 4 bands)
+   5 bands, the plain estimator (1/N) Σ V w y: ``control_variate=False``,
+   what one writes first): at equal error the default bake (sobol, 256 samples, 4 bands)
    should be ≥ 4× faster, at equal time its error ≥ 2× lower.  Measured
    with two errors — transfer relative L2 against the reference (sampling
    only) and relit radiance against the ground-truth renderer (what a
@@ -155,14 +156,15 @@ def _fewest(curve, tol):
     return int(ok[0]) + 1 if len(ok) else None
 
 
-def _curve_bakes(mesh, sampler, counts, n_bands, repeats_small, ref, rho, gt=None, L_gt=None):
+def _curve_bakes(mesh, sampler, counts, n_bands, repeats_small, ref, rho, gt=None, L_gt=None, control_variate=True):
     """Fixed-count bakes: per count (time median, tol error RMS, transfer rel L2 RMS, relit-vs-GT RMS)."""
     pts = []
     for n in counts:
         reps = repeats_small if n <= 256 else max(1, repeats_small // 2) if n <= 1024 else 1
         ts, et, e95, er, eg = [], [], [], [], []
         for r in range(reps):
-            t, tf = kit.timed_bake(mesh, seed=1 + r, n_bands=n_bands, samples=n, sampler=sampler)
+            t, tf = kit.timed_bake(mesh, seed=1 + r, n_bands=n_bands, samples=n, sampler=sampler,
+                                   control_variate=control_variate)
             T = tf.transfer.astype(np.float64)
             ts.append(t)
             et.append(kit.tol_error(T, ref.transfer, rho))
@@ -205,10 +207,15 @@ def measure(plan, log=print):
 
         # 1. --samples auto against the fixed-count curve of the default sampler
         curve = _curve_bakes(mesh, DEFAULT_SAMPLER, plan["counts"], DEFAULT_BANDS, plan["repeats"], ref, rho)
+        # the reference's own error (its replicates' spread) is independent of the bakes' (other seeds):
+        # taken out in quadrature, so that both curves are judged on their own error (1.5 % at tol 0.01)
+        own = ref.own_tol_error(rho, DEFAULT_BANDS)
+        true = lambda e: math.sqrt(max(e * e - own * own, 0.0))  # noqa: E731
         for p in curve:
-            curve_rows.append(dict(mesh=sm.name, curve=f"{DEFAULT_SAMPLER} fixed, {DEFAULT_BANDS} bands", **p))
+            curve_rows.append(dict(mesh=sm.name, curve=f"{DEFAULT_SAMPLER} fixed, {DEFAULT_BANDS} bands",
+                                   tol_error_own_removed=true(p["tol_error"]), **p))
         counts = [p["samples"] for p in curve]
-        errs = [p["tol_error"] for p in curve]
+        errs = [true(p["tol_error"]) for p in curve]
         times = _monotone_time(curve)
         for tol in plan["tols"]:
             # a bake's RMS error is one random draw (every vertex shares one direction set): like the fixed
@@ -218,7 +225,7 @@ def measure(plan, log=print):
                 t, tf = kit.timed_bake(mesh, seed=seed, n_bands=DEFAULT_BANDS, samples="auto", tol=tol)
                 Ta = tf.transfer.astype(np.float64)
                 cal = tf.meta["samples_auto"]["calibration"]
-                runs.append(dict(t=t, sa=tf.meta["samples_auto"], e=kit.tol_error(Ta, ref.transfer, rho),
+                runs.append(dict(t=t, sa=tf.meta["samples_auto"], e=true(kit.tol_error(Ta, ref.transfer, rho)),
                                  e95=float(np.percentile(kit.tol_error_rows(Ta, ref.transfer, rho), 95)),
                                  cal_rays=(cal or {}).get("rays", 0) / mesh.n_vertices))
             sa = dict(runs[0]["sa"], mean=float(np.mean([r["sa"]["mean"] for r in runs])))
@@ -241,7 +248,7 @@ def measure(plan, log=print):
                                      auto_error_p95=e95, cheapest_fixed_samples_p95=s95,
                                      cost_ratio_p95=sa["mean"] / s95 if math.isfinite(s95) else float("nan"),
                                      meets_tol_p95=e95 <= tol, auto_seeds=len(runs), auto_error_worst_seed=e_worst,
-                                     calibration_rays_per_vertex=cal_rays,
+                                     calibration_rays_per_vertex=cal_rays, reference_own_error=own,
                                      fixed_error_at_16=errs[0]))
         # 2. --bands auto against the measured truncation curve (every band counted: ‖f‖² from own rays)
         e_v = kit.transfer_energy(mesh, samples=plan["energy_samples"], seed=7)  # (v,) unit albedo
@@ -312,15 +319,15 @@ def measure(plan, log=print):
         same_bands = _curve_bakes(mesh, DEFAULT_SAMPLER, [DEFAULT_SAMPLES], NAIVE_BANDS, R, ref, rho, gt,
                                   L_nv)[0]
         naive = _curve_bakes(mesh, "uniform", plan["naive_counts"], NAIVE_BANDS, plan["repeats"], ref, rho, gt,
-                             L_nv)
+                             L_nv, control_variate=False)
         # extend the naive curve until it reaches both of the default's errors (or the sample limit)
         n = plan["naive_counts"][-1]
         while (min(p["transfer_rel_l2"] for p in naive) > default["transfer_rel_l2"]
                or min(p["relit_vs_gt"] for p in naive) > default["relit_vs_gt"]) and n * 2 <= plan["max_naive"]:
             n *= 2
-            naive += _curve_bakes(mesh, "uniform", [n], NAIVE_BANDS, 1, ref, rho, gt, L_nv)
+            naive += _curve_bakes(mesh, "uniform", [n], NAIVE_BANDS, 1, ref, rho, gt, L_nv, control_variate=False)
         for p in naive:
-            curve_rows.append(dict(mesh=sm.name, curve=f"naive: uniform fixed, {NAIVE_BANDS} bands", **p))
+            curve_rows.append(dict(mesh=sm.name, curve=f"naive: uniform fixed, {NAIVE_BANDS} bands, plain", **p))
         for label, d in (("default (sobol 256, 4 bands)", default), ("sobol 256 at 5 bands", same_bands)):
             curve_rows.append(dict(mesh=sm.name, curve=label, **d))
             for metric in ("transfer_rel_l2", "relit_vs_gt"):
@@ -395,7 +402,8 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
     ax = axes[0][0]
     for i, m in enumerate(meshes):
         pts = [r for r in curve_rows if r["mesh"] == m and r["curve"].startswith("sobol fixed")]
-        ax.loglog([p["samples"] for p in pts], [p["tol_error"] for p in pts], "-o", ms=3, lw=1, color=f"C{i}",
+        ax.loglog([p["samples"] for p in pts], [p["tol_error_own_removed"] for p in pts], "-o", ms=3, lw=1,
+                  color=f"C{i}",
                   label=m)
         a = [r for r in samples_rows if r["mesh"] == m]
         ax.loglog([r["auto_mean_samples"] for r in a], [r["auto_error"] for r in a], "D", ms=6, mfc="none",
@@ -473,8 +481,9 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
          f"{plan['auto_seeds']} seeds of the auto bake (the fixed curve: over its repeats); cost = mean samples per "
          "vertex over the seeds. Cheapest fixed = the default sampler's fixed count at which the measured curve "
          f"(counts {', '.join(map(str, plan['counts']))}) reaches the tolerance (log-log between measured counts). "
-         "The calibration's own rays (`AUTO_CALIBRATION_VERTICES` × 4096) are not in the cost; per vertex they are "
-         "listed apart.", "",
+         "The calibration's own rays ((`AUTO_CALIBRATION_VERTICES` + `AUTO_CALIBRATION_UNIFORM`) × 4096) are not in "
+         "the cost; per vertex they are listed apart. Both curves' errors are judged with the reference's own "
+         "error (from its two replicates) taken out in quadrature.", "",
          "The tolerance bounds each vertex's error, so a stricter reading is also given: the fixed count at which "
          "the 95th percentile over vertices reaches it (p95).", "",
          "| mesh | tol | auto mean samples (at min / at max) | calibration rays per vertex | auto error (p95; worst "
@@ -543,7 +552,8 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
                   f"gives both {lo['bands_auto_transfer_only']} (the transfer's own truncation, the worst case over "
                   "unit-norm lights)."]
     L += ["", "## Targets against the naive baseline", "",
-          f"Naive: uniform directions, fixed count, {NAIVE_BANDS} bands. Default: sobol, 256 samples, 4 bands "
+          f"Naive: uniform directions, fixed count, {NAIVE_BANDS} bands, the plain estimator (1/N) Σ V w y "
+          "(`--no-control-variate`). Default: sobol, 256 samples, 4 bands, with the control variate "
           f"(prtbake's defaults). Probe: {meta['sun']}. Equal error = the naive count (interpolated, log-log) "
           "reaching the default's error; equal time = the naive error at the default's wall time.", "",
           "| mesh | setting | error measure | default time [s] | default error | naive samples / time at equal "
