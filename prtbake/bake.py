@@ -182,6 +182,9 @@ AUTO_UNIFORM_CAP = 256
 AUTO_CALIBRATION_VERTICES = 256
 #: ... the batch counts (of AUTO_BATCH) at which the calibration measures the error
 AUTO_CALIBRATION_BATCHES = (2, 4, 8, 16, 32, 64)
+#: ... against a reference of this many times the largest count measured (nested prefixes refine each
+#: other: ‖T_m − T_ref‖² ≈ e_m² − e_ref², 2–3 % low at 1/8, undone with the fitted rate; 1/4: 6–9 %)
+AUTO_CALIBRATION_REF_FACTOR = 8
 #: ... and this many of the all-open/blocked vertices, whose one-ray model (the error of a ray
 #: flipping) is a bound, not a measure: the control variate makes a truly open vertex exact, so what
 #: is left is the occluders the pilot missed, and how many vertices have them is a property of the mesh
@@ -760,7 +763,7 @@ def _sub_plan(plan: _Plan, pick: np.ndarray, st: _Settings, ds: _DirectionSet) -
                  order=np.arange(k), n_chunks=-(-k // CHUNK_VERTICES), eps=plan.eps)
 
 
-def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
+def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray, m_hi: int | None = None):
     """This mesh's error model for ``samples="auto"``, measured: a dict, or None (too few vertices).
 
     The pilot predicts vertex i's error after m batches as a_i m^-r (noisy
@@ -769,10 +772,14 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
     :data:`AUTO_CALIBRATION_VERTICES` noisy vertices and
     :data:`AUTO_CALIBRATION_UNIFORM` all-open/blocked ones (seeded draws)
     the bake's own rays — same direction set, same turn about the normal,
-    so their first m0 batches *are* their pilot — are traced to all
-    AUTO_MAX_SAMPLES, and the error of their first m batches against all of
-    them is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` (beyond the
-    last, extrapolated per vertex at the fitted rate).  For each class the
+    so their first m0 batches *are* their pilot — are traced to a reference
+    of :data:`AUTO_CALIBRATION_REF_FACTOR` times the largest count measured
+    (at most AUTO_MAX_SAMPLES), and the error of their first m batches
+    against it is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` up to
+    ``m_hi`` batches (beyond, extrapolated per vertex at the fitted rate).
+    ``m_hi`` comes from the uncalibrated allocation (twice the count it gives
+    the 90th percentile of the noisy vertices), so a loose tolerance does
+    not pay for a 4096-sample reference it has no use for.  For each class the
     RMS is fitted (log-log least squares) as κ · RMS_i(a_i m0^-r) ·
     (m/m0)^-rate, and the allocation uses κ a_i m0^-r (m/m0)^-rate: the
     pilot's relative spread between vertices, this mesh's measured scale and
@@ -811,8 +818,8 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         sel = np.flatnonzero(rank[pick_all] // CHUNK_VERTICES == kk)
         M[sel] = Mk[rank[pick_all][sel] - kk * CHUNK_VERTICES]
     sub = _sub_plan(plan, pick_all, st, plan.ds)
-    ms = list(AUTO_CALIBRATION_BATCHES)
-    m_all = len(plan.ds.batch_slices)
+    ms = [m for m in AUTO_CALIBRATION_BATCHES if m_hi is None or m <= max(m_hi, AUTO_CALIBRATION_BATCHES[2])]
+    m_ref = min(len(plan.ds.batch_slices), AUTO_CALIBRATION_REF_FACTOR * ms[-1])  # the reference's batches
     c = plan.ds.WY32.shape[1]
 
     def run(j):
@@ -823,11 +830,11 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
                             miss_any=np.zeros(K, dtype=bool))
         stats = _Stats()
         snaps = []
-        for m in ms + [m_all]:
+        for m in ms + [m_ref]:
             _trace_chunk(sub, state, np.full(K, m, dtype=np.int64), stats)
             snaps.append(_estimate(sub, state))
-        # ‖T_m − T_all‖: the nested prefixes of one sequence refine each other, so (measured on the knot
-        # and the rock against an independent reference) ‖T_m − T_all‖² ≈ e_m² − e_all², which reads
+        # ‖T_m − T_ref‖: the nested prefixes of one sequence refine each other, so (measured on the knot
+        # and the rock against an independent reference) ‖T_m − T_ref‖² ≈ e_m² − e_ref², which reads
         # 3 % low at 512 of 4096 and 9 % at 1024; undone below once the rate is known
         e = np.stack([np.linalg.norm(t - snaps[-1], axis=1) for t in snaps[:-1]], axis=1) / OPEN_NORM
         return ids, e, stats
@@ -838,10 +845,10 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         err_all[ids] = e
         rays += s.rays
     x = np.log(np.asarray(ms, dtype=np.float64) / m0)
-    cand_m = m0 * 2 ** np.arange(int(np.log2(m_all // m0)) + 1)
+    cand_m = m0 * 2 ** np.arange(int(np.log2(len(plan.ds.batch_slices) // m0)) + 1)
     at = {m: i for i, m in enumerate(ms)}
     out = {"noisy": None, "uniform": None}
-    notes = {"vertices": int(k), "rays": int(rays)}
+    notes = {"vertices": int(k), "rays": int(rays), "reference_samples": int(m_ref * AUTO_BATCH)}
     start = 0
     for key, pick in picks:
         err = err_all[start:start + len(pick)]
@@ -853,8 +860,8 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray):
         nested = r0
         if np.all(rms > 0):
             nested = float(np.clip(-np.polyfit(x, np.log(rms), 1)[0], 0.4, 1.5))
-            # e_m² = ‖T_m − T_all‖² + e_all², e_all = e_m (m_all/m)^-rate
-            err = err / np.sqrt(1.0 - (np.asarray(ms, dtype=np.float64) / m_all) ** (2.0 * nested))[None, :]
+            # e_m² = ‖T_m − T_ref‖² + e_ref², e_ref = e_m (m_ref/m)^-rate
+            err = err / np.sqrt(1.0 - (np.asarray(ms, dtype=np.float64) / m_ref) ** (2.0 * nested))[None, :]
             rms = np.sqrt(np.mean(err ** 2, axis=0))
             slope, icpt = np.polyfit(x, np.log(rms), 1)
             rate = float(np.clip(-slope, 0.4, 1.5))
@@ -1813,7 +1820,10 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     noisy = r_u != 1.0
                     a_u = _smooth_pilot(a_u, noisy, inverse[mesh.faces])
                     m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
-                    cal = _auto_calibrate(local_plan(), a_u, noisy)
+                    # the counts the uncalibrated model would give: how far the calibration has to look
+                    until0 = _auto_allocate(a_u, r_u, m0, cap_u, AUTO_SAFETY * st.tol)
+                    m_hi = int(np.percentile(until0[noisy], 90)) if noisy.any() else None
+                    cal = _auto_calibrate(local_plan(), a_u, noisy, m_hi)
                     check = None
                     if cal is not None:  # this mesh's measured scale and rate, for each class of vertices
                         calibration = cal["notes"]

@@ -342,11 +342,14 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     m = Mesh.from_arrays(v, f, up="z")
     cal = bake(m, samples="auto", tol=0.05, seed=1).meta["samples_auto"]["calibration"]
     k = min(B.AUTO_CALIBRATION_VERTICES, m.n_vertices)
-    assert cal["vertices"] <= k + B.AUTO_CALIBRATION_UNIFORM and cal["rays"] == cal["vertices"] * B.AUTO_MAX_SAMPLES
+    assert cal["vertices"] <= k + B.AUTO_CALIBRATION_UNIFORM and cal["rays"] == cal["vertices"] * cal["reference_samples"]
+    # tol 0.05 needs few samples: its reference is 8 × the largest count measured, not all 4096
+    measured = sorted(int(n) for n in cal["rms_error_at"])
+    assert cal["reference_samples"] == B.AUTO_CALIBRATION_REF_FACTOR * measured[-1] < B.AUTO_MAX_SAMPLES
     # a scrambled net's error falls faster than 1/√N (independent batches) and no faster than 1/N^1.5
     assert 0.5 < cal["rate"] < 1.5 and 0.25 < cal["kappa"] < 4.0
-    errs = [cal["rms_error_at"][str(mm * B.AUTO_BATCH)] for mm in B.AUTO_CALIBRATION_BATCHES]
-    assert all(a > b for a, b in zip(errs, errs[1:]))
+    errs = [cal["rms_error_at"][str(n)] for n in measured]
+    assert len(errs) >= 3 and all(a > b for a, b in zip(errs, errs[1:]))
     # the same pilot: the bake's chunk state after m0 batches against _auto_calibrate's own first m0 batches
     st = B._settings(4, "shadowed", None, "auto", "sobol", 1, 0.05, 1, "z")
     rep, inverse = B._unique_vertices(m)
@@ -360,16 +363,18 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     a_u[state.ids] = np.where(noisy, 1.0, 0.5)
     is_noisy = np.zeros(len(rep), dtype=bool)
     is_noisy[state.ids] = noisy
-    cal = B._auto_calibrate(plan, a_u, is_noisy)
-    kappa, rate, pick, err_c = cal["noisy"]
-    full = B._new_state(plan, 0)
-    B._trace_chunk(plan, full, np.full(len(full.ids), len(plan.ds.batch_slices)), B._Stats())
-    T_all = dict(zip(full.ids.tolist(), B._estimate(plan, full)))
-    want = np.array([np.linalg.norm(pilot[i] - T_all[i]) / OPEN_NORM for i in pick.tolist()])
-    # the nested prefixes' difference, undone for the error of the full set: e² = d² / (1 − (m/m_all)^(2 rate))
-    m_all = len(plan.ds.batch_slices)
-    nested = cal["notes"]["nested_rate"]  # the raw fit's rate, which the correction used
-    np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_all) ** (2 * nested)), rtol=1e-12)
+    for m_hi in (None, 4):  # every count (reference: all 4096 samples), or up to 128 (reference 1024)
+        cal = B._auto_calibrate(plan, a_u, is_noisy, m_hi)
+        kappa, rate, pick, err_c = cal["noisy"]
+        m_ref = cal["notes"]["reference_samples"] // B.AUTO_BATCH
+        assert m_ref == (len(plan.ds.batch_slices) if m_hi is None else 8 * 8)
+        full = B._new_state(plan, 0)
+        B._trace_chunk(plan, full, np.full(len(full.ids), m_ref), B._Stats())
+        T_ref = dict(zip(full.ids.tolist(), B._estimate(plan, full)))
+        want = np.array([np.linalg.norm(pilot[i] - T_ref[i]) / OPEN_NORM for i in pick.tolist()])
+        # the nested prefixes' difference, undone for the reference's own error: e² = d² / (1 − (m/m_ref)^(2 rate))
+        nested = cal["notes"]["nested_rate"]  # the raw fit's rate, which the correction used
+        np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_ref) ** (2 * nested)), rtol=1e-12)
 
 
 def test_adaptive_allocation_judges_its_budget_on_measured_errors():
