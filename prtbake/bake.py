@@ -901,7 +901,9 @@ def _smooth_pilot(a: np.ndarray, noisy: np.ndarray, faces_u: np.ndarray) -> np.n
     if n == 0 or len(faces_u) == 0:
         return a.copy()
     e = np.concatenate([faces_u[:, [0, 1]], faces_u[:, [1, 2]], faces_u[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.sort(e, axis=1)
+    key = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1])  # one int64 per edge: 1-D unique, same (a, b) order
+    e = np.stack([key // n, key % n], axis=1)
     e = e[(e[:, 0] != e[:, 1]) & noisy[e[:, 0]] & noisy[e[:, 1]]]
     a2 = a * a
     tot = a2 + np.bincount(e[:, 0], weights=a2[e[:, 1]], minlength=n) + np.bincount(e[:, 1], weights=a2[e[:, 0]], minlength=n)
@@ -962,7 +964,7 @@ def _auto_allocate(a: np.ndarray, r: np.ndarray, m0: int, cap: np.ndarray, tol: 
     if total(np.full(n, e2.shape[1] - 1)) > budget:
         return m[:, -1].copy()
     lo, hi = -100.0, 200.0
-    for _ in range(80):
+    while hi - lo > 1e-9:  # 39 halvings: log λ to 1e-9 (each one is an argmin over (n, J))
         mid = 0.5 * (lo + hi)
         if pick(mid)[1] <= budget:
             hi = mid
@@ -1818,7 +1820,9 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                     for st_k, a, r, cap in pilots:
                         a_u[st_k.ids], r_u[st_k.ids], cap_u[st_k.ids] = a, r, cap
                     noisy = r_u != 1.0
-                    a_u = _smooth_pilot(a_u, noisy, inverse[mesh.faces])
+                    faces_u = inverse[mesh.faces]
+                    # (a degenerate face may hold a vertex no other face uses: an orphan, no unique id)
+                    a_u = _smooth_pilot(a_u, noisy, faces_u[(faces_u >= 0).all(axis=1)])
                     m0 = AUTO_MIN_SAMPLES // AUTO_BATCH
                     # the counts the uncalibrated model would give: how far the calibration has to look
                     until0 = _auto_allocate(a_u, r_u, m0, cap_u, AUTO_SAFETY * st.tol)

@@ -693,3 +693,23 @@ def test_scene_bands_auto_uses_the_scene_light():
     _, r = bake_scene(sc, overrides={"bands": "auto", "samples": 16}, workers=1)
     ba = r.meta["bands_auto"]
     assert ba["light_aware"] and ba["tol_unit"] == "relative relit radiance"
+
+
+def test_adaptive_samples_on_a_mesh_with_orphans_of_degenerate_faces():
+    """A vertex used only by a degenerate face is an orphan (no unique id): the pilot's smoothing skips
+    that face (it raised on bun_zipper_res2.ply) and the orphan gets zero transfer."""
+    v, f = _bumpy(2, 2)
+    n = len(v)
+    # the most shadowed vertex last (the old code read the orphan's id −1 as the last vertex, and only
+    # raised when that one was noisy)
+    k = int(np.argmin(bake(Mesh.from_arrays(v, f, up="z"), samples=64, seed=0).transfer[:, 0]))
+    order = np.r_[np.delete(np.arange(n), k), k]
+    v, f = v[order], np.argsort(order)[f]
+    v = np.concatenate([v[:-1], [[5.0, 5.0, 5.0]], v[-1:]])  # the orphan goes before it
+    f = np.where(f == n - 1, n, f)
+    f = np.concatenate([f, [[n, n - 1, n - 1]]])  # degenerate: vertex n − 1 is used by no proper face
+    m = Mesh.from_arrays(v, f, up="z")
+    assert m.orphan[n - 1] and m.orphan.sum() == 1
+    r = bake(m, samples="auto", tol=0.05, seed=1)
+    assert np.all(r.transfer[n - 1] == 0) and np.all(np.isfinite(r.transfer))
+    assert AUTO_MIN_SAMPLES <= r.meta["samples_auto"]["mean"] <= 4096
