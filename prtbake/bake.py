@@ -159,8 +159,9 @@ AUTO_MAX_SAMPLES = 4096
 #: (Owen-scrambled nets of a function with discontinuities: variance
 #: O(N^-3/2), error N^-3/4), not as m^-1/2 as for independent batches
 AUTO_QMC_RATE = 0.75
-#: adaptive sampling: beyond the 64-ray pilot, the error of the default sampler's
-#: power-of-two nets is extrapolated as N^-AUTO_ALLOC_RATE (measured slope of the
+#: adaptive sampling: beyond the pilot, the uncalibrated model extrapolates the error of the default
+#: sampler's power-of-two nets as N^-AUTO_ALLOC_RATE (the calibration then fits each mesh's own; measured
+#: before the control variate, with a 64-ray pilot: the slope of the
 #: fixed-count transfer error from 64 to 4096 samples on the five study meshes:
 #: 0.80–0.83; with AUTO_SAFETY 1 `study auto` passed 5, 9, 6, 5 of 15 at 0.75, 0.8, 0.85, 0.9,
 #: but at 0.8 rock missed tol 0.02 by 4.5 %)
@@ -172,13 +173,13 @@ AUTO_SAFETY = 0.95
 #: adaptive sampling: a vertex whose N rays so far all escaped (or all hit)
 #: is given the error of one ray flipping, ‖y(ω)‖ / N = n / (√(4π) N) (addition
 #: theorem; a cosine-weighted ray carries weight 1), and takes at most this
-#: many samples, whatever tol (measured: at 64 such
-#: rays the knot's "open" vertices still had error 0.031 × OPEN_NORM, the
-#: one-ray figure says 0.038 at 4 bands)
+#: many samples, whatever tol (before the control variate, at 64 such rays the knot's "open" vertices
+#: had error 0.031 × OPEN_NORM, mostly the direction set's own error on the open lobe, and the one-ray
+#: figure says 0.038 at 4 bands; with it the calibration measures 0.28–0.34 of the figure on the knot)
 AUTO_UNIFORM_CAP = 256
 #: adaptive sampling calibrates its error model on this many vertices (a seeded draw of those whose
-#: pilot rays both hit and escaped), each traced to AUTO_MAX_SAMPLES: the RMS error of their first
-#: 64 … 512 samples against all 4096 gives this mesh's scale and rate (:func:`_auto_calibrate`)
+#: pilot rays both hit and escaped), each traced further with its own rays: the RMS error of their first
+#: 32, 64, … samples against a deeper reference gives this mesh's scale and rate (:func:`_auto_calibrate`)
 AUTO_CALIBRATION_VERTICES = 256
 #: ... the batch counts (of AUTO_BATCH) at which the calibration measures the error
 AUTO_CALIBRATION_BATCHES = (2, 4, 8, 16, 32, 64)
@@ -777,9 +778,10 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray, m_hi: int | N
     (at most AUTO_MAX_SAMPLES), and the error of their first m batches
     against it is measured at m ∈ :data:`AUTO_CALIBRATION_BATCHES` up to
     ``m_hi`` batches (beyond, extrapolated per vertex at the fitted rate).
-    ``m_hi`` comes from the uncalibrated allocation (twice the count it gives
-    the 90th percentile of the noisy vertices), so a loose tolerance does
-    not pay for a 4096-sample reference it has no use for.  For each class the
+    ``m_hi`` comes from the uncalibrated allocation (the count it gives the
+    90th percentile of the noisy vertices; at least 8 batches, so the fit
+    has three points), so a loose tolerance does not pay for a 4096-sample
+    reference it has no use for.  For each class the
     RMS is fitted (log-log least squares) as κ · RMS_i(a_i m0^-r) ·
     (m/m0)^-rate, and the allocation uses κ a_i m0^-r (m/m0)^-rate: the
     pilot's relative spread between vertices, this mesh's measured scale and
