@@ -19,6 +19,11 @@ How it is computed
   (+z = normal), drawn once from the seed; ``eval_sh`` of those local
   directions is computed once (S × c).  For a vertex the local-frame
   transfer is one BLAS product, (V·cos/pdf/π)(S) @ Y_local(S, c).
+* **Control variate** (default; ``control_variate=False`` for the plain
+  estimate): the set's error on a fully open vertex is known (the clamped
+  cosine lobe is closed form), the same vector for every open vertex, and
+  is subtracted scaled by the vertex's escaped fraction — exact for open and
+  fully blocked vertices, unbiased for the rest (:func:`_estimate`).
 * **Decorrelation**: each vertex turns the set by its own random angle α
   about its normal, so neighbouring vertices do not share noise; the
   local→SH-frame turn P·F·Rz(α) (F = tangent frame, P = up-axis map of
