@@ -23,7 +23,9 @@ How it is computed
   estimate): the set's error on a fully open vertex is known (the clamped
   cosine lobe is closed form), the same vector for every open vertex, and
   is subtracted scaled by the vertex's escaped fraction — exact for open and
-  fully blocked vertices, unbiased for the rest (:func:`_estimate`).
+  fully blocked vertices; for the rest unbiased with independent samples,
+  and for nets and strata biased below the noise of a 200-seed mean
+  (:func:`_estimate`).
 * **Decorrelation**: each vertex turns the set by its own random angle α
   about its normal, so neighbouring vertices do not share noise; the
   local→SH-frame turn P·F·Rz(α) (F = tangent frame, P = up-axis map of
