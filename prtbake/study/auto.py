@@ -403,8 +403,7 @@ def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, pl
     for i, m in enumerate(meshes):
         pts = [r for r in curve_rows if r["mesh"] == m and r["curve"].startswith("sobol fixed")]
         ax.loglog([p["samples"] for p in pts], [p["tol_error_own_removed"] for p in pts], "-o", ms=3, lw=1,
-                  color=f"C{i}",
-                  label=m)
+                  color=f"C{i}", label=m)
         a = [r for r in samples_rows if r["mesh"] == m]
         ax.loglog([r["auto_mean_samples"] for r in a], [r["auto_error"] for r in a], "D", ms=6, mfc="none",
                   color=f"C{i}")
