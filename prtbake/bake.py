@@ -323,11 +323,13 @@ class _DirectionSet:
     weight: np.ndarray  # (N,) cos/(pdf·π) per sample (the MC estimate divides by the count)
     Y: np.ndarray  # (N, c) float64: eval_sh of the local directions
     WY: np.ndarray  # (N, c) weight[:, None] * Y
-    WY32: np.ndarray  # (N, c) float32 copy of WY (c + 1 columns when ``energy``)
+    #: (N, c) WY on a grid on which any batch's sum is exact in float64 (c + 1 columns when ``energy``):
+    #: see :func:`_exact_grid`
+    WYx: np.ndarray
     batch_slices: list  # per batch: slice into the arrays
     batch_size: int  # samples per batch (the divisor of its estimate)
-    energy: bool = False  # WY32's last column estimates ∫ (V cos⁺/π)² dω (see _with_energy)
-    #: (n_batches, columns of WY32) float64: each batch's own estimate of a fully open vertex minus the
+    energy: bool = False  # WYx's last column estimates ∫ (V cos⁺/π)² dω (see _with_energy)
+    #: (n_batches, columns of WYx) float64: each batch's own estimate of a fully open vertex minus the
     #: exact value (its quadrature error, known without a ray: see :func:`_open_errors`)
     open_error: np.ndarray | None = None
     open_cum: np.ndarray | None = None  # (n_batches + 1, columns): cumulative sums of open_error
@@ -393,18 +395,37 @@ def _direction_set(st: _Settings) -> _DirectionSet:
     Y = sh.eval_sh(dirs, st.n_bands, n_threads=1) if len(dirs) else np.zeros((0, st.n_bands ** 2))
     WY = Y * w[:, None]
     energy = _with_energy(st)
-    WY32 = np.concatenate([WY, (w * dirs[:, 2] / np.pi)[:, None]], axis=1) if energy else WY
-    WY32 = WY32.astype(np.float32)
-    open_error, open_t = _open_errors(WY32, slices, B, st.n_bands, energy)
+    WYx = _exact_grid(np.concatenate([WY, (w * dirs[:, 2] / np.pi)[:, None]], axis=1) if energy else WY, B)
+    open_error, open_t = _open_errors(WYx, slices, B, st.n_bands, energy)
     if not st.control_variate:  # the plain estimator: (1/N) Σ V w y, every correction below zero
         open_error = np.zeros_like(open_error)
     open_cum = np.concatenate([np.zeros((1, open_error.shape[1])), np.cumsum(open_error, axis=0)])
     return _DirectionSet(dirs32=np.ascontiguousarray(dirs, dtype=np.float32), weight=w, Y=Y, WY=WY,
-                         WY32=WY32, batch_slices=slices, batch_size=B, energy=energy,
+                         WYx=WYx, batch_slices=slices, batch_size=B, energy=energy,
                          open_error=open_error, open_cum=open_cum, open_t=open_t)
 
 
-def _open_errors(WY32: np.ndarray, slices: list, batch_size: int, n_bands: int, energy: bool):
+def _exact_grid(WY: np.ndarray, batch_size: int) -> np.ndarray:
+    """``WY`` rounded to the nearest multiples of one power of two, 2^e, so coarse that any sum of at most
+    ``batch_size`` of its rows (a batch's projection, :func:`_project`) is exact in float64.
+
+    With |WY| ≤ A and 2^e ≥ A · batch_size · 2^-52, every partial sum of a
+    batch is an integer multiple of 2^e below 2^53 · 2^e in magnitude, so
+    no addition rounds: the projection's bits cannot depend on the order in
+    which BLAS sums it, which differs with the matrix's shape (a vertex
+    projected in a chunk of 512 or in the calibration's chunk of 26) and
+    with the CPU's kernel (AVX2 or AVX-512).  The grid's step is at most
+    A · batch_size · 2^-51 — 2^-43 A at 256 rays a batch, far finer than a
+    float32 copy's 2^-24.
+    """
+    A = float(np.abs(WY).max()) if WY.size else 0.0
+    if A == 0.0:
+        return np.zeros_like(WY, dtype=np.float64)
+    e = math.ceil(math.log2(A * max(batch_size, 1))) - 52
+    return np.ldexp(np.rint(np.ldexp(WY, -e)), e)
+
+
+def _open_errors(WYx: np.ndarray, slices: list, batch_size: int, n_bands: int, energy: bool):
     """((n_batches, columns) each batch's estimate for a fully open vertex minus the exact open transfer,
     (columns,) that exact transfer).
 
@@ -420,12 +441,12 @@ def _open_errors(WY32: np.ndarray, slices: list, batch_size: int, n_bands: int, 
     spread, the adaptive pilot's noise estimate.
     """
     c = n_bands * n_bands
-    open_t = np.zeros(WY32.shape[1])
+    open_t = np.zeros(WYx.shape[1])
     open_t[:c] = sh.rotate_zonal(sh.clamped_cosine_zonal(n_bands) / np.pi, np.array([0.0, 0.0, 1.0]))
     if energy:
         open_t[c] = OPEN_NORM ** 2
     # (a batch with no direction above the horizon estimates 0: its error is −open_t)
-    return np.stack([WY32[sl].astype(np.float64).sum(axis=0) / batch_size - open_t for sl in slices]), open_t
+    return np.stack([WYx[sl].sum(axis=0) / batch_size - open_t for sl in slices]), open_t
 
 
 def _estimate(plan: _Plan, state: _ChunkState) -> np.ndarray:
@@ -640,21 +661,21 @@ def _trace_origins(plan: _Plan, ids: np.ndarray, n: int) -> np.ndarray:
     return out.reshape(-1, 3)
 
 
-def _project(vis: np.ndarray, WY32: np.ndarray) -> np.ndarray:
-    """(K, c) float64 = vis (K, n) @ WY32 (n, c), as float32 products in row blocks.
+def _project(vis: np.ndarray, WYx: np.ndarray) -> np.ndarray:
+    """(K, c) float64 = vis (K, n) @ WYx (n, c), exactly (:func:`_exact_grid`), in row blocks.
 
-    Blocks of at most 2¹⁸ multiply-adds stay below OpenBLAS's threshold for
-    threading (65536 × GEMM_MULTITHREAD_THRESHOLD = 4): its own threads would
-    fight the bake's workers for the cores (measured 5–12 ms stalls per chunk
-    against 0.1 ms), and a single-threaded product has a fixed order.
+    Exact, so every vertex gets the same bits whatever the block's shape and
+    whichever kernel OpenBLAS picks on this CPU.  Blocks of at most 2¹⁸
+    multiply-adds stay below OpenBLAS's threshold for threading (65536 ×
+    GEMM_MULTITHREAD_THRESHOLD = 4): its own threads would fight the bake's
+    workers for the cores (5–12 ms stalls per chunk against 0.1 ms).
     """
     K, n = vis.shape
-    c = WY32.shape[1]
+    c = WYx.shape[1]
     rows = max(1, (1 << 18) // max(1, n * c))
-    v32 = vis.astype(np.float32)
     out = np.zeros((K, c))
     for s in range(0, K, rows):
-        out[s:s + rows] = v32[s:s + rows] @ WY32
+        out[s:s + rows] = vis[s:s + rows].astype(np.float64) @ WYx
     return out
 
 
@@ -685,7 +706,7 @@ class _ChunkState:
 
 def _new_state(plan: _Plan, k: int) -> _ChunkState:
     ids = _chunk_ids(plan, k)
-    K, c = len(ids), plan.ds.WY32.shape[1]  # n_bands² (+ 1: the energy column)
+    K, c = len(ids), plan.ds.WYx.shape[1]  # n_bands² (+ 1: the energy column)
     M, R_sh = _chunk_rotations(plan, k, ids)
     return _ChunkState(ids=ids, R_sh=R_sh, M32=M.astype(np.float32), sums=np.zeros((K, c)), sumsq=np.zeros((K, c)),
                        nb=np.zeros(K, dtype=np.int64), hit_any=np.zeros(K, dtype=bool), miss_any=np.zeros(K, dtype=bool))
@@ -694,7 +715,7 @@ def _new_state(plan: _Plan, k: int) -> _ChunkState:
 def _trace_chunk(plan: _Plan, state: _ChunkState, until: np.ndarray, stats: _Stats) -> None:
     """Trace batches of a chunk until each vertex i has ``until[i]`` batches (resuming from ``state``)."""
     st, ds = plan.st, plan.ds
-    c = ds.WY32.shape[1]
+    c = ds.WYx.shape[1]
     ids = state.ids
     if state.traced is None:
         state.traced = np.zeros(len(ids), dtype=np.int64)
@@ -714,7 +735,7 @@ def _trace_chunk(plan: _Plan, state: _ChunkState, until: np.ndarray, stats: _Sta
             stats.ray_seconds += time.perf_counter() - t0
             stats.rays += len(o)
             occ = occ.reshape(len(active), n)
-            est = _project(~occ, ds.WY32[sl]) / ds.batch_size
+            est = _project(~occ, ds.WYx[sl]) / ds.batch_size
             # the batch's own control variate (its spread then measures the corrected estimate's noise;
             # the transfer itself takes the pooled one: _estimate)
             esc = n - np.count_nonzero(occ, axis=1)
@@ -829,7 +850,7 @@ def _auto_calibrate(plan: _Plan, a: np.ndarray, noisy: np.ndarray, m_hi: int | N
     sub = _sub_plan(plan, pick_all, st, plan.ds)
     ms = [m for m in AUTO_CALIBRATION_BATCHES if m_hi is None or m <= max(m_hi, AUTO_CALIBRATION_BATCHES[2])]
     m_ref = min(len(plan.ds.batch_slices), AUTO_CALIBRATION_REF_FACTOR * ms[-1])  # the reference's batches
-    c = plan.ds.WY32.shape[1]
+    c = plan.ds.WYx.shape[1]
 
     def run(j):
         ids = _chunk_ids(sub, j)

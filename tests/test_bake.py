@@ -374,7 +374,13 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
         want = np.array([np.linalg.norm(pilot[i] - T_ref[i]) / OPEN_NORM for i in pick.tolist()])
         # the nested prefixes' difference, undone for the reference's own error: e² = d² / (1 − (m/m_ref)^(2 rate))
         nested = cal["notes"]["nested_rate"]  # the raw fit's rate, which the correction used
-        np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_ref) ** (2 * nested)), rtol=1e-12)
+        # The projection is exact (bake._exact_grid), so both routes give each vertex the same transfer bits
+        # whatever their chunks' shapes and this CPU's BLAS kernel; what differs is the correction factor's
+        # power: numpy's vectorised pow (SVML on AVX-512, ≤ 4 ulp) against libm's (< 1 ulp), damped by
+        # 1 − x and the square root, then one division each: 16 ulp bounds it.  (A float32 projection
+        # differed here by 1.2e-7 on AVX2, where OpenBLAS's sgemm rounds by the matrix's shape.)
+        rtol = 16 * np.finfo(np.float64).eps
+        np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_ref) ** (2 * nested)), rtol=rtol)
 
 
 def test_adaptive_allocation_judges_its_budget_on_measured_errors():
@@ -713,3 +719,24 @@ def test_adaptive_samples_on_a_mesh_with_orphans_of_degenerate_faces():
     r = bake(m, samples="auto", tol=0.05, seed=1)
     assert np.all(r.transfer[n - 1] == 0) and np.all(np.isfinite(r.transfer))
     assert AUTO_MIN_SAMPLES <= r.meta["samples_auto"]["mean"] <= 4096
+
+
+def test_projection_is_exact_whatever_the_block_shape():
+    """A batch's projection is exact: each row's bits equal the exactly rounded sum (math.fsum) of its
+    visible rows of the grid weights, however many rows are projected together (BLAS sums in an order
+    that depends on the matrix's shape and the CPU's kernel; an exact sum has no order to depend on)."""
+    import math
+
+    from prtbake import bake as B
+
+    rng = np.random.default_rng(11)
+    for n, c in ((16, 16), (256, 17), (1024, 144)):
+        WY = rng.standard_normal((n, c)) * np.exp(rng.uniform(-20, 2, size=(n, 1)))  # many exponents
+        WYx = B._exact_grid(WY, n)
+        assert np.max(np.abs(WYx - WY)) <= np.abs(WY).max() * n * 2.0 ** -51  # the grid's step bounds it
+        vis = rng.random((37, n)) < 0.6
+        full = B._project(vis, WYx)
+        for i in (0, 5, 36):
+            assert np.array_equal(B._project(vis[i:i + 1], WYx)[0], full[i])
+            exact = [math.fsum(WYx[vis[i], j].tolist()) for j in range(c)]
+            assert np.array_equal(full[i], np.array(exact))

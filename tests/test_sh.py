@@ -96,11 +96,13 @@ def mp_real_sh(l, m, d, mp):
             p0, p1 = p1, (z * (2 * ll - 1) * p1 - (ll + am - 1) * p0) / (ll - am)
         p = p1
     k = mp.sqrt((2 * l + 1) / (4 * mp.pi) * mp.factorial(l - am) / mp.factorial(l + am))
-    phi = mp.atan2(y, x)
+    # (cos, sin)(|m| φ) as (x + iy)^|m| / s^|m|: exact where x or y is exactly 0 (atan2 gives π/2 to 50
+    # digits there, and cos of it is 1e-51, not 0)
+    e = mp.mpc(x, y) ** am / s**am if am and s else mp.mpc(1, 0)
     if m > 0:
-        return mp.sqrt(2) * k * mp.cos(am * phi) * p
+        return mp.sqrt(2) * k * e.real * p
     if m < 0:
-        return mp.sqrt(2) * k * mp.sin(am * phi) * p
+        return mp.sqrt(2) * k * e.imag * p
     return k * p
 
 
@@ -166,6 +168,52 @@ def test_eval_matches_exact_reference_high_l(rng, l):
         for k in range(d.shape[0]):
             ref = float(mp_real_sh(l, m, d[k], mp))
             assert abs(y_[k, sh.sh_index(l, m)] - ref) <= TOL_EVAL, (l, m, k)
+
+
+def cartesian_near_pole_dirs():
+    """Unit vectors written in Cartesian form, 1e-3 … 1e-9 rad off each pole: (ε cos p, ε sin p, ±1)/|·|.
+
+    Their z is within 5e-19 … 5e-7 of ±1, so 1 − z² keeps almost none of
+    sin θ's digits (at 1e-7 rad, z = −0.9999999999999951 carries sin θ to
+    1 %); only x and y do.
+    """
+    out = []
+    for t in (1e-3, 1e-5, 1e-7, 1e-9):
+        for p in (np.pi / 2, 0.3, -2.5):  # p = π/2 gives (0, ε, ±1): x exactly 0
+            for pole in (1.0, -1.0):
+                out.append([math.tan(t) * math.cos(p) if p != np.pi / 2 else 0.0, math.tan(t) * math.sin(p), pole])
+    d = np.array(out)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("l", [1, 2, 7, 23, 24, 25, 60, 150])
+def test_eval_near_the_poles_keeps_every_digit(l):
+    """Relative to a 50-digit evaluation at the input's own x, y, z (θ = atan2(√(x²+y²), z)), to 1e-13.
+
+    A reference that takes θ = arccos(z) of the rounded z is itself off near
+    the poles: at (0, 1e-7, −1)/|·|, l = 150, m = −1 it reads −5.14806e-05
+    where the input's true value is −5.20832e-05 (1.2 %); eval_sh takes
+    sin^|m| θ (cos, sin)(|m| φ) from x and y (the azimuth rows, and the
+    scaled path's s = √(x² + y²)), never from 1 − z².  The bound is
+    relative because the values fall as sin^|m| θ, far below an absolute
+    1e-13 (1e-13 is TOL_EVAL, with room for the recurrence's ~l ulps); a
+    reference below 1e-290 is compared absolutely (ldexp underflows there).
+    """
+    mp = pytest.importorskip("mpmath")
+    mp.mp.dps = 50
+    d = cartesian_near_pole_dirs()
+    y_ = sh.eval_sh(d, l + 1)
+    ms = range(-l, l + 1) if l <= 25 else sorted({-l, -l // 2, -3, -1, 0, 1, 2, l // 3, l})
+    for m in ms:
+        for k in range(d.shape[0]):
+            ref = float(mp_real_sh(l, m, d[k], mp))
+            got = y_[k, sh.sh_index(l, m)]
+            assert abs(got - ref) <= TOL_EVAL * abs(ref) + 1e-290, (l, m, d[k].tolist(), got, ref)
+    if l == 150:  # the point of the reported regression, spelled out
+        dd = np.array([0.0, 1e-7, -1.0]) / math.hypot(1e-7, 1.0)
+        v = sh.eval_sh(dd[None], 151)[0, sh.sh_index(150, -1)]
+        assert abs(v - float(mp_real_sh(150, -1, dd, mp))) <= TOL_EVAL * abs(v)
+        assert abs(v / -5.2083171411e-05 - 1) < 1e-9
 
 
 @pytest.mark.parametrize("l", [500, 2000])

@@ -114,7 +114,7 @@ def _profile(plan, n_chunks=12):
         occ = plan.scene.occluded_internal(o, d).reshape(len(ids), n)
         tic("RAYS (Embree)", t0)
         t0 = time.perf_counter()
-        est = B._project(~occ, ds.WY32) / ds.batch_size
+        est = B._project(~occ, ds.WYx) / ds.batch_size
         tic("projection", t0)
         t0 = time.perf_counter()
         B._to_sh(est, R, plan.st.n_bands)
