@@ -81,25 +81,29 @@ def _probe(address: str, timeout: float) -> None:
 
 
 def _environment() -> dict:
-    """What a chunk's bytes depend on beyond its inputs: prtbake's code and the numeric libraries."""
-    import hashlib
+    """What a chunk's bytes depend on beyond its inputs: prtbake's code and the numeric libraries.
+
+    The code is every prtbake module the bake's chunk work can import
+    (:func:`prtbake.codehash.code_digests`), each by its SHA-256.
+    """
     from importlib import metadata
 
-    from . import __version__, bake
+    from . import __version__
+    from .codehash import code_digests
 
-    with open(bake.__file__, "rb") as fh:
-        digest = hashlib.sha256(fh.read()).hexdigest()[:16]
     libs = {}
     for name in ("numpy", "embreex"):
         try:
             libs[name] = metadata.version(name)
         except metadata.PackageNotFoundError:  # pragma: no cover - both are dependencies
             libs[name] = None
-    return {"prtbake": __version__, "prtbake.bake sha256": digest, **libs}
+    return {"prtbake": __version__, "code": code_digests("prtbake.bake"), **libs}
 
 
 def _check_workers(client, log) -> None:
     """Refuse workers that run other prtbake code; note other numpy / embreex versions."""
+    from .codehash import first_difference
+
     here = _environment()
     try:
         there = client.run(_environment)
@@ -108,10 +112,13 @@ def _check_workers(client, log) -> None:
                            f"{str(e).splitlines()[0] if str(e) else 'no detail'}): install the same prtbake "
                            f"on every worker") from None
     for addr, env in sorted(there.items()):
-        for key in ("prtbake", "prtbake.bake sha256"):
-            if env.get(key) != here[key]:
-                raise PrtbakeError(f"Dask worker {addr} runs other prtbake code ({key} {env.get(key)} there, "
-                                   f"{here[key]} here): its chunks would not match; install the same prtbake")
+        diff = first_difference(here["code"], env.get("code") or {})
+        what = (f"prtbake {env.get('prtbake')} there, {here['prtbake']} here" if env.get("prtbake") != here["prtbake"]
+                else None if diff is None
+                else f"{diff[0]} sha256 {(diff[1] or 'absent')[:16]} there, {(diff[2] or 'absent')[:16]} here")
+        if what:
+            raise PrtbakeError(f"Dask worker {addr} runs other prtbake code ({what}): its chunks would not match; "
+                               f"install the same prtbake")
         diff = [f"{k} {env.get(k)} there, {here[k]} here" for k in ("numpy", "embreex") if env.get(k) != here[k]]
         if diff and log is not None:
             log(f"note: Dask worker {addr} has {', '.join(diff)}: the bytes may differ from a bake here")

@@ -6,6 +6,7 @@ fixture closes it and checks that no worker process is left.
 """
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -367,24 +368,44 @@ def test_bench_dask_runs(mesh_file, capsys):
     assert "plan inputs (once per worker)" in out and "result rows of one chunk (512 vertices)" in out
 
 
-def test_refuses_workers_with_other_prtbake_code(tmp_path):
-    """A worker importing a different prtbake.bake (a copy with one changed line) is refused by name."""
+@pytest.mark.parametrize("changed", ["bake.py", "sampling.py", "rotation.py"])
+def test_refuses_workers_with_other_prtbake_code(tmp_path, changed):
+    """A worker importing a copy of prtbake with one changed line in any module a chunk runs — the
+    baker's own or one it imports, as sampling.py and rotation.py — is refused, naming that module."""
     import shutil
 
     copy = tmp_path / "site"
     shutil.copytree(Path(B.__file__).parent, copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
-    with open(copy / "prtbake" / "bake.py", "a") as fh:
+    target = next((copy / "prtbake").glob(changed.replace(".py", "") + "*"))  # a module or, split, a package
+    target = target if target.is_file() else target / "__init__.py"
+    with open(target, "a") as fh:
         fh.write("\n# a changed line\n")
+    module = "prtbake." + changed.replace(".py", "")
     cluster = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0")
     env = dict(os.environ, PYTHONPATH=str(copy))
     worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
                                "--nthreads", "1", "--no-nanny", "--no-dashboard"], env=env, cwd=tmp_path,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        with pytest.raises(PrtbakeError, match=r"Dask worker tcp://127\.0\.0\.1:\d+ runs other prtbake code "
-                                               r"\(prtbake\.bake sha256 [0-9a-f]{16} there, [0-9a-f]{16} here\)"):
+        with pytest.raises(PrtbakeError, match=rf"Dask worker tcp://127\.0\.0\.1:\d+ runs other prtbake code "
+                                               rf"\({re.escape(module)} sha256 [0-9a-f]{{16}} there, "
+                                               rf"[0-9a-f]{{16}} here\)"):
             bake(_mesh(floor_cells=4), samples=4, scheduler=cluster.scheduler_address)
     finally:
         worker.terminate()
         worker.wait(timeout=30)
         cluster.close()
+
+
+def test_code_digests_follow_every_import():
+    """The digest covers the modules a chunk's work imports, function-level imports included."""
+    from prtbake.codehash import code_digests, first_difference
+
+    d = code_digests("prtbake.bake")
+    for name in ("prtbake.bake", "prtbake.sampling", "prtbake.rotation", "prtbake.sh", "prtbake.raycast",
+                 "prtbake.mesh"):
+        assert name in d or any(k.startswith(name + ".") for k in d), name
+    assert "prtbake.viewer.server" not in d and "prtbake.study" not in d  # not what a chunk runs
+    other = dict(d, **{"prtbake.sampling": "0" * 64})
+    assert first_difference(d, other) == ("prtbake.sampling", "0" * 64, d["prtbake.sampling"])
+    assert first_difference(d, dict(d)) is None
