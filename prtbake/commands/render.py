@@ -36,6 +36,18 @@ def register(sub):
                    help="PNG tone-mapping operator (default aces)")
     p.add_argument("--background", choices=("probe", "black"), default="probe",
                    help="what rays that miss the mesh show (default: the rotated probe)")
+    g = p.add_argument_group("ground truth (no SH: Monte Carlo at every pixel's hit, see docs/relighting.md)")
+    g.add_argument("--ground-truth", action="store_true",
+                   help="render the per-pixel ground truth instead of the relit transfer: direct light "
+                        "against the probe's pixels at each pixel's own point, plus the transfer's diffuse "
+                        "bounces as a path tracer")
+    g.add_argument("--gt-samples", type=int, default=256, metavar="S",
+                   help="direct-light directions per pixel, even, >= 4 (default 256)")
+    g.add_argument("--gt-bounces", type=int, default=None, metavar="K",
+                   help="diffuse bounces (default: the transfer's, 0 for shadowed)")
+    g.add_argument("--gt-noise", default=None, metavar="NOISE.exr",
+                   help="also write the truth's per-pixel standard error (linear EXR)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the ground truth (default 0)")
     p.set_defaults(func=run)
 
 
@@ -78,18 +90,74 @@ def run(args) -> int:
     w, h = parse_size(args.size)
     eye = parse_vector(args.eye, "--eye") if args.eye else None
     target = parse_vector(args.target, "--target") if args.target else None
+    gt = _ground_truth_settings(args)
     tf = load_transfer(args.transfer)
     lighting, R = lighting_for(args, tf)
-    rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
-    for n in notes:
-        print(f"prtbake: note: {n}", file=sys.stderr)
     try:
         cam = frame_mesh(tf.vertices, up=tf.up, fov=args.fov, width=w, height=h, eye=eye, target=target)
     except ValueError as exc:
         raise PrtbakeError(f"camera: {exc}") from None
     bg = lighting.background(R) if args.background == "probe" else constant_background()
-    img = render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam, bg)
+    scene = RayScene(tf.vertices, tf.faces)
+    extra = None
+    if gt is None:
+        rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+        for n in notes:
+            print(f"prtbake: note: {n}", file=sys.stderr)
+        img = render(scene, tf.faces, rad, cam, bg)
+    else:
+        img, extra = _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt)
     write_image(out, img, exposure=args.exposure, method=args.tonemap)
     print(f"rendered {w}x{h} from eye {np.round(cam.eye, 4).tolist()} towards {np.round(cam.target, 4).tolist()}")
     print(f"wrote {out}")
+    if extra is not None:
+        write_image(*extra)
+        print(f"wrote {extra[0]}")
     return 0
+
+
+def _ground_truth_settings(args):
+    """(samples, bounces or None, noise path or None) of ``--ground-truth``, checked; None without it."""
+    if not args.ground_truth:
+        for flag, val, default in (("--gt-samples", args.gt_samples, 256), ("--gt-bounces", args.gt_bounces, None),
+                                   ("--gt-noise", args.gt_noise, None)):
+            if val != default:
+                raise PrtbakeError(f"{flag} needs --ground-truth")
+        return None
+    if args.gt_samples < 4 or args.gt_samples % 2:
+        raise PrtbakeError(f"--gt-samples must be an even integer >= 4, got {args.gt_samples}")
+    if args.gt_bounces is not None and args.gt_bounces < 0:
+        raise PrtbakeError(f"--gt-bounces must be >= 0, got {args.gt_bounces}")
+    if args.seed < 0:
+        raise PrtbakeError(f"--seed must be >= 0, got {args.seed}")
+    noise = Path(args.gt_noise) if args.gt_noise else None
+    if noise is not None:
+        if noise.suffix.lower() != ".exr":
+            raise PrtbakeError(f"--gt-noise must end in .exr, got {args.gt_noise!r}")
+        if not noise.resolve().parent.is_dir():
+            raise FileNotFoundError(f"--gt-noise folder does not exist: {noise.parent}")
+        if noise.resolve() == Path(args.output).resolve():
+            raise PrtbakeError("--gt-noise must differ from -o")
+    return args.gt_samples, args.gt_bounces, noise
+
+
+def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):
+    from ..pixeltruth import pixel_ground_truth
+
+    samples, bounces, noise_out = gt
+    if lighting.image is None:
+        raise PrtbakeError(f"--ground-truth needs a probe image; {args.probe!r} is an analytic light with none")
+    if bounces is None:
+        bounces = int(tf.meta.get("bounces") or 0) if tf.meta["mode"] == "interreflected" else 0
+    truth = pixel_ground_truth(scene, tf.vertices, tf.faces, tf.normals, tf.albedo, lighting.image, cam,
+                               up=args.up or tf.up, rotation=R, samples=samples, bounces=bounces, seed=args.seed,
+                               background=bg, workers=None)
+    m = truth.mask
+    if m.any():
+        from ..groundtruth import LUMINANCE
+
+        y = float(np.mean(truth.image[m].astype(np.float64) @ LUMINANCE))
+        se = float(np.sqrt(np.mean((truth.half_difference[m].astype(np.float64) @ LUMINANCE) ** 2)))
+        print(f"ground truth: {samples} samples, {bounces} bounces ({truth.paths} paths) per pixel; "
+              f"noise (RMS standard error) {se / y if y > 0 else 0.0:.2%} of the mean luminance")
+    return truth.image, (noise_out, truth.noise) if noise_out is not None else None
