@@ -16,6 +16,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import re
 import sys
 
 from . import __version__
@@ -43,9 +44,61 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: A value that starts like a negative number: "-6", "-.5", "-60,20,0", "-1e-3".  No prtbake
+#: option starts this way, so such a token after a value-taking option is always its value.
+_NEGATIVE_VALUE = re.compile(r"-\.?\d")
+
+
+def value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Option strings of ``parser`` and all its subcommands that take exactly one value.
+
+    argparse keeps a parser's actions in ``_actions`` (unchanged since Python
+    2.7; there is no public accessor).
+    """
+    out, todo = set(), [parser]
+    while todo:
+        p = todo.pop()
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                todo.extend(action.choices.values())
+            elif action.option_strings and action.nargs is None:
+                out.update(action.option_strings)
+    return out
+
+
+def join_negative_values(argv: list[str], options: set[str]) -> list[str]:
+    """Attach a negative-number value to its option: ``--rotate -60,20,0`` → ``--rotate=-60,20,0``.
+
+    argparse takes ``-60,20,0`` for an unknown option and fails with
+    "expected one argument"; only the ``--rotate=-60,20,0`` form reaches it
+    as a value.  Only a token right after an option that takes a value, and
+    that starts like a negative number, is joined — never an option string
+    (none starts with a digit) — and nothing after ``--``.
+
+    >>> join_negative_values(["render", "--rotate", "-60,20,0", "-o", "-1.png", "--quiet"],
+    ...                      {"--rotate", "-o"})
+    ['render', '--rotate=-60,20,0', '-o-1.png', '--quiet']
+    """
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            out.extend(argv[i:])
+            break
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok in options and nxt is not None and _NEGATIVE_VALUE.match(nxt) and nxt not in options:
+            out.append(f"{tok}={nxt}" if tok.startswith("--") else f"{tok}{nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(join_negative_values(argv, value_options(parser)))
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None and not argv else 2

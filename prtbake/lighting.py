@@ -4,41 +4,61 @@ Everything here returns lighting in the **SH frame** of
 ``docs/conventions.md``: coefficient arrays ``(c, 3)`` (c = n_bands², linear
 RGB radiance) with the real, Condon–Shortley-free basis of :mod:`prtbake.sh`.
 
-Probe layouts (both are pinned by ``docs/probe-mapping.png`` and
-``docs/probes.md``)
--------------------------------------------------------------------------------
+Internal probe layouts (pinned by ``docs/probe-mapping.png`` and ``docs/probes.md``)
+--------------------------------------------------------------------------------------
+Every probe is turned into one of two layouts when it is read (an exact pixel
+permutation, see "Conventions" below), so everything downstream — projection,
+the render background, the viewer, the ground truth — has one code path.
+
 ``"latlong"`` (2:1)
     Row 0 is the top edge.  Pixel (r, c) of an H × W image is centred on
     θ = π(r+½)/H, φ = 2π(c+½)/W, direction (sinθ cosφ, sinθ sinφ, cosθ) in the
-    SH frame (appendix B.2, pbrt-v2's layout).  Row r covers the exact solid
+    SH frame (appendix B.2; pbrt-v2's layout).  Row r covers the exact solid
     angle (2π/W)(cos θ_r − cos θ_{r+1}), θ_r = πr/H.
 ``"angular"`` (square; Debevec's angular map / "light probe" layout)
     With u = 2(c+½)/W − 1 (right +), v = 1 − 2(r+½)/H (up +), ρ = √(u²+v²)
     and α = πρ, the pixel looks along d = (−u sinα/ρ, v sinα/ρ, −cosα) in the
     probe's own frame (x, y = up, z): the centre looks forward (−z), the rim
     backward (+z).  That is Debevec's "rotate (0,0,−1) by φ = πρ about y (up),
-    then by θ = atan2(v, u) about −z (forward)".  The probe frame is carried to
-    the SH frame with the same fixed change of axes as ``--up y``
-    (d_sh = P d, P = [[0,0,1],[1,0,0],[0,1,0]]), so its up axis is the SH pole.
-    A pixel covers ``(2/W)(2/H) · π sin(πρ)/ρ`` steradians (the Jacobian of
-    the map at the pixel centre; 0 outside the disc ρ < 1).
+    then by θ = atan2(v, u) about −z (forward)".  A pixel covers
+    ``(2/W)(2/H) · π sin(πρ)/ρ`` steradians (the Jacobian of the map at the
+    pixel centre; 0 outside the disc ρ < 1).
 
-Both layouts put the image's top on the up axis: the image centre looks along
-−x_sh, right of the centre is −y_sh, the top is +z_sh.  Hence **the SH-frame
-directions, and so the coefficients, do not depend on ``up``** for either
-layout; ``up`` only says which *world* axis that is (``frame="world"`` in
-:func:`probe_directions`): for ``--up y`` the centre looks along −Z_world, for
-``--up z`` along −X_world.
+Conventions (how files in the wild map pixels to directions)
+------------------------------------------------------------
+Each is defined in its source's own frame; the source's up axis is carried to
+the world's up axis by a fixed cyclic change of axes (a proper rotation, never
+a mirror): a y-up convention under ``--up z`` has (x, y, z) → (Y, Z, X)_world,
+a z-up one under ``--up y`` has (x, y, z) → (Z, X, Y)_world.  With u = (c+½)/W
+and v = (r+½)/H:
 
-Probes made for other conventions: USC ICT / Debevec lat-long probes ("centre
-= −z, seen from inside") are ``flip=True`` exactly; OpenEXR ``envmap``
-lat-long files are ``flip=True`` followed by a 180° yaw (``--rotate
-180,0,0``); pbrt-v2 lat-long maps (z up) are ``flip=False`` as they are.
+``"openexr"`` (default; y up)
+    θ = πv, φ = 2πu, d = (sinφ sinθ, cosθ, −cosφ sinθ): Mitsuba 3's
+    ``envmap`` ``uv_to_direction``; OpenEXR's ``LatLongMap::direction``
+    (``ImfEnvmap.cpp``) is the same map with the first and last pixel centres
+    on the seam (spacing 2π/(W−1)), within one pixel of this one.  Centre +z,
+    +x a quarter in, "seen from inside".  Internal column c holds the file's
+    column (W/2 − 1 − c) mod W.
+``"pbrt-v2"`` (z up)
+    s = φ/2π, t = θ/π, d = (sinθ cosφ, sinθ sinφ, cosθ) (pbrt-v2's
+    ``InfiniteAreaLight::Le``): the internal layout itself, "seen from outside".
+``"debevec-latlong"`` (y up)
+    u = (1 + atan2(x, −z)/π)/2, v = acos(y)/π (USC ICT's high-resolution
+    probes page, as Probulator's ``cartesianToLatLongTexcoord`` quotes it):
+    centre −z, "seen from inside"; ``openexr`` turned 180° about up.  Internal
+    column c holds the file's column W − 1 − c (a mirror).
+``"angular"``
+    The angular layout above (square images).
+
+Whatever the convention, the image's top is the up axis, so **the SH-frame
+directions, and so the coefficients, do not depend on ``up``**; ``up`` only
+says which *world* axis that is (``frame="world"`` in :func:`probe_directions`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -51,10 +71,19 @@ from .io import atomic_output
 
 __all__ = [
     "LAYOUTS",
+    "CONVENTIONS",
+    "DEFAULT_CONVENTION",
+    "ProbeImage",
+    "convention_layout",
+    "convention_up",
+    "to_internal_layout",
+    "from_internal_layout",
+    "read_probe",
     "UP_AXES",
     "P_Y_UP",
     "to_sh_frame",
     "from_sh_frame",
+    "check_convention",
     "load_probe",
     "write_probe",
     "check_probe_size",
@@ -76,6 +105,12 @@ __all__ = [
 
 LAYOUTS = ("latlong", "angular")
 
+#: Named pixel ↔ direction conventions (see the module docstring).
+CONVENTIONS = ("openexr", "pbrt-v2", "debevec-latlong", "angular")
+#: The convention of a 2:1 image that does not declare one (OpenEXR envmap, Mitsuba, Blender, Poly Haven).
+DEFAULT_CONVENTION = "openexr"
+_CONVENTION_UP = {"openexr": "y", "pbrt-v2": "z", "debevec-latlong": "y", "angular": "y"}
+
 
 #: Largest finite half-float value (OpenEXR HALF): writing more overflows to Inf.
 HALF_MAX = 65504.0
@@ -91,6 +126,80 @@ def _check_layout(layout) -> str:
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     return layout
+
+
+def check_convention(convention) -> str:
+    """Validate a convention name (one of :data:`CONVENTIONS`).
+
+    >>> check_convention("openexr")
+    'openexr'
+    """
+    if convention not in CONVENTIONS:
+        raise ValueError(f"convention must be one of {', '.join(CONVENTIONS)}, got {convention!r}")
+    return convention
+
+
+def convention_layout(convention) -> str:
+    """The internal layout a convention is read into: ``"angular"`` or ``"latlong"``.
+
+    >>> convention_layout("openexr"), convention_layout("angular")
+    ('latlong', 'angular')
+    """
+    return "angular" if check_convention(convention) == "angular" else "latlong"
+
+
+def convention_up(convention) -> str:
+    """The up axis of a convention's own frame (``"y"``, or ``"z"`` for pbrt-v2).
+
+    >>> convention_up("pbrt-v2")
+    'z'
+    """
+    return _CONVENTION_UP[check_convention(convention)]
+
+
+def _column_permutation(W: int, convention: str):
+    """Index array p with internal[:, c] = image[:, p[c]], or None for the identity.
+
+    Both permutations are involutions (p[p] = identity), so the same p also
+    turns the internal layout back into the convention's.
+    """
+    c = np.arange(W)
+    if convention == "openexr":
+        # internal φ' = 2π(c+½)/W must equal π − φ of the file's column k: k = W/2 − 1 − c (mod W)
+        return (W // 2 - 1 - c) % W
+    if convention == "debevec-latlong":
+        return W - 1 - c  # φ' = 2π − φ: a mirror
+    return None
+
+
+def to_internal_layout(image, convention: str) -> np.ndarray:
+    """An image in ``convention``'s mapping, turned into the internal layout (an exact permutation).
+
+    Lat-long conventions need a 2:1 image, ``"angular"`` a square one.  The
+    result is a new array for the permuting conventions and ``image`` itself
+    for ``"pbrt-v2"`` and ``"angular"``.
+
+    >>> img = np.arange(8.0).reshape(2, 4)
+    >>> to_internal_layout(img, "openexr")[0].tolist()
+    [1.0, 0.0, 3.0, 2.0]
+    """
+    a = np.asarray(image)
+    layout = convention_layout(convention)
+    if a.ndim < 2:
+        raise ValueError(f"image must have shape (H, W) or (H, W, C), got {a.shape}")
+    check_probe_size(a.shape[0], a.shape[1], layout)
+    p = _column_permutation(a.shape[1], convention)
+    return a if p is None else a[:, p]
+
+
+def from_internal_layout(image, convention: str) -> np.ndarray:
+    """The inverse of :func:`to_internal_layout`: an internal-layout image in ``convention``'s mapping.
+
+    >>> img = np.arange(8.0).reshape(2, 4)
+    >>> bool((from_internal_layout(to_internal_layout(img, "openexr"), "openexr") == img).all())
+    True
+    """
+    return to_internal_layout(image, convention)  # every permutation is its own inverse
 
 
 def _check_bands(n_bands) -> int:
@@ -173,8 +282,43 @@ def _angle(x, name, hi=math.pi) -> float:
 # ----------------------------------------------------------------------------
 # reading and writing probe files
 # ----------------------------------------------------------------------------
-def load_probe(path, flip: bool = False, *, negative: str = "error") -> np.ndarray:
-    """Read an HDR light probe as a linear RGB ``(H, W, 3) float32`` image.
+@dataclass(frozen=True)
+class ProbeImage:
+    """A probe file read into the internal layout (:func:`read_probe`).
+
+    Attributes
+    ----------
+    image : (H, W, 3) float32
+        Linear radiance in the internal layout of ``layout``.
+    convention : str
+        The convention the file was read in (one of :data:`CONVENTIONS`).
+    layout : {"latlong", "angular"}
+    how : str
+        Why that convention: ``"--probe-convention"`` (asked for),
+        ``"EXR envmap header"`` (declared by the file), ``"default"`` (2:1,
+        nothing declared) or ``"square image"`` (angular, nothing declared).
+    declared : str or None
+        The convention the file's header declares, if any (even when
+        overridden).
+    """
+
+    image: np.ndarray
+    convention: str
+    layout: str
+    how: str
+    declared: str | None = None
+
+    def summary(self) -> str:
+        """One phrase for logs: the convention and why it was used."""
+        text = f"convention {self.convention} ({self.how})"
+        if self.declared is not None and self.declared != self.convention:
+            text += f"; the file declares {self.declared}"
+        return text
+
+
+def read_probe(path, *, convention: str | None = None, flip: bool = False,
+               negative: str = "error") -> ProbeImage:
+    """Read an HDR light probe into the internal layout, in its (declared or given) convention.
 
     Parameters
     ----------
@@ -182,22 +326,21 @@ def load_probe(path, flip: bool = False, *, negative: str = "error") -> np.ndarr
         An OpenEXR file (half or float; scanline or tiled, of a tiled
         mip-/rip-mapped file the full-resolution level 0; channels R, G, B
         [A ignored] or a single luminance channel Y, replicated to grey), or a
-        Radiance ``.hdr`` (RGBE) file, which needs the optional extra
-        ``prtbake[hdr]`` (``opencv-python-headless``).  The format is told by
-        the file's magic bytes, not its name.  Of a multi-part EXR the first
-        part with colour channels is read; the data window is the image.
+        Radiance ``.hdr`` (RGBE) file (:mod:`prtbake.radiance`).  The format is
+        told by the file's magic bytes, not its name.  Of a multi-part EXR the
+        first part with colour channels is read; the data window is the image.
+    convention : str, optional
+        One of :data:`CONVENTIONS`.  None (default): an EXR's ``envmap``
+        attribute if it has one (``latlong`` is ``"openexr"``; a cube map is
+        refused), else ``"angular"`` for a square image and
+        :data:`DEFAULT_CONVENTION` for any other.
     flip : bool
-        Mirror the columns (left–right), for probes authored "seen from
-        inside" (USC ICT / Debevec lat-long probes; see the module docstring).
+        Mirror the internal layout's columns (left–right) after the
+        conversion: for a probe mirrored by the tool that made it.
     negative : {"error", "clamp"}
         Negative radiance is not physical: ``"error"`` (default) raises
         ValueError naming how many pixels and the minimum; ``"clamp"`` sets
         them to 0.
-
-    Returns
-    -------
-    (H, W, 3) float32, linear radiance.  The layout (lat-long or angular) is
-    not checked here; :func:`project_probe` checks the aspect ratio.
 
     Raises
     ------
@@ -205,43 +348,91 @@ def load_probe(path, flip: bool = False, *, negative: str = "error") -> np.ndarr
         No such file.
     PrtbakeError
         Not a readable EXR / Radiance file, an unsupported channel set (no
-        R, G, B or Y; sub-sampled or UINT channels), or ``.hdr`` without the
-        ``hdr`` extra.
+        R, G, B or Y; sub-sampled or UINT channels), a cube-map EXR.
     ValueError
         NaN or Inf values (always an error), negative values with
-        ``negative="error"``.
+        ``negative="error"``, an unknown convention, an image whose shape does
+        not fit the convention (lat-long 2:1, angular square).
     """
     if negative not in ("error", "clamp"):
         raise ValueError(f"negative must be 'error' or 'clamp', got {negative!r}")
+    if convention is not None:
+        check_convention(convention)
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"probe file not found: {p}")
     with open(p, "rb") as fh:
         magic = fh.read(4)
+    declared = None
     if magic == _EXR_MAGIC:
-        img = _read_exr(p)
+        img, declared = _read_exr(p)
     elif magic[:2] == _RADIANCE_MAGIC:
         img = _read_radiance(p)
     else:
         raise PrtbakeError(f"{p}: not an OpenEXR or Radiance .hdr file (unrecognised magic bytes {magic!r})")
-    bad = ~np.isfinite(img)
-    if bad.any():
-        r, c = np.argwhere(bad)[0][:2]
-        raise ValueError(f"{p}: {int(bad.any(axis=-1).sum())} pixels are NaN or Inf (first at row {r}, column {c})")
-    neg = img < 0
-    if neg.any():
+    n_bad, n_neg, first_bad = _scan_pixels(img)
+    if n_bad:
+        r, c = first_bad
+        raise ValueError(f"{p}: {n_bad} pixels are NaN or Inf (first at row {r}, column {c})")
+    if n_neg:
         if negative == "error":
             raise ValueError(
-                f"{p}: {int(neg.any(axis=-1).sum())} pixels have negative values (min {float(img.min()):.6g}); "
+                f"{p}: {n_neg} pixels have negative values (min {float(img.min()):.6g}); "
                 "use negative='clamp' (CLI --clamp-negative) to set them to 0"
             )
-        img = np.maximum(img, 0.0)
+        np.maximum(img, 0.0, out=img)
+    if convention is not None:
+        how = "--probe-convention"
+    elif declared is not None:
+        convention, how = declared, "EXR envmap header"
+    elif img.shape[0] == img.shape[1]:
+        convention, how = "angular", "square image"
+    else:
+        convention, how = DEFAULT_CONVENTION, "default"
+    try:
+        out = to_internal_layout(img, convention)
+    except ValueError as exc:
+        raise ValueError(f"{p}: {exc} (convention {convention}, {how})") from None
     if flip:
-        img = img[:, ::-1]
-    return np.ascontiguousarray(img, dtype=np.float32)
+        out = out[:, ::-1]
+    return ProbeImage(np.ascontiguousarray(out, dtype=np.float32), convention, convention_layout(convention),
+                      how, declared)
 
 
-def _read_exr(p: Path) -> np.ndarray:
+def load_probe(path, flip: bool = False, *, convention: str | None = None, negative: str = "error") -> np.ndarray:
+    """Read an HDR light probe as a linear RGB ``(H, W, 3) float32`` image in the internal layout.
+
+    :func:`read_probe`'s ``.image``: the file is read in ``convention`` (None:
+    the one its header declares, else ``"angular"`` for a square image and
+    ``"openexr"`` for any other) and permuted into the internal layout, so
+    :func:`project_probe` (with its default ``convention=None``) and every
+    other consumer take it as it is.  See :func:`read_probe` for the formats,
+    ``flip``, ``negative`` and the errors.
+    """
+    return read_probe(path, convention=convention, flip=flip, negative=negative).image
+
+
+def _scan_pixels(img: np.ndarray, rows_per_block: int = 256):
+    """(pixels with NaN/Inf, pixels with a negative value, (row, col) of the first bad one).
+
+    Row blocks, so the boolean temporaries stay a small fraction of the image.
+    """
+    n_bad = n_neg = 0
+    first = None
+    for r0 in range(0, img.shape[0], rows_per_block):
+        b = img[r0:r0 + rows_per_block]
+        bad = ~np.isfinite(b).all(axis=-1)
+        if bad.any():
+            if first is None:
+                r, c = np.argwhere(bad)[0]
+                first = (int(r) + r0, int(c))
+            n_bad += int(bad.sum())
+        n_neg += int((b < 0).any(axis=-1).sum())
+    return n_bad, n_neg, first
+
+
+def _read_exr(p: Path):
+    """((H, W, 3) float32, declared convention or None) of an OpenEXR file."""
     import OpenEXR
 
     try:
@@ -257,10 +448,27 @@ def _read_exr(p: Path) -> np.ndarray:
     errors = []
     for part in parts:
         try:
-            return _rgb_from_channels(part.channels)
+            img = _rgb_from_channels(part.channels)
         except PrtbakeError as exc:
             errors.append(str(exc))
+            continue
+        return img, _declared_convention(part.header, p)
     raise PrtbakeError(f"{p}: {errors[0]}")
+
+
+def _declared_convention(header, p):
+    """The convention an EXR header's ``envmap`` attribute declares (None if it has none)."""
+    import OpenEXR
+
+    env = header.get("envmap") if hasattr(header, "get") else None
+    if env is None:
+        return None
+    if env == OpenEXR.ENVMAP_LATLONG:
+        return "openexr"
+    if env == OpenEXR.ENVMAP_CUBE:
+        raise PrtbakeError(f"{p}: the EXR is a cube-map environment (envmap = cube); only lat-long and "
+                           "angular probes are supported (convert it to lat-long first)")
+    raise PrtbakeError(f"{p}: unknown EXR envmap attribute {env!r}")
 
 
 def _rgb_from_channels(channels) -> np.ndarray:
@@ -305,21 +513,13 @@ def _rgb_from_channels(channels) -> np.ndarray:
 
 
 def _read_radiance(p: Path) -> np.ndarray:
-    try:
-        import cv2
-    except ImportError as exc:
-        raise PrtbakeError(
-            f"{p}: reading Radiance .hdr probes needs the optional extra: pip install 'prtbake[hdr]' "
-            "(opencv-python-headless); or convert it to OpenEXR first (see docs/probes.md)"
-        ) from exc
-    img = cv2.imread(str(p), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
-    if img is None or img.ndim != 3 or img.shape[2] != 3:
-        raise PrtbakeError(f"{p}: cannot read Radiance .hdr file (OpenCV could not decode it)")
-    return np.ascontiguousarray(img[..., ::-1], dtype=np.float32)  # OpenCV gives BGR
+    from .radiance import read_hdr
+
+    return read_hdr(p)
 
 
-def write_probe(path, image, *, dtype: str = "half") -> None:
-    """Write a linear RGB probe ``(H, W, 3)`` as a scanline, ZIP-compressed OpenEXR.
+def write_probe(path, image, *, dtype: str = "half", convention: str | None = None) -> None:
+    """Write a linear RGB probe ``(H, W, 3)`` in the internal layout as a scanline, ZIP-compressed OpenEXR.
 
     Parameters
     ----------
@@ -327,17 +527,33 @@ def write_probe(path, image, *, dtype: str = "half") -> None:
         Destination; written atomically (:func:`prtbake.io.atomic_output`):
         on any failure the destination is left as it was.
     image : (H, W, 3) float
-        Finite values (negative values are allowed: band-limited
-        reconstructions ring below zero).
+        Finite values in the internal layout (negative values are allowed:
+        band-limited reconstructions ring below zero).
     dtype : {"half", "float"}
         Pixel type.  ``"half"`` raises ValueError if a value exceeds the half
         range (|x| > 65504) instead of writing Inf.
+    convention : str, optional
+        The mapping the file is written in (:func:`from_internal_layout`).
+        None: ``"openexr"`` for a 2:1 image, ``"angular"`` for a square one.
+        An ``"openexr"`` file carries the ``envmap = latlong`` header
+        attribute, so :func:`load_probe` (and any OpenEXR-aware tool) reads it
+        back as the same lighting; ``"pbrt-v2"`` writes the pixels as given,
+        with no attribute.
     """
     import OpenEXR
 
     a = _check_image(image)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"image must have shape (H, W, 3), got {a.shape}")
+    if convention is None:
+        H, W = a.shape[:2]
+        if W not in (H, 2 * H):
+            raise ValueError(f"a probe image is 2:1 (lat-long) or square (angular), got {W}x{H}; "
+                             "pass convention='pbrt-v2' to write other shapes as they are")
+        convention = "angular" if W == H else "openexr"
+    check_convention(convention)
+    if convention != "pbrt-v2":
+        a = from_internal_layout(a, convention)
     if dtype == "half":
         big = float(np.abs(a).max())
         if big > HALF_MAX:
@@ -350,6 +566,8 @@ def write_probe(path, image, *, dtype: str = "half") -> None:
         raise ValueError(f"dtype must be 'half' or 'float', got {dtype!r}")
     channels = {c: np.ascontiguousarray(a[..., k].astype(np_dtype)) for k, c in enumerate("RGB")}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if convention == "openexr":
+        header["envmap"] = OpenEXR.ENVMAP_LATLONG
     with atomic_output(path) as tmp:
         try:
             OpenEXR.File(header, channels).write(str(tmp))
@@ -371,27 +589,53 @@ def _latlong_row_weights(H: int, W: int) -> np.ndarray:
     return (2 * np.pi / W) * 2 * np.sin(0.5 * (t[:-1] + t[1:])) * np.sin(0.5 * (t[1:] - t[:-1]))
 
 
-def _angular_uv(H: int, W: int):
+def _resolve_layout(layout, convention):
+    """(layout, convention or None) from the two optional arguments, checked against each other."""
+    if convention is None:
+        return _check_layout("latlong" if layout is None else layout), None
+    implied = convention_layout(convention)
+    if layout is not None and _check_layout(layout) != implied:
+        raise ValueError(f"layout {layout!r} does not fit convention {convention!r} (a {implied} convention)")
+    return implied, convention
+
+
+def _angular_rows(r0: int, r1: int, H: int, W: int):
+    """Directions (SH frame) and solid angles of rows r0..r1 of an H × W angular map."""
     u = 2 * (np.arange(W) + 0.5) / W - 1
-    v = 1 - 2 * (np.arange(H) + 0.5) / H
-    return np.meshgrid(u, v)  # (H, W) each
+    v = 1 - 2 * (np.arange(r0, r1) + 0.5) / H
+    u, v = np.meshgrid(u, v)
+    rho = np.hypot(u, v)
+    inside = rho < 1.0
+    alpha = np.pi * np.minimum(rho, 1.0)
+    s = np.where(rho > 0, np.sin(alpha) / np.where(rho > 0, rho, 1.0), 0.0)
+    probe = np.stack([-u * s, v * s, -np.cos(alpha)], axis=-1)
+    probe /= np.linalg.norm(probe, axis=-1, keepdims=True)
+    # the probe frame (y up) to the SH frame, d_sh = P d_probe, so its up axis is the SH pole
+    dirs = probe @ P_Y_UP.T
+    # dΩ = sin α dα dθ = π sin(πρ)/ρ du dv  (ρ dρ dθ = du dv); np.sinc(x) = sin(πx)/(πx).
+    w = np.where(inside, np.pi**2 * np.sinc(rho), 0.0) * (2.0 / W) * (2.0 / H)
+    return dirs, w
 
 
-def probe_directions(H, W, layout: str = "latlong", up: str = "y", *, frame: str = "sh"):
+def probe_directions(H, W, layout: str | None = None, up: str = "y", *, frame: str = "sh",
+                     convention: str | None = None):
     """Direction and solid angle of every pixel of an H × W probe.
 
     Parameters
     ----------
     H, W : int
         Image height and width (lat-long: W = 2H; angular: W = H).
-    layout : {"latlong", "angular"}
-        See the module docstring for both mappings.
+    layout : {"latlong", "angular"}, optional
+        The internal layout (default ``"latlong"``, or the convention's).
     up : {"y", "z"}
         The world's up axis.  It does not change the SH-frame directions (the
-        image's top is the up axis in both layouts, so lat-long and angular
+        image's top is the up axis in every layout and convention, so the
         coefficients do not depend on it); it is used for ``frame="world"``.
     frame : {"sh", "world"}
         Return directions in the SH frame (default) or the world frame.
+    convention : str, optional
+        The pixels of an image in this convention's own mapping (one of
+        :data:`CONVENTIONS`) instead of the internal layout's.
 
     Returns
     -------
@@ -408,7 +652,7 @@ def probe_directions(H, W, layout: str = "latlong", up: str = "y", *, frame: str
     >>> d.shape, w.shape, bool(abs(w.sum() - 4 * np.pi) < 1e-12)
     ((4, 8, 3), (4, 8), True)
     """
-    layout = _check_layout(layout)
+    layout, convention = _resolve_layout(layout, convention)
     up = _check_up(up)
     if frame not in ("sh", "world"):
         raise ValueError(f"frame must be 'sh' or 'world', got {frame!r}")
@@ -419,17 +663,11 @@ def probe_directions(H, W, layout: str = "latlong", up: str = "y", *, frame: str
         st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
         dirs = np.stack(np.broadcast_arrays(st * np.cos(phi), st * np.sin(phi), ct), axis=-1)
         w = np.repeat(_latlong_row_weights(H, W)[:, None], W, axis=1)
+        perm = _column_permutation(W, convention) if convention is not None else None
+        if perm is not None:  # the file's column k is internal column perm[k] (an involution)
+            dirs = dirs[:, perm]
     else:
-        u, v = _angular_uv(H, W)
-        rho = np.hypot(u, v)
-        inside = rho < 1.0
-        alpha = np.pi * np.minimum(rho, 1.0)
-        s = np.where(rho > 0, np.sin(alpha) / np.where(rho > 0, rho, 1.0), 0.0)
-        probe = np.stack([-u * s, v * s, -np.cos(alpha)], axis=-1)
-        probe /= np.linalg.norm(probe, axis=-1, keepdims=True)
-        dirs = probe @ P_Y_UP.T
-        # dΩ = sin α dα dθ = π sin(πρ)/ρ du dv  (ρ dρ dθ = du dv); np.sinc(x) = sin(πx)/(πx).
-        w = np.where(inside, np.pi**2 * np.sinc(rho), 0.0) * (2.0 / W) * (2.0 / H)
+        dirs, w = _angular_rows(0, H, H, W)
     if frame == "world":
         dirs = from_sh_frame(dirs, up)
     return dirs, w
@@ -460,8 +698,35 @@ def _phi_part(W: int, n: int):
     return T, col
 
 
-def project_probe(image, n_bands: int, layout: str = "latlong", up: str = "y", window=None, *,
-                  window_width: float | None = None, window_alpha: float = 0.0) -> np.ndarray:
+#: Values of a probe converted to float64 at a time by :func:`project_probe`
+#: (whole rows, at least one): 2²⁰ values, 8 MiB, so the working set is a
+#: fixed few MiB instead of a full-size float64 copy of a large probe.
+_BLOCK_VALUES = 1 << 20
+
+
+def _check_probe_array(image, name="image") -> np.ndarray:
+    """(H, W) or (H, W, C) float array, validated without copying (finiteness is checked per block)."""
+    a = np.asarray(image)
+    if a.dtype.kind != "f":
+        raise TypeError(f"{name} must be a float array (half, float32 or float64), got dtype {a.dtype}")
+    if a.ndim not in (2, 3) or a.shape[0] < 1 or a.shape[1] < 1 or (a.ndim == 3 and a.shape[2] < 1):
+        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
+    return a
+
+
+def _float64_block(a: np.ndarray, r0: int, r1: int, name="image") -> np.ndarray:
+    """Rows r0..r1 of ``a`` as float64 (H', W, C), raising on NaN/Inf with the first bad pixel."""
+    b = np.asarray(a[r0:r1], dtype=np.float64)
+    if not np.isfinite(b).all():
+        bad = ~np.isfinite(b)
+        r, c = np.argwhere(bad)[0][:2]
+        raise ValueError(f"{name} has NaN or Inf values (first at row {r + r0}, column {c})")
+    return b
+
+
+def project_probe(image, n_bands: int, layout: str | None = None, up: str = "y", window=None, *,
+                  convention: str | None = None, window_width: float | None = None,
+                  window_alpha: float = 0.0) -> np.ndarray:
     """SH coefficients of a probe image, with exact per-pixel solid angles (B.10).
 
     Parameters
@@ -469,8 +734,11 @@ def project_probe(image, n_bands: int, layout: str = "latlong", up: str = "y", w
     image : (H, W, C) or (H, W) float
         Linear radiance, finite (negative values are allowed here).
     n_bands : int
-    layout : {"latlong", "angular"}
-        Checked against the aspect ratio (2:1 or square).
+    layout : {"latlong", "angular"}, optional
+        The internal layout of ``image`` (default ``"latlong"``), checked
+        against the aspect ratio (2:1 or square).  :func:`load_probe` returns
+        images in the internal layout, so they need neither this nor
+        ``convention``.
     up : {"y", "z"}
         Does not change the result (see :func:`probe_directions`); validated.
     window : None or str
@@ -478,6 +746,12 @@ def project_probe(image, n_bands: int, layout: str = "latlong", up: str = "y", w
         projection (``"hanning"``, ``"lanczos"``, ``"gaussian"``,
         ``"nonnegative"``; None or ``"none"`` for none), with
         ``window_width`` / ``window_alpha`` passed on.
+    convention : str, optional
+        ``image`` is in this convention's own mapping (one of
+        :data:`CONVENTIONS`), not the internal layout: e.g. an array read by
+        another library from a Poly Haven file is ``"openexr"``.  The
+        convention's column permutation is applied to the Fourier factors,
+        not to the image (no copy).
 
     Returns
     -------
@@ -493,26 +767,40 @@ def project_probe(image, n_bands: int, layout: str = "latlong", up: str = "y", w
     cell measures): a band-limited image sampled at pixel centres comes back
     with an O(1/H²) error (≤ 1e-3 relative at 512 × 256 for smooth lights).
     Angular maps are projected directly (:func:`prtbake.sh.project`) over the
-    pixels inside the disc.
+    pixels inside the disc.  Both stream blocks of rows (about 2²⁰ values at
+    a time converted to float64), so a large float32 probe is never copied
+    whole.
     """
-    a = _check_image(image)
+    a = _check_probe_array(image)
     n = _check_bands(n_bands)
-    layout = _check_layout(layout)
+    layout, convention = _resolve_layout(layout, convention)
     _check_up(up)
     H, W = check_probe_size(a.shape[0], a.shape[1], layout)
     grey = a.ndim == 2
     if grey:
         a = a[..., None]
+    C = a.shape[2]
+    rows = max(1, _BLOCK_VALUES // (W * C))
+    coeffs = np.zeros((n * n, C))
     if layout == "latlong":
         theta = np.pi * (np.arange(H) + 0.5) / H
         wt = _theta_part(theta, n) * _latlong_row_weights(H, W)[:, None]  # (H, c)
         T, col = _phi_part(W, n)
-        F = np.matmul(a.transpose(0, 2, 1), T)  # (H, C, 2n−1): row Fourier sums
-        coeffs = np.einsum("hi,hki->ik", wt, F[:, :, col])
+        perm = _column_permutation(W, convention) if convention is not None else None
+        if perm is not None:  # image column k is internal column perm[k]
+            T = T[perm]
+        for r0 in range(0, H, rows):
+            b = _float64_block(a, r0, r0 + rows)
+            F = np.matmul(b.transpose(0, 2, 1), T)  # (h, C, 2n−1): row Fourier sums
+            coeffs += np.einsum("hi,hki->ik", wt[r0:r0 + rows], F[:, :, col])
     else:
-        dirs, w = probe_directions(H, W, "angular")
-        inside = w > 0
-        coeffs = sh.project(dirs[inside], a[inside], w[inside], n)
+        for r0 in range(0, H, rows):
+            r1 = min(H, r0 + rows)
+            b = _float64_block(a, r0, r1)
+            dirs, w = _angular_rows(r0, r1, H, W)
+            inside = w > 0
+            if inside.any():
+                coeffs += sh.project(dirs[inside], b[inside], w[inside], n)
     if window is not None and window != "none":
         coeffs = sh.window(coeffs, window, width=window_width, alpha=window_alpha)
     return coeffs[:, 0] if grey else coeffs

@@ -21,7 +21,10 @@ Example (``scenes/sphere.toml``)::
 The probe is exactly one of ``file`` (an EXR/HDR light probe),
 ``procedural`` (a probe of :mod:`prtbake.procedural`, made in memory) or
 ``analytic`` (an analytic light of :mod:`prtbake.lighting`, SH coefficients
-only; the ground-truth renderer cannot use it).
+only; the ground-truth renderer cannot use it).  A ``file`` is read in the
+convention its header declares, else ``openexr`` (2:1) or ``angular``
+(square); ``convention = "pbrt-v2"`` (or any of
+:data:`prtbake.lighting.CONVENTIONS`) says otherwise.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ DEFAULTS = {
     "albedo": None,
     "bake": {"mode": "shadowed", "bands": 4, "samples": 256, "sampler": None, "bounces": None, "seed": 0},
     "probe": {"file": None, "procedural": None, "analytic": None, "flip": False, "window": "none",
-              "height": 128},
+              "height": 128, "convention": None},
     "rotations": [[0.0, 0.0, 0.0]],
     "camera": {"eye": None, "target": None, "direction": None, "fov": 40.0, "size": [160, 120],
                "exposure": 0.0, "tonemap": "aces"},
@@ -219,6 +222,12 @@ def load_scene(path) -> Scene:
         _string(path, "probe.analytic", p["analytic"])
     if not isinstance(p["flip"], bool):
         raise _err(path, "probe.flip", f"must be true or false, got {p['flip']!r}")
+    if p["convention"] is not None:
+        from .lighting import CONVENTIONS
+
+        _choice(path, "probe.convention", p["convention"], CONVENTIONS)
+        if p["file"] is None:
+            raise _err(path, "probe.convention", "applies to probe.file only")
     _string(path, "probe.window", p["window"])
     _number(path, "probe.height", p["height"], integer=True, lo=2)
 
@@ -295,12 +304,20 @@ class Lighting:
         The world up axis the lighting was made for.
     label : str
         What it is (a file name or the spec).
+    convention : str or None
+        The convention a probe file was read in (:data:`prtbake.lighting.CONVENTIONS`);
+        ``"internal"`` for a procedural probe (drawn in the internal layout), None for an
+        analytic light.
+    convention_note : str
+        Why that convention (:meth:`prtbake.lighting.ProbeImage.summary`); empty when none.
     """
 
     coeffs: object
     image: object
     up: str
     label: str
+    convention: str | None = None
+    convention_note: str = ""
 
     def background(self, rotation=None):
         """World dirs (n, 3) → radiance (n, 3) of this lighting turned by ``rotation``."""
@@ -399,11 +416,12 @@ def analytic_light(spec: str, n_bands: int, up: str = "y"):
 
 
 def resolve_probe(spec, *, n_bands: int, up: str = "y", flip: bool = False, window: str = "none",
-                  height: int = 128, clamp_negative: bool = False) -> Lighting:
+                  height: int = 128, clamp_negative: bool = False, convention: str | None = None) -> Lighting:
     """Lighting from a ``--probe`` argument: a probe file, ``procedural:NAME`` or an analytic spec.
 
     A string that names an existing file is a probe (lat-long or angular,
-    told by the aspect ratio: 2:1 or square, via :mod:`prtbake.lighting`);
+    read in ``convention``, default the one the file declares, else ``"angular"`` for a
+    square image and ``"openexr"`` for a 2:1 one: :func:`prtbake.lighting.read_probe`);
     ``procedural:sky`` / ``procedural:studio`` is a procedural probe image of
     :mod:`prtbake.procedural` (``height`` rows); anything else is parsed as an
     analytic light (:func:`parse_light_spec`).
@@ -413,12 +431,13 @@ def resolve_probe(spec, *, n_bands: int, up: str = "y", flip: bool = False, wind
     text = str(spec)
     p = Path(text)
     if p.is_file():
-        img = lt.load_probe(p, flip=flip, negative="clamp" if clamp_negative else "error")
-        layout = "angular" if img.shape[0] == img.shape[1] else "latlong"
-        coeffs = lt.project_probe(img, n_bands, layout=layout, up=up, window=window)
-        if layout == "angular":
+        probe = lt.read_probe(p, convention=convention, flip=flip,
+                              negative="clamp" if clamp_negative else "error")
+        img = probe.image
+        coeffs = lt.project_probe(img, n_bands, layout=probe.layout, up=up, window=window)
+        if probe.layout == "angular":
             img = _angular_to_latlong(img, up)
-        return Lighting(coeffs, img, up, p.name)
+        return Lighting(coeffs, img, up, p.name, probe.convention, probe.summary())
     if text.startswith("procedural:"):
         from .procedural import PROBES
 
@@ -426,12 +445,17 @@ def resolve_probe(spec, *, n_bands: int, up: str = "y", flip: bool = False, wind
         if name not in PROBES:
             raise ValueError(f"--probe procedural:NAME: unknown NAME {name!r} (known: {', '.join(PROBES)})")
         img = PROBES[name](height)
+        if convention is not None:
+            raise ValueError(f"--probe-convention applies to probe files, not to {text}")
         if flip:
             img = np.ascontiguousarray(img[:, ::-1])
-        return Lighting(lt.project_probe(img, n_bands, up=up, window=window), img, up, text)
+        return Lighting(lt.project_probe(img, n_bands, up=up, window=window), img, up, text, "internal",
+                        "convention internal (procedural image)")
     looks_like_path = any(s in text for s in ("/", "\\")) or text.lower().endswith((".exr", ".hdr"))
     if looks_like_path:
         raise FileNotFoundError(f"probe file not found: {text}")
+    if convention is not None:
+        raise ValueError(f"--probe-convention applies to probe files, not to the analytic light {text!r}")
     try:
         coeffs = analytic_light(text, n_bands, up)
     except ValueError as exc:
@@ -488,7 +512,8 @@ def load_lighting(scene: Scene, n_bands: int, *, window: str | None = None) -> L
     """
     p = scene.probe
     return resolve_probe(probe_spec(scene), n_bands=n_bands, up=scene.up, flip=p["flip"],
-                         window=p["window"] if window is None else window, height=p["height"])
+                         window=p["window"] if window is None else window, height=p["height"],
+                         convention=p["convention"])
 
 
 def scene_camera(scene: Scene, vertices):

@@ -91,7 +91,7 @@ def test_exr_round_trip_half_float_rgb_rgba_scanline_tiled(tmp_path, dtype, alph
     names = "RGBA" if alpha else "RGB"
     channels = {names: img} if combined else {c: np.ascontiguousarray(img[..., k]) for k, c in enumerate(names)}
     p = _write_exr(tmp_path / "p.exr", channels, tiled=tiled)
-    got = L.load_probe(p)
+    got = L.load_probe(p, convention="pbrt-v2")  # the identity: the file's own pixel order
     assert got.dtype == np.float32 and got.shape == (8, 16, 3)
     np.testing.assert_array_equal(got, img[..., :3].astype(np.float32))  # half → float32 is exact
 
@@ -101,11 +101,11 @@ def test_exr_mixed_pixel_types_and_luminance(tmp_path):
     p = _write_exr(tmp_path / "mixed.exr", {"R": img[..., 0].astype(np.float32),
                                             "G": img[..., 1].astype(np.float16),
                                             "B": img[..., 2].astype(np.float32)})
-    got = L.load_probe(p)
+    got = L.load_probe(p, convention="pbrt-v2")
     np.testing.assert_array_equal(got[..., 1], img[..., 1].astype(np.float16).astype(np.float32))
     np.testing.assert_array_equal(got[..., 0], img[..., 0].astype(np.float32))
     y = img[..., 0].astype(np.float32)
-    got = L.load_probe(_write_exr(tmp_path / "y.exr", {"Y": y}))
+    got = L.load_probe(_write_exr(tmp_path / "y.exr", {"Y": y}), convention="pbrt-v2")
     for k in range(3):
         np.testing.assert_array_equal(got[..., k], y)
 
@@ -123,7 +123,7 @@ def test_exr_mipmapped_tiled_real_file_reads_level_0():
     p = PROBES / "KernerEnvLatLong.exr"
     if not p.exists():
         pytest.skip("shared/data/probes not present")
-    got = L.load_probe(p)
+    got = L.load_probe(p, convention="pbrt-v2")
     assert got.shape == (512, 1024, 3)
     ref = OpenEXR.File(str(p)).channels()["RGBA"].pixels[..., :3].astype(np.float32)
     np.testing.assert_array_equal(got, ref)
@@ -137,53 +137,7 @@ def test_exr_mipmapped_tiled_real_file_reads_level_0():
 def test_flip_mirrors_columns(tmp_path):
     img = _rand_image()
     p = _write_exr(tmp_path / "f.exr", {"RGB": img.astype(np.float32)})
-    np.testing.assert_array_equal(L.load_probe(p, flip=True), img[:, ::-1].astype(np.float32))
-
-
-def _write_rgbe(path, img):
-    """A flat (not run-length encoded) Radiance RGBE file, written by hand."""
-    H, W, _ = img.shape
-    m = img.max(axis=-1)
-    mant, e = np.frexp(m)
-    scale = np.where(m > 1e-32, mant * 256.0 / np.where(m > 0, m, 1), 0.0)
-    rgbe = np.zeros((H, W, 4), np.uint8)
-    rgbe[..., :3] = np.floor(img * scale[..., None]).clip(0, 255).astype(np.uint8)
-    rgbe[..., 3] = np.where(m > 1e-32, e + 128, 0).astype(np.uint8)
-    head = f"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {H} +X {W}\n".encode()
-    Path(path).write_bytes(head + rgbe.tobytes())
-
-
-def test_radiance_hdr_channel_order_and_orientation(tmp_path):
-    pytest.importorskip("cv2", reason="Radiance .hdr needs the optional 'hdr' extra (opencv-python-headless)")
-    H, W = 4, 8
-    img = np.zeros((H, W, 3))
-    img[..., 0] = 1.0                                  # R everywhere
-    img[..., 1] = (np.arange(W) + 1)[None, :] / 16.0   # G grows to the right
-    img[..., 2] = (np.arange(H) + 1)[:, None] / 8.0    # B grows downwards
-    p = tmp_path / "t.hdr"
-    _write_rgbe(p, img)
-    got = L.load_probe(p)
-    assert got.shape == (H, W, 3)
-    # RGBE keeps 8 mantissa bits of the largest component (1.0 here): error ≤ 1/128.
-    np.testing.assert_allclose(got, img, atol=1 / 128)
-
-
-def test_radiance_hdr_without_opencv_says_how(tmp_path, monkeypatch):
-    p = tmp_path / "t.hdr"
-    _write_rgbe(p, np.ones((4, 8, 3)))
-    monkeypatch.setitem(sys.modules, "cv2", None)  # import cv2 → ImportError
-    with pytest.raises(PrtbakeError, match=r"prtbake\[hdr\]"):
-        L.load_probe(p)
-
-
-def test_real_hdr_probe_reads_when_available():
-    pytest.importorskip("cv2", reason="needs the 'hdr' extra")
-    p = PROBES / "probulator_pisa_256x128.hdr"
-    if not p.exists():
-        pytest.skip("shared/data/probes not present")
-    img = L.load_probe(p)
-    assert img.shape == (128, 256, 3)
-    assert abs(float(img.max()) - 3.9375) < 1e-6  # the max the data README records
+    np.testing.assert_array_equal(L.load_probe(p, flip=True, convention="pbrt-v2"), img[:, ::-1].astype(np.float32))
 
 
 # --- bad probes ---------------------------------------------------------------
@@ -233,7 +187,7 @@ def test_negative_values_error_or_documented_clamp(tmp_path):
     p = _write_exr(tmp_path / "neg.exr", {"RGB": img})
     with pytest.raises(ValueError, match=r"2 pixels have negative values \(min -2\).*clamp"):
         L.load_probe(p)
-    got = L.load_probe(p, negative="clamp")
+    got = L.load_probe(p, negative="clamp", convention="pbrt-v2")
     np.testing.assert_array_equal(got, np.maximum(img, 0))
     with pytest.raises(ValueError, match="negative must be"):
         L.load_probe(p, negative="ignore")

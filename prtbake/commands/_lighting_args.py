@@ -17,14 +17,25 @@ def add_probe_arguments(p, *, rotate_help: str):
     p.add_argument("--up", choices=("y", "z"), default=None,
                    help="world up axis of the lighting; must match the transfer's (default: the transfer's)")
     p.add_argument("--rotate", metavar="YAW,PITCH,ROLL", default=None, help=rotate_help)
+    add_convention_argument(p)
     p.add_argument("--probe-flip", action="store_true",
-                   help="mirror the probe left-right (probes authored 'seen from inside')")
+                   help="mirror the probe left-right after reading it in its convention")
     p.add_argument("--clamp-negative", action="store_true", help="set negative probe pixels to 0 instead of failing")
     p.add_argument("--window", choices=[w for w in WINDOWS], default="none",
                    help="per-band window on the light coefficients against ringing (default none)")
     p.add_argument("--bands", type=int, default=None, metavar="N",
                    help="bands of the lighting (default: the transfer's); a different count is truncated "
                         "to the smaller, with a note")
+
+
+def add_convention_argument(p, flag: str = "--probe-convention"):
+    """The ``--probe-convention`` option: how a probe file maps pixels to directions."""
+    from ..lighting import CONVENTIONS
+
+    p.add_argument(flag, choices=CONVENTIONS, default=None, metavar="NAME",
+                   help="pixel-to-direction convention of the probe file: " + ", ".join(CONVENTIONS)
+                        + " (default: what an EXR's envmap header declares, else angular for a square image "
+                          "and openexr for a 2:1 one; docs/probes.md)")
 
 
 def lighting_for(args, tf):
@@ -38,7 +49,7 @@ def lighting_for(args, tf):
     tf.check_up(up)
     n = args.bands or tf.n_bands
     lighting = resolve_probe(args.probe, n_bands=n, up=up, flip=args.probe_flip, window=args.window,
-                             clamp_negative=args.clamp_negative)
+                             clamp_negative=args.clamp_negative, convention=args.probe_convention)
     R = parse_rotation(args.rotate) if args.rotate is not None else None
     return lighting, R
 

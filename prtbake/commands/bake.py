@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from ..errors import PrtbakeError
+from ._lighting_args import add_convention_argument
 
 
 def _int_or_auto(flag: str, lo: int, hi: int):
@@ -65,6 +66,7 @@ def register(sub):
                         "'sun-sky', ...): makes --bands auto keep the fewest bands whose relit error under it "
                         "is at most --tol (relative radiance)")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
+    add_convention_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
     g = p.add_argument_group("distributed bakes (needs the 'distributed' extra: dask.distributed)")
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT|local",
@@ -144,6 +146,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up)
     light = None
+    probe_meta = None
     if args.probe is not None:
         if bands != "auto":
             log(f"--probe only informs --bands auto; baking {bands} bands as asked")
@@ -151,8 +154,10 @@ def run(args) -> int:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
 
-            light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS, up=mesh.up, flip=args.probe_flip,
-                                  window="none").coeffs
+            lit = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS, up=mesh.up, flip=args.probe_flip,
+                                window="none", convention=args.probe_convention)
+            light = lit.coeffs
+            probe_meta = {"label": lit.label, "convention": lit.convention, "flip": bool(args.probe_flip)}
     try:
         result = bake(mesh, n_bands=bands, mode=args.mode, bounces=bounces, samples=samples,
                       sampler=args.sampler, seed=seed, tol=tol, workers=workers, progress=not args.quiet,
@@ -164,6 +169,8 @@ def run(args) -> int:
             print(f"prtbake: finished chunks are kept in {folder}: rerun with --resume to continue",
                   file=sys.stderr)
         raise
+    if probe_meta is not None:  # the light --bands auto was chosen for, as it was read
+        result.meta["probe"] = probe_meta
     save_transfer(out, result)
     if folder is not None:
         remove_checkpoint(folder)

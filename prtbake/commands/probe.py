@@ -14,23 +14,27 @@ import numpy as np
 
 from .. import lighting, sh
 from ..errors import PrtbakeError
+from ._lighting_args import add_convention_argument
 
 
 def register(sub):
     p = sub.add_parser(
         "probe",
         help="project an HDR light probe onto SH; print coefficients and band energy",
-        description="Project an HDR light probe (OpenEXR, or Radiance .hdr with the 'hdr' extra) onto real "
-                    "SH in the SH frame of docs/conventions.md; print the coefficients and per-band energy.",
+        description="Project an HDR light probe (OpenEXR or Radiance .hdr) onto real SH in the SH frame of "
+                    "docs/conventions.md; print the convention it was read in, the coefficients and the "
+                    "per-band energy.",
     )
-    p.add_argument("file", metavar="FILE", help="probe image (.exr, or .hdr with prtbake[hdr])")
+    p.add_argument("file", metavar="FILE", help="probe image (.exr or .hdr)")
     p.add_argument("--bands", type=int, required=True, metavar="N", help="SH bands l < N (N^2 coefficients)")
-    p.add_argument("--layout", choices=lighting.LAYOUTS, default="latlong",
-                   help="pixel layout: latlong (2:1) or angular (Debevec angular map, square); default latlong")
+    add_convention_argument(p)
+    p.add_argument("--layout", choices=lighting.LAYOUTS, default=None,
+                   help="latlong (2:1) or angular (Debevec angular map, square); default: the convention's "
+                        "(--layout angular is --probe-convention angular)")
     p.add_argument("--up", choices=lighting.UP_AXES, default="y",
                    help="world up axis (default y); the image's top is up for either choice")
     p.add_argument("--flip", action="store_true",
-                   help="mirror the image left-right (probes authored 'seen from inside', see docs/probes.md)")
+                   help="mirror the image left-right after reading it in its convention")
     p.add_argument("--clamp-negative", action="store_true", help="set negative pixels to 0 instead of failing")
     p.add_argument("--window", choices=[w for w in sh.WINDOWS], default="none",
                    help="per-band window against ringing (default none)")
@@ -65,23 +69,27 @@ def run(args) -> int:
     size = _parse_size(args.size) if args.size else None
     if size and args.write_exr is None:
         raise PrtbakeError("--size only applies with --write-exr")
-    img = lighting.load_probe(args.file, flip=args.flip, negative="clamp" if args.clamp_negative else "error")
+    convention = args.probe_convention
+    if convention is None and args.layout == "angular":
+        convention = "angular"
+    probe = lighting.read_probe(args.file, convention=convention, flip=args.flip,
+                                negative="clamp" if args.clamp_negative else "error")
+    if args.layout is not None and args.layout != probe.layout:
+        raise PrtbakeError(f"--layout {args.layout} does not fit {probe.summary()}")
+    img, layout = probe.image, probe.layout
     H, W = img.shape[:2]
-    try:
-        lighting.check_probe_size(H, W, args.layout)
-    except ValueError as exc:
-        raise PrtbakeError(f"{args.file}: {exc} (--layout)") from exc
     if size:
         try:
-            lighting.check_probe_size(size[1], size[0], args.layout)
+            lighting.check_probe_size(size[1], size[0], layout)
         except ValueError as exc:
             raise PrtbakeError(f"--size {args.size}: {exc}") from exc
-    coeffs = lighting.project_probe(img, args.bands, args.layout, args.up,
+    coeffs = lighting.project_probe(img, args.bands, layout, args.up,
                                     window=None if args.window == "none" else args.window,
                                     window_width=args.window_width, window_alpha=args.window_alpha)
     out = sys.stdout
     n = args.bands
-    print(f"probe {args.file}: {W}x{H} {args.layout}, up {args.up}, flip {'yes' if args.flip else 'no'}, "
+    print(f"probe {args.file}: {W}x{H} {layout}, {probe.summary()}, up {args.up}, "
+          f"flip {'yes' if args.flip else 'no'}, "
           f"{n} bands ({n * n} coefficients), window {args.window}", file=out)
     print("coefficients (SH frame; real SH without Condon-Shortley phase; i = l(l+1)+m):", file=out)
     print(f"{'i':>5} {'l':>3} {'m':>4} {'R':>14} {'G':>14} {'B':>14}", file=out)
@@ -99,9 +107,11 @@ def run(args) -> int:
         print(f"{l:>5} {r:>14.6e} {g:>14.6e} {b:>14.6e} {share:>8.2%}", file=out)
     if args.write_exr:
         Wo, Ho = size if size else (W, H)
-        rec = lighting.reconstruct_probe(coeffs, Ho, Wo, args.layout, args.up)
+        rec = lighting.reconstruct_probe(coeffs, Ho, Wo, layout, args.up)
         dtype = "half" if float(np.abs(rec).max()) <= lighting.HALF_MAX else "float"
-        lighting.write_probe(args.write_exr, rec, dtype=dtype)
-        print(f"wrote {args.write_exr} ({Wo}x{Ho} {args.layout}, {dtype}; band-limited to {n} bands"
+        out_convention = "angular" if layout == "angular" else "openexr"
+        lighting.write_probe(args.write_exr, rec, dtype=dtype, convention=out_convention)
+        print(f"wrote {args.write_exr} ({Wo}x{Ho} {layout}, {dtype}, convention {out_convention}; "
+              f"band-limited to {n} bands"
               f"{', window ' + args.window if args.window != 'none' else ''})", file=out)
     return 0

@@ -62,6 +62,7 @@ def run(args) -> int:
         "transfer": str(args.transfer),
         "mesh_hash": tf.meta.get("mesh_hash"),
         "probe": lighting.label,
+        "probe_convention": lighting.convention,
         "rotate_deg": args.rotate,
         "up": tf.up,
         "n_bands": min(tf.n_bands, int(np.sqrt(lighting.coeffs.shape[0]))),
@@ -80,6 +81,7 @@ def run(args) -> int:
     written = list(files)
     lo, hi = rad.min(axis=0), rad.max(axis=0)
     print(f"relit {rad.shape[0]} vertices under {lighting.label}"
+          + (f" ({lighting.convention_note})" if lighting.convention_note else "")
           + (f" turned by {args.rotate}" if args.rotate else "")
           + f": radiance R {lo[0]:.4g}..{hi[0]:.4g}, G {lo[1]:.4g}..{hi[1]:.4g}, B {lo[2]:.4g}..{hi[2]:.4g}")
     for w in written:

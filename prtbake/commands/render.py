@@ -90,6 +90,8 @@ def run(args) -> int:
     bg = lighting.background(R) if args.background == "probe" else constant_background()
     img = render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam, bg)
     write_image(out, img, exposure=args.exposure, method=args.tonemap)
+    if lighting.convention_note:
+        print(f"probe {lighting.label}: {lighting.convention_note}")
     print(f"rendered {w}x{h} from eye {np.round(cam.eye, 4).tolist()} towards {np.round(cam.target, 4).tolist()}")
     print(f"wrote {out}")
     return 0

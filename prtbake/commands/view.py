@@ -113,7 +113,8 @@ def run(args) -> int:
     try:
         server.start()
         names = ", ".join(n for n, _ in modes)
-        print(f"prtbake view: {tf.vertices.shape[0]} vertices, {names}, {lighting.label}")
+        print(f"prtbake view: {tf.vertices.shape[0]} vertices, {names}, {lighting.label}"
+              + (f" ({lighting.convention_note})" if lighting.convention_note else ""))
         print(f"serving {server.url}  (Ctrl-C to stop)", flush=True)
         if not args.no_browser and _has_desktop():
             import webbrowser

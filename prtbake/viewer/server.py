@@ -292,9 +292,12 @@ class ViewerServer:
         Initial camera (its fov, eye, target, up; the size is the page's).
         Default: :func:`prtbake.render.frame_mesh` as ``prtbake render``
         frames it (fov 40°, 640 × 480).
-    flip, window, clamp_negative
-        As ``--probe-flip``, ``--window``, ``--clamp-negative`` (only when
-        ``probe`` is a path or spec).
+    flip, window, clamp_negative, convention
+        As ``--probe-flip``, ``--window``, ``--clamp-negative``,
+        ``--probe-convention`` (only when ``probe`` is a path or spec).  The
+        probe is sent to the page already in the internal lat-long layout
+        (:func:`prtbake.lighting.read_probe` turns every convention into it),
+        so the page's one mapping serves every convention.
     static_dir : path, optional
         Serve the page from this folder instead of the package's (tests).
 
@@ -305,7 +308,8 @@ class ViewerServer:
 
     def __init__(self, transfer, probe, *, host: str = "127.0.0.1", port: int = 0, n_bands=None,
                  rotation=(0.0, 0.0, 0.0), exposure: float = 0.0, tonemap: str = "aces", camera=None,
-                 flip: bool = False, window: str = "none", clamp_negative: bool = False, static_dir=None):
+                 flip: bool = False, window: str = "none", clamp_negative: bool = False, static_dir=None,
+                 convention: str | None = None):
         if isinstance(port, bool) or not isinstance(port, (int, np.integer)):
             raise TypeError(f"port must be an integer, got {type(port).__name__}")
         if not 0 <= int(port) <= 65535:
@@ -323,7 +327,8 @@ class ViewerServer:
         tf0 = self.modes[0][1]
         up = tf0.up
         nl = int(n_bands) if n_bands is not None else max(tf.n_bands for _, tf in self.modes)
-        self.lighting = _resolve_lighting(probe, nl, up, flip=flip, window=window, clamp_negative=clamp_negative)
+        self.lighting = _resolve_lighting(probe, nl, up, flip=flip, window=window, clamp_negative=clamp_negative,
+                                          convention=convention)
         self.static_dir = Path(static_dir).resolve() if static_dir is not None else STATIC_DIR
         if not self.static_dir.is_dir():
             raise FileNotFoundError(f"viewer static folder not found: {self.static_dir}")
@@ -395,7 +400,8 @@ class ViewerServer:
             "modes": modes,
             "light": {"n_bands": nl, "label": self.lighting.label, "url": "/api/light.json"},
             "probe": {"width": int(W), "height": int(H), "kind": kind, "source_size": source_size,
-                      "url": "/api/probe.bin"},
+                      "convention": getattr(self.lighting, "convention", None),
+                      "layout": "internal lat-long (docs/probes.md)", "url": "/api/probe.bin"},
             "mesh": {"url": "/api/mesh.bin", "layout": "float32 positions (v, 3), then uint32 faces (f, 3)"},
             "camera": {"eye": list(camera.eye), "target": list(camera.target), "up": list(camera.up),
                        "fov": float(camera.fov)},
