@@ -123,7 +123,8 @@ def _header(data: bytes, p) -> tuple[dict, tuple, int]:
     n_slow, n_fast = int(m.group(3)), int(m.group(6))
     if n_slow < 1 or n_fast < 1:
         raise PrtbakeError(f"{p}: Radiance image is empty ({res.decode('ascii')})")
-    return variables, (m.group(1) + m.group(2), n_slow, m.group(4) + m.group(5), n_fast), nl + 1
+    slow, fast = (m.group(1) + m.group(2)).decode(), (m.group(4) + m.group(5)).decode()
+    return variables, (slow, n_slow, fast, n_fast), nl + 1
 
 
 def _decode(data: bytes, pos: int, n_lines: int, width: int, p) -> np.ndarray:
@@ -143,7 +144,7 @@ def _decode(data: bytes, pos: int, n_lines: int, width: int, p) -> np.ndarray:
                 # packets are decoded on bytes objects (one C-level copy each), then stored at once
                 pieces, x = [], 0
                 while x < width:
-                    if pos + 1 >= n:
+                    if pos >= n:
                         raise PrtbakeError(f"{p}: Radiance file is truncated (scanline {y} of {n_lines})")
                     c = data[pos]
                     if c > 128:  # a run: c − 128 copies of the next byte
