@@ -12,6 +12,7 @@ then by θ = atan2(v, u) about −z").
 
 from __future__ import annotations
 
+import http.client
 import json
 import math
 import os
@@ -458,3 +459,35 @@ def test_relight_command_lights_the_side_facing_a_poly_haven_style_sun(tmp_path,
     top = g > g.max() - 0.02 * (g.max() - g.min())  # the lit cap's tip: symmetric about the patch
     centroid = (normals[top] * (g[top] - g[top].min())[:, None]).sum(axis=0)
     assert _angle_deg(centroid, native_to_world(d_native, "y", up)) < PATCH_DEG
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_viewer_sends_the_probe_in_the_internal_layout(tmp_path, up):
+    """The page maps /api/probe.bin with the internal lat-long formula only, so the server must send
+    a probe file already turned into it: the patch's brightest pixel is where it looks."""
+    from prtbake.render import world_to_sh
+    from prtbake.viewer.server import ViewerServer
+
+    d_native = np.asarray(_PATCH_DIRS["front-left, above"]) / np.linalg.norm(_PATCH_DIRS["front-left, above"])
+    p = tmp_path / "sun.hdr"
+    write_hdr(p, _patch_image("openexr", d_native, 128))
+    path, _ = _sphere_transfer(tmp_path, up)
+    def get(server, path):  # straight to the loopback port, whatever proxy the environment names
+        conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=30)
+        try:
+            conn.request("GET", path)
+            return conn.getresponse().read()
+        finally:
+            conn.close()
+
+    with ViewerServer([path], str(p)) as server:
+        scene = json.loads(get(server, "/api/scene.json"))
+        body = get(server, "/api/probe.bin")
+    assert scene["probe"]["convention"] == "openexr"
+    H, W = scene["probe"]["height"], scene["probe"]["width"]
+    img = np.frombuffer(body, "<f4").reshape(H, W, 3)
+    dirs_sh, _ = L.probe_directions(H, W)
+    brightest = dirs_sh.reshape(-1, 3)[np.argmax(img[..., 1])]
+    expect_sh = np.asarray(scene["P"]).reshape(3, 3) @ native_to_world(d_native, "y", up)
+    assert np.allclose(np.asarray(scene["P"]).reshape(3, 3), world_to_sh(up))
+    assert _angle_deg(brightest, expect_sh) < 4.0  # the patch's 4° radius: any of its pixels

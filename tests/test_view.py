@@ -129,6 +129,7 @@ def test_scene_json(server, bakes):
     assert np.allclose(np.reshape(s["P"], (3, 3)), [[0, 0, 1], [1, 0, 0], [0, 1, 0]])
     assert s["closed"] is False  # the floor has a boundary: the page never culls it by itself
     assert s["probe"] == {"width": 256, "height": 128, "kind": "image", "source_size": [128, 256],
+                          "convention": s["probe"]["convention"], "layout": "internal lat-long (docs/probes.md)",
                           "url": "/api/probe.bin"}
 
 
