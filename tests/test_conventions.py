@@ -491,3 +491,43 @@ def test_viewer_sends_the_probe_in_the_internal_layout(tmp_path, up):
     expect_sh = np.asarray(scene["P"]).reshape(3, 3) @ native_to_world(d_native, "y", up)
     assert np.allclose(np.asarray(scene["P"]).reshape(3, 3), world_to_sh(up))
     assert _angle_deg(brightest, expect_sh) < 4.0  # the patch's 4° radius: any of its pixels
+
+
+def test_bake_records_the_convention_of_its_probe(tmp_path, capsys):
+    import trimesh
+
+    from prtbake.transfer import load_transfer
+
+    trimesh.creation.icosphere(subdivisions=1).export(tmp_path / "s.ply")
+    write_hdr(tmp_path / "p.hdr", np.ones((16, 32, 3)))
+    out = tmp_path / "t.npz"
+    assert main(["bake", str(tmp_path / "s.ply"), "-o", str(out), "--bands", "auto", "--samples", "16",
+                 "--probe", str(tmp_path / "p.hdr"), "--probe-convention", "debevec-latlong", "--quiet"]) == 0
+    assert load_transfer(out).meta["probe"] == {"label": "p.hdr", "convention": "debevec-latlong", "flip": False}
+
+
+def test_convention_flag_on_a_light_that_is_no_file_is_a_one_line_error(tmp_path, capsys):
+    path, _ = _sphere_transfer(tmp_path, "y")
+    for probe in ("procedural:sky", "sun-sky"):
+        assert main(["relight", str(path), "--probe", probe, "--probe-convention", "openexr",
+                     "-o", str(tmp_path / "r.npz")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("prtbake: error: --probe-convention applies to probe files") and "\n" not in err
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_scene_files_name_a_convention(tmp_path):
+    from prtbake.scenes import load_lighting, load_scene, scenes_dir
+
+    write_hdr(tmp_path / "p.hdr", _patch_image("pbrt-v2", np.array([0.0, 0.6, 0.8]), 32))
+    mesh = (scenes_dir() / "meshes" / "sphere_on_plane.ply").as_posix()
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'mesh = "{mesh}"\n[probe]\nfile = "p.hdr"\nconvention = "pbrt-v2"\n')
+    lit = load_lighting(load_scene(scene), 2)
+    assert lit.convention == "pbrt-v2" and "--probe-convention" in lit.convention_note
+    scene.write_text(f'mesh = "{mesh}"\n[probe]\nfile = "p.hdr"\nconvention = "blender"\n')
+    with pytest.raises(PrtbakeError, match="probe.convention"):
+        load_scene(scene)
+    scene.write_text(f'mesh = "{mesh}"\n[probe]\nprocedural = "sky"\nconvention = "openexr"\n')
+    with pytest.raises(PrtbakeError, match="probe.convention.*probe.file only"):
+        load_scene(scene)
