@@ -234,16 +234,22 @@ def check_probe_size(H, W, layout):
 
 def _check_image(image, name="image") -> np.ndarray:
     """(H, W) or (H, W, C) finite float array, returned as float64."""
-    a = np.asarray(image)
-    if a.dtype.kind != "f":
-        raise TypeError(f"{name} must be a float array (half, float32 or float64), got dtype {a.dtype}")
-    if a.ndim not in (2, 3) or a.shape[0] < 1 or a.shape[1] < 1 or (a.ndim == 3 and a.shape[2] < 1):
-        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
+    a = _check_probe_array(image, name)
     bad = ~np.isfinite(a)
     if bad.any():
         r, c = np.argwhere(bad)[0][:2]
         raise ValueError(f"{name} has {int(bad.sum())} NaN or Inf values (first at row {r}, column {c})")
     return a.astype(np.float64, copy=False)
+
+
+def _check_probe_array(image, name="image") -> np.ndarray:
+    """(H, W) or (H, W, C) float array, validated without copying (finiteness is the caller's)."""
+    a = np.asarray(image)
+    if a.dtype.kind != "f":
+        raise TypeError(f"{name} must be a float array (half, float32 or float64), got dtype {a.dtype}")
+    if a.ndim not in (2, 3) or a.shape[0] < 1 or a.shape[1] < 1 or (a.ndim == 3 and a.shape[2] < 1):
+        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
+    return a
 
 
 def _rgb(rgb, name="rgb") -> np.ndarray:
@@ -702,16 +708,6 @@ def _phi_part(W: int, n: int):
 #: (whole rows, at least one): 2²⁰ values, 8 MiB, so the working set is a
 #: fixed few MiB instead of a full-size float64 copy of a large probe.
 _BLOCK_VALUES = 1 << 20
-
-
-def _check_probe_array(image, name="image") -> np.ndarray:
-    """(H, W) or (H, W, C) float array, validated without copying (finiteness is checked per block)."""
-    a = np.asarray(image)
-    if a.dtype.kind != "f":
-        raise TypeError(f"{name} must be a float array (half, float32 or float64), got dtype {a.dtype}")
-    if a.ndim not in (2, 3) or a.shape[0] < 1 or a.shape[1] < 1 or (a.ndim == 3 and a.shape[2] < 1):
-        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
-    return a
 
 
 def _float64_block(a: np.ndarray, r0: int, r1: int, name="image") -> np.ndarray:
