@@ -36,7 +36,7 @@ and v = (r+½)/H:
     θ = πv, φ = 2πu, d = (sinφ sinθ, cosθ, −cosφ sinθ): Mitsuba 3's
     ``envmap`` ``uv_to_direction``; OpenEXR's ``LatLongMap::direction``
     (``ImfEnvmap.cpp``) is the same map with the first and last pixel centres
-    on the seam (spacing 2π/(W−1)), within one pixel of this one.  Centre +z,
+    on the seam (spacing 2π/(W−1)), within half a pixel of this one.  Centre +z,
     +x a quarter in, "seen from inside".  Internal column c holds the file's
     column (W/2 − 1 − c) mod W.
 ``"pbrt-v2"`` (z up)

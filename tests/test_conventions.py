@@ -531,3 +531,28 @@ def test_scene_files_name_a_convention(tmp_path):
     scene.write_text(f'mesh = "{mesh}"\n[probe]\nprocedural = "sky"\nconvention = "openexr"\n')
     with pytest.raises(PrtbakeError, match="probe.convention.*probe.file only"):
         load_scene(scene)
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_render_background_shows_the_patch_where_it_is(tmp_path, capsys, up):
+    """`prtbake render --background probe`, no flags: a camera beside the sphere looking along the
+    patch's direction sees it in the middle of the frame; looking the other way, black."""
+    from prtbake.image import read_exr
+
+    d_native = np.asarray(_PATCH_DIRS["behind-right, below"]) / np.linalg.norm(_PATCH_DIRS["behind-right, below"])
+    p = tmp_path / "sun.hdr"
+    write_hdr(p, _patch_image("openexr", d_native, 128))
+    path, _ = _sphere_transfer(tmp_path, up)
+    d = native_to_world(d_native, "y", up)
+    side = np.cross(d, [0.0, 0.0, 1.0] if up == "y" else [1.0, 0.0, 0.0])
+    eye = 3 * side / np.linalg.norm(side)  # rays along ±d from here pass the unit sphere by
+    centre = {}
+    for sign in (1, -1):
+        out = tmp_path / f"view{sign}.exr"
+        target = eye + sign * d
+        assert main(["render", str(path), "--probe", str(p), "--size", "9x9", "--fov", "4",
+                     "--eye", ",".join(f"{x:.6f}" for x in eye), "--target", ",".join(f"{x:.6f}" for x in target),
+                     "-o", str(out)]) == 0
+        centre[sign] = read_exr(out)[4, 4, 1]
+    assert "convention openexr (default)" in capsys.readouterr().out
+    assert centre[1] > 50 and centre[-1] == 0
