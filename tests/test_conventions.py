@@ -67,12 +67,14 @@ def pbrt_v2_direction(s, t):
 
 
 def pbrt_v2_st(d):
-    return np.mod(np.arctan2(d[..., 1], d[..., 0]), 2 * np.pi) / (2 * np.pi), np.arccos(np.clip(d[..., 2], -1, 1)) / np.pi
+    s = np.mod(np.arctan2(d[..., 1], d[..., 0]), 2 * np.pi) / (2 * np.pi)
+    return s, np.arccos(np.clip(d[..., 2], -1, 1)) / np.pi
 
 
 def debevec_direction_to_uv(d):
     """Probulator / USC ICT: u = (1 + atan2(x, −z)/π)/2, v = acos(y)/π, y up."""
-    return np.mod((1 + np.arctan2(d[..., 0], -d[..., 2]) / np.pi) / 2, 1.0), np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
+    u = np.mod((1 + np.arctan2(d[..., 0], -d[..., 2]) / np.pi) / 2, 1.0)
+    return u, np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
 
 
 def debevec_uv_to_direction(u, v):

@@ -113,7 +113,8 @@ def test_every_orientation(tmp_path, res, op):
 
 def test_exposure_and_colorcorr_divide(tmp_path):
     px = _rgbe_pixels(2, 8)
-    head = b"#?RADIANCE\n# a comment\nEXPOSURE=2\nEXPOSURE=0.5e1\nCOLORCORR=1 2 4\nGAMMA=2.2\nFORMAT=32-bit_rle_rgbe\n\n"
+    head = (b"#?RADIANCE\n# a comment\nEXPOSURE=2\nEXPOSURE=0.5e1\nCOLORCORR=1 2 4\nGAMMA=2.2\n"
+            b"FORMAT=32-bit_rle_rgbe\n\n")
     p = tmp_path / "e.hdr"
     p.write_bytes(head + b"-Y 2 +X 8\n" + px.tobytes())
     want = rgbe_to_float(px) / (10.0 * np.array([1, 2, 4], np.float32))
