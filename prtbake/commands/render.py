@@ -108,6 +108,8 @@ def run(args) -> int:
     else:
         img, extra = _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt)
     write_image(out, img, exposure=args.exposure, method=args.tonemap)
+    if lighting.convention_note:
+        print(f"probe {lighting.label}: {lighting.convention_note}")
     print(f"rendered {w}x{h} from eye {np.round(cam.eye, 4).tolist()} towards {np.round(cam.target, 4).tolist()}")
     print(f"wrote {out}")
     if extra is not None:
