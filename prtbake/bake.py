@@ -1518,7 +1518,7 @@ def _signal_and_tail(w: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, float, d
 
     Returns (the band energies as measured (n_max,), tail, fit notes).
     """
-    from scipy.optimize import nnls
+    from .nnls import nnls2
 
     n = len(w)
     l = np.arange(n, dtype=np.float64)
@@ -1529,7 +1529,7 @@ def _signal_and_tail(w: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, float, d
     best = None
     for p in np.arange(1.5, 10.01, 0.25):
         A = np.stack([(l[fit] + 1.0) ** -p, g[fit]], axis=1) / w[fit, None]
-        coef, res = nnls(A, np.ones(fit.sum()))
+        coef, res = nnls2(A, np.ones(fit.sum()))
         if best is None or res < best[0]:
             best = (res, float(p), coef)
     res, p, (a, s_) = best
