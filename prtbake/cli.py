@@ -7,7 +7,9 @@ and sets ``func=run`` where ``run(args) -> int`` does the work.
 Errors that come from the user's input (``PrtbakeError``, ``ValueError``,
 ``TypeError``, ``OSError``) are printed as one line, ``prtbake: error: ...``,
 with exit status 2 and no traceback; set ``PRTBAKE_DEBUG=1`` to see the
-traceback.
+traceback.  So is a missing optional dependency: the error names the extra
+that provides it (read from the installed package's metadata, so it cannot
+disagree with ``pyproject.toml``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import re
 import sys
 
 from . import __version__
@@ -28,6 +31,55 @@ def discover(package: str):
     for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
         if not info.name.startswith("_"):
             yield importlib.import_module(f"{package}.{info.name}")
+
+
+#: import names whose distribution is named otherwise (the metadata lists distributions)
+_DISTRIBUTION_OF = {"cv2": "opencv-python-headless", "distributed": "dask", "mpl_toolkits": "matplotlib",
+                    "PIL": "pillow"}
+
+
+def _normalise(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def extras_providing(module: str) -> list[str]:
+    """The extras of the installed prtbake that install the top-level ``module``, in declared order.
+
+    Empty when none does, or when prtbake runs from a checkout that was never
+    installed (no metadata to read).
+    """
+    from importlib.metadata import PackageNotFoundError, requires
+
+    try:
+        reqs = requires("prtbake") or []
+    except PackageNotFoundError:
+        return []
+    dist = _normalise(_DISTRIBUTION_OF.get(module, module))
+    found = []
+    for req in reqs:
+        name = re.match(r"[A-Za-z0-9._-]+", req)
+        extra = re.search(r"""extra\s*==\s*['"]([^'"]+)['"]""", req)
+        if name and extra and _normalise(name.group(0)) == dist and extra.group(1) not in found:
+            found.append(extra.group(1))
+    return found
+
+
+def _missing_extra(exc: ModuleNotFoundError, command: str) -> str | None:
+    """The one-line message for an optional dependency that is not installed, or None if ``exc`` is not one."""
+    module = (exc.name or "").split(".")[0]
+    extras = extras_providing(module) if module else []
+    if not extras:
+        return None
+    # the extra named after the command when it has the module (study, bench), else the first that is not test's
+    first = command.split()[0] if command else ""
+    extra = first if first in extras else next((e for e in extras if e != "test"), extras[0])
+    return f"{command or 'this command'} needs {module}, from the {extra!r} extra: pip install 'prtbake[{extra}]'"
+
+
+def _command_name(args) -> str:
+    words = [args.command] if args.command else []
+    sub = getattr(args, f"{args.command}_name", None) if args.command else None
+    return " ".join(words + ([sub] if sub else []))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,6 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("prtbake: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        msg = _missing_extra(exc, _command_name(args))
+        if msg is None or os.environ.get("PRTBAKE_DEBUG"):
+            raise
+        print(f"prtbake: error: {msg}", file=sys.stderr)
+        return 2
     except (PrtbakeError, ValueError, TypeError, OSError) as exc:
         if os.environ.get("PRTBAKE_DEBUG"):
             raise

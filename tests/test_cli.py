@@ -27,3 +27,43 @@ def test_unknown_command_exits_nonzero(capsys):
     except SystemExit as exc:  # argparse reports unknown choices itself
         code = exc.code
     assert code != 0
+
+
+def test_a_missing_optional_dependency_is_one_line_naming_its_extra(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "mpmath", None)  # `import mpmath` now raises ModuleNotFoundError
+    assert main(["study", "normalisation", "--quick", "-o", str(tmp_path / "st")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("prtbake: error: study normalisation needs mpmath, from the 'study' extra: "
+                   "pip install 'prtbake[study]'\n")
+
+
+def _third_party_imports():
+    """Top-level names of every absolute import in the package that is not the standard library or prtbake."""
+    import ast
+
+    seen = set()
+    for p in (ROOT / "prtbake").rglob("*.py"):
+        for node in ast.walk(ast.parse(p.read_text(), str(p))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names = [node.module]
+            else:
+                continue
+            seen |= {n.split(".")[0] for n in names}
+    return sorted(seen - set(sys.stdlib_module_names) - {"prtbake"})
+
+
+def test_every_optional_import_is_a_base_dependency_or_in_an_extra():
+    """What the base install lacks must be named by the one-line error, so every import maps to a distribution."""
+    import re
+    from importlib.metadata import requires
+
+    from prtbake.cli import _DISTRIBUTION_OF, _normalise, extras_providing
+
+    base = {_normalise(re.match(r"[A-Za-z0-9._-]+", r).group(0)) for r in requires("prtbake")
+            if "extra ==" not in r}
+    for module in _third_party_imports():
+        if _normalise(_DISTRIBUTION_OF.get(module, module)) in base:
+            continue
+        assert extras_providing(module), f"{module} is imported but neither a base dependency nor in an extra"
