@@ -2,7 +2,8 @@
 """prtbake command line: ``python cli.py --help``.
 
 The program lives in :mod:`prtbake.cli`; this file lets it run from a
-checkout without installing, and is installed as the ``prtbake`` command.
+checkout without installing.  It is not installed: an install has the
+``prtbake`` command and ``python -m prtbake``.
 """
 import sys
 

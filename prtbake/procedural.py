@@ -348,12 +348,19 @@ def write_assets(folder, *, quiet: bool = False) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    """``python -m prtbake.procedural [FOLDER]``: regenerate the scene assets (default ``scenes/``)."""
+    """``python -m prtbake.procedural [FOLDER]``: regenerate the scene assets (default: a checkout's ``scenes/``)."""
+    from .bundled import checkout_folder
+    from .errors import PrtbakeError
+
     ap = argparse.ArgumentParser(prog="python -m prtbake.procedural", description=main.__doc__)
-    ap.add_argument("folder", nargs="?", default=str(Path(__file__).resolve().parents[1] / "scenes"))
+    ap.add_argument("folder", nargs="?", default=None)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    write_assets(args.folder, quiet=args.quiet)
+    try:
+        folder = args.folder or checkout_folder("scenes", "python -m prtbake.procedural", "a FOLDER")
+    except PrtbakeError as exc:
+        ap.error(str(exc))
+    write_assets(folder, quiet=args.quiet)
     return 0
 
 

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bundled import checkout_folder, checkout_root, scenes_dir
 from .errors import PrtbakeError
 from .io import write_bytes_atomic
 
@@ -56,8 +57,10 @@ __all__ = [
 
 
 def golden_dir() -> Path:
-    """The repository's ``tests/golden`` folder."""
-    return Path(__file__).resolve().parents[1] / "tests" / "golden"
+    """The golden images: the checkout's ``tests/golden``, or an installed wheel's copy (:mod:`prtbake.bundled`)."""
+    from .bundled import golden_dir as bundled_golden
+
+    return bundled_golden()
 
 
 @dataclass
@@ -283,7 +286,9 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
     golden : path, optional
         Golden folder (default :func:`golden_dir`).
     update : bool
-        Write the renders as the new goldens and record them in ``manifest.json``.
+        Write the renders as the new goldens and record them in ``manifest.json``
+        (without ``golden``: the checkout's ``tests/golden``; an installed
+        copy's goldens are not rewritten, so there ``golden`` is needed).
     failures : path, optional
         Where to write image/reference/difference files of failures (default
         ``regress-failures/`` in the working directory).
@@ -293,7 +298,10 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
     from .image import read_exr, write_exr
     from .scenes import load_scene
 
-    golden = Path(golden) if golden is not None else golden_dir()
+    if golden is not None:
+        golden = Path(golden)
+    else:
+        golden = checkout_folder("golden", "regress --update", "--golden DIR") if update else golden_dir()
     failures = Path(failures) if failures is not None else Path("regress-failures")
     res = RegressResult()
     manifest_path = golden / "manifest.json"
@@ -349,8 +357,10 @@ def _record(scene, sr, view, gpath, img) -> dict:
 
     from . import __version__
 
-    root = Path(__file__).resolve().parents[1]
-    rel = scene.path.relative_to(root) if scene.path.is_relative_to(root) else scene.path
+    # bundled scenes as ``scenes/NAME.toml`` (the checkout's path, and the wheel's copy's below _bundled/)
+    base = scenes_dir().parent
+    rel = scene.path.relative_to(base) if scene.path.is_relative_to(base) else scene.path
+    root = checkout_root()
     deps = {"numpy": numpy.__version__, "python": platform.python_version()}
     try:
         from importlib.metadata import version
@@ -370,7 +380,7 @@ def _record(scene, sr, view, gpath, img) -> dict:
         "mean_radiance": [round(float(x), 6) for x in img.reshape(-1, 3).mean(axis=0)],
         "command": f"prtbake regress --update --scene {scene.name}",
         "prtbake_version": __version__,
-        "git_commit": _git_commit(root),
+        "git_commit": _git_commit(root) if root is not None else None,
         "made": time.strftime("%Y-%m-%d", time.gmtime()),
         "platform": f"{platform.system()} {platform.machine()}",
         "versions": deps,

@@ -255,8 +255,10 @@ def load_scene(path) -> Scene:
 
 
 def scenes_dir() -> Path:
-    """The repository's ``scenes/`` folder (beside the ``prtbake`` package)."""
-    return Path(__file__).resolve().parents[1] / "scenes"
+    """The bundled scenes: the checkout's ``scenes/`` folder, or an installed wheel's copy (:mod:`prtbake.bundled`)."""
+    from .bundled import scenes_dir as bundled_scenes
+
+    return bundled_scenes()
 
 
 def list_scenes(folder=None) -> list[Path]:

@@ -16,6 +16,12 @@ def test_help_runs_as_script():
     assert "bench" in r.stdout and "study" in r.stdout
 
 
+def test_help_runs_as_a_module(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "prtbake", "--version"], capture_output=True, text=True,
+                       cwd=tmp_path, check=False)
+    assert r.returncode == 0 and r.stdout.startswith("prtbake ")
+
+
 def test_no_command_prints_help(capsys):
     assert main([]) == 0
     assert "usage" in capsys.readouterr().out

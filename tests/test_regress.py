@@ -157,3 +157,38 @@ def test_demo_writes_frames_a_contact_sheet_and_a_ground_truth(tmp_path, capsys)
     assert "SH relighting" in printed and "prtbake relight" in printed and str(out / "contact_sheet.png") in printed
     assert main(["demo", "-o", str(out), "--scene", "nope"]) == 2
     assert main(["demo", "-o", str(out), "--frames", "0"]) == 2
+
+
+def test_a_checkout_reads_and_updates_its_own_folders(tmp_path):
+    from pathlib import Path
+
+    from prtbake import bundled
+
+    root = Path(__file__).resolve().parents[1]
+    assert bundled.checkout_root() == root
+    assert scenes_dir() == root / "scenes" and golden_dir() == root / "tests" / "golden"
+    assert bundled.checkout_folder("golden", "regress --update", "--golden DIR") == root / "tests" / "golden"
+
+
+def test_an_installed_copy_refuses_to_rewrite_its_goldens_without_a_folder(tmp_path, monkeypatch, capsys):
+    """A wheel's goldens belong to the installation: --update asks for --golden (the wheel itself: .ci/run)."""
+    from prtbake import bundled
+
+    # the installed layout: the package carries its own copy (here, the checkout's folders stand in for it)
+    copies = {"scenes": scenes_dir(), "golden": golden_dir()}
+    monkeypatch.setattr(bundled, "_packaged", copies.get)
+    assert bundled.checkout_root() is None and scenes_dir() == copies["scenes"]
+    monkeypatch.chdir(tmp_path)
+    before = {p.name: p.read_bytes() for p in golden_dir().iterdir()}
+    assert main(["regress", "--update", "--scene", "sphere"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("prtbake: error: regress --update rewrites the golden images of a source checkout")
+    assert err.endswith("give --golden DIR to write them elsewhere\n") and err.count("\n") == 1
+    assert main(["regress", "--regenerate-assets", "--scene", "sphere"]) == 2
+    assert "--regenerate-assets rewrites the scenes" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in golden_dir().iterdir()} == before
+    assert main(["regress", "--update", "--scene", "sphere", "--golden", str(tmp_path / "g")]) == 0
+    assert sorted(p.name for p in (tmp_path / "g").iterdir()) == ["manifest.json", "sphere__rot0.exr",
+                                                                   "sphere__yaw150.exr"]
+    rec = json.loads((tmp_path / "g" / "manifest.json").read_text())["images"]["sphere__rot0"]
+    assert rec["scene"] == "scenes/sphere.toml" and rec["git_commit"] is None

@@ -15,8 +15,11 @@ def register(sub):
     p.add_argument("--scene", action="append", default=None, metavar="NAME",
                    help="only this scene (repeatable; default every scene)")
     p.add_argument("--update", action="store_true", help="rewrite the golden images instead of comparing")
-    p.add_argument("--scenes", default=None, metavar="DIR", help="scene folder (default: the repository's scenes/)")
-    p.add_argument("--golden", default=None, metavar="DIR", help="golden folder (default: tests/golden/)")
+    p.add_argument("--scenes", default=None, metavar="DIR",
+                   help="scene folder (default: the bundled scenes, a checkout's scenes/)")
+    p.add_argument("--golden", default=None, metavar="DIR",
+                   help="golden folder (default: the bundled goldens, a checkout's tests/golden/; --update on an "
+                        "installed prtbake needs it)")
     p.add_argument("--failures", default="regress-failures", metavar="DIR",
                    help="where failure images go (default regress-failures/)")
     p.add_argument("--workers", type=int, default=None, help="bake workers (results do not depend on it)")
@@ -34,9 +37,10 @@ def run(args) -> int:
         raise PrtbakeError(f"--workers must be >= 1, got {args.workers}")
     folder = Path(args.scenes) if args.scenes else scenes_dir()
     if args.regenerate_assets:
+        from ..bundled import checkout_folder
         from ..procedural import write_assets
 
-        write_assets(folder)
+        write_assets(folder if args.scenes else checkout_folder("scenes", "--regenerate-assets", "--scenes DIR"))
     files = list_scenes(folder)
     if args.scene:
         by_name = {p.stem: p for p in files}
