@@ -19,6 +19,7 @@ import importlib
 import os
 import pkgutil
 import re
+import shutil
 import sys
 
 from . import __version__
@@ -80,6 +81,34 @@ def _command_name(args) -> str:
     words = [args.command] if args.command else []
     sub = getattr(args, f"{args.command}_name", None) if args.command else None
     return " ".join(words + ([sub] if sub else []))
+
+
+def _same_file_on_path(typed: str, path: str) -> bool:
+    """Whether the shell resolves the command ``typed`` to ``path`` (without following symlinks: a venv's python
+    is a link to the system's, which lacks the venv's packages)."""
+    found = shutil.which(typed)
+    return found is not None and os.path.abspath(found) == os.path.abspath(path)
+
+
+def command_prefix() -> list[str]:
+    """The words that run prtbake again, in the shell (and folder) this process was started from.
+
+    ``.venv/bin/python cli.py`` when started so, ``.venv/bin/prtbake`` (or
+    ``prtbake`` where that is on PATH), ``python -m prtbake``; called from
+    elsewhere (tests, a notebook), ``<this python> -m prtbake``.  The
+    interpreter is named as typed when the shell finds the same one by that
+    name, else by its absolute path.
+    """
+    orig = getattr(sys, "orig_argv", None) or [sys.executable]
+    python = orig[0] if _same_file_on_path(orig[0], sys.executable) else sys.executable
+    top = sys.modules.get("__main__")
+    spec = getattr(top, "__spec__", None)
+    argv0 = sys.argv[0] if sys.argv else ""
+    if getattr(top, "main", None) is main and argv0 and not (spec and spec.name.startswith("prtbake")):
+        if argv0.endswith(".py"):  # the checkout's launcher, run by an interpreter
+            return [python, argv0]
+        return ["prtbake"] if _same_file_on_path("prtbake", argv0) else [argv0]  # the installed command
+    return [python, "-m", "prtbake"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,8 +1,9 @@
 """Regression images: every scene in ``scenes/`` re-rendered and compared with its goldens.
 
-A scene is rendered end to end — load the mesh, bake it with the scene's
-(seeded) settings, project the probe, relight under each of the scene's
-rotations, render through the scene's camera — and each image is compared
+A scene is rendered end to end by :func:`prtbake.pipeline.render_scene` —
+load the mesh, bake it with the scene's (seeded) settings, project the probe,
+relight under each of the scene's rotations, render through the scene's
+camera — and each image is compared
 with ``tests/golden/<scene>__<view>.exr`` by two named metrics:
 
 * **relative RMSE** ``sqrt(mean((I − G)²)) / sqrt(mean(G²))`` over every pixel
@@ -42,6 +43,8 @@ import numpy as np
 from .bundled import checkout_folder, checkout_root, scenes_dir
 from .errors import PrtbakeError
 from .io import write_bytes_atomic
+from .pipeline import SceneRender, render_scene
+from .pipeline import ground_truth as ground_truth_without_sh
 
 __all__ = [
     "Comparison",
@@ -124,69 +127,6 @@ def compare_images(image, reference, *, rel_rmse: float, pixel_tol: float, max_b
 
 
 # ----------------------------------------------------------------------------
-# rendering a scene end to end
-# ----------------------------------------------------------------------------
-@dataclass
-class SceneRender:
-    """Everything :func:`render_scene` made: the bake, the lighting and one image per view."""
-
-    scene: object
-    mesh: object  # prtbake.mesh.Mesh as baked
-    transfer: object  # the bake result (prtbake.bake) / transfer file contents
-    lighting: object  # prtbake.scenes.Lighting
-    views: list  # view names
-    rotations: list  # (3, 3) SH-frame matrices
-    radiance: np.ndarray  # (K, v, 3)
-    images: list  # (H, W, 3) float32 each
-    camera: object
-    timings: dict = field(default_factory=dict)
-
-
-def render_scene(scene, *, workers: int | None = None, progress: bool = False,
-                 bake_overrides: dict | None = None, rotation_offset=None, background: bool = True) -> SceneRender:
-    """Bake, relight and render a scene (:class:`prtbake.scenes.Scene`) under each of its rotations.
-
-    Parameters
-    ----------
-    workers : int, optional
-        Bake workers (the result does not depend on it).
-    progress : bool
-        Show the baker's progress bar.
-    bake_overrides : dict, optional
-        Replace bake settings (tests use ``{"mode": "unshadowed"}``).
-    rotation_offset : (3, 3) float, optional
-        An extra lighting rotation applied before each view's (tests turn the
-        probe by 10° with it).
-    background : bool
-        Show the probe where rays miss (default); False renders black there,
-        so that only the relit mesh is compared (tests use it).
-    """
-    from .relight import relight, rotation_matrix
-    from .render import render
-    from .scenes import bake_scene, load_lighting, scene_camera
-
-    t0 = time.perf_counter()
-    mesh, result = bake_scene(scene, workers=workers, progress=progress, overrides=bake_overrides)
-    t1 = time.perf_counter()
-    lighting = load_lighting(scene, n_bands=result.n_bands)
-    Rs = [rotation_matrix(*r) for r in scene.rotations]
-    if rotation_offset is not None:
-        Rs = [R @ np.asarray(rotation_offset, dtype=np.float64) for R in Rs]
-    rad = relight(result.transfer, lighting.coeffs, np.stack(Rs))
-    t2 = time.perf_counter()
-    from .raycast import RayScene
-
-    rs = RayScene(mesh.vertices, mesh.faces)
-    cam = scene_camera(scene, mesh.vertices)
-    images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None)
-              for k in range(len(Rs))]
-    t3 = time.perf_counter()
-    return SceneRender(scene=scene, mesh=mesh, transfer=result, lighting=lighting, views=scene.view_names(), rotations=Rs,
-                       radiance=rad, images=images, camera=cam,
-                       timings={"bake": t1 - t0, "relight": t2 - t1, "render": t3 - t2})
-
-
-# ----------------------------------------------------------------------------
 # the regression run
 # ----------------------------------------------------------------------------
 @dataclass
@@ -216,16 +156,9 @@ def ground_truth_check(sr: SceneRender, *, rng: int = 0) -> GroundTruthCheck:
     depend on the goldens, so it catches a baker that is wrong from the start
     (a lost shadow term, a wrong normalisation) even right after ``--update``.
     """
-    from .bake import ray_origin_dirs
-    from .groundtruth import ground_truth_radiance
-    from .raycast import RayScene
-
     scene = sr.scene
     r = scene.regress
-    mesh = sr.mesh
-    gt = ground_truth_radiance(RayScene(mesh.vertices, mesh.faces), mesh.vertices, mesh.normals, mesh.albedo,
-                               sr.lighting.image, up=scene.up, rotation=sr.rotations[0], samples=r["gt_samples"],
-                               rng=rng, origin_dirs=ray_origin_dirs(mesh))
+    gt = ground_truth_without_sh(sr, samples=r["gt_samples"], rng=rng)
     B = sr.radiance[0]
     err = float(np.sqrt(np.mean((B - gt) ** 2) / np.mean(gt**2)))
     return GroundTruthCheck(f"{scene.name}__{sr.views[0]}", err, float(r["gt_rel_rmse"]), int(r["gt_samples"]))
@@ -293,7 +226,7 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
         Where to write image/reference/difference files of failures (default
         ``regress-failures/`` in the working directory).
     render_kwargs : dict, optional
-        Passed to :func:`render_scene` (tests perturb the render with it).
+        Passed to :func:`prtbake.pipeline.render_scene` (tests perturb the render with it).
     """
     from .image import read_exr, write_exr
     from .scenes import load_scene
@@ -312,7 +245,7 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
         scene = load_scene(sf)
         sr = render_scene(scene, workers=workers, progress=progress, **(render_kwargs or {}))
         tm = sr.timings
-        log(f"{scene.name}: bake {tm['bake']:.2f} s, relight {tm['relight'] * 1e3:.1f} ms, "
+        log(f"{scene.name}: bake {tm['bake']:.2f} s, relight {(tm['lighting'] + tm['relight']) * 1e3:.1f} ms, "
             f"render {tm['render']:.2f} s")
         for view, img in zip(sr.views, sr.images):
             name = f"{scene.name}__{view}"

@@ -424,11 +424,17 @@ def test_the_demo_prints_a_view_command_that_serves(tmp_path, capsys):
     """`prtbake demo`, then the `view` line it prints (with a free port, no browser): the newcomer's path."""
     import shlex
 
+    from prtbake.cli import command_prefix
+
     assert main(["demo", "-o", str(tmp_path / "demo"), "--frames", "1", "--size", "16x12", "--gt-samples", "0",
                  "--quiet"]) == 0
     out = capsys.readouterr().out
-    lines = [ln for ln in out.splitlines() if ln.strip().startswith("prtbake view ")]
+    # called in-process, the demo names this interpreter: `python -m prtbake view ...` (tests/test_demo.py runs
+    # each printed line as started from a shell)
+    prefix = command_prefix()
+    assert prefix[1:] == ["-m", "prtbake"]
+    lines = [ln for ln in out.splitlines() if ln.strip().startswith(shlex.join(prefix + ["view"]))]
     assert len(lines) == 1, out
     argv = shlex.split(lines[0], comments=True)
-    assert argv[:3] == ["prtbake", "view", str(tmp_path / "demo" / "transfer.npz")]
-    _serve_and_interrupt(argv[1:] + ["--port", "0", "--no-browser"])
+    assert argv[3:5] == ["view", str(tmp_path / "demo" / "transfer.npz")]
+    _serve_and_interrupt(argv[3:] + ["--port", "0", "--no-browser"])

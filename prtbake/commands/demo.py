@@ -49,14 +49,12 @@ def _scene_path(name: str) -> Path:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
+    import shlex
 
+    from ..cli import command_prefix
     from ..image import contact_sheet, write_exr, write_png
-    from ..io import write_bytes_atomic
-    from ..raycast import RayScene
-    from ..relight import relight, rotation_matrix
-    from ..render import render
-    from ..scenes import bake_scene, load_lighting, load_scene, probe_spec, scene_camera
+    from ..pipeline import ground_truth, render_scene, render_view
+    from ..scenes import load_scene, probe_spec
     from ..transfer import save_transfer
     from .render import parse_size
 
@@ -73,82 +71,61 @@ def run(args) -> int:
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
     b = scene.bake
-    say(f"[1/4] baking {scene.name}: {scene.mesh.name}, {b['mode']}, {b['bands']} bands, {b['samples']} samples")
-    mesh, result = bake_scene(scene, workers=args.workers, progress=not args.quiet)
-    t_bake = time.perf_counter() - t0
-    written = [save_transfer(out / "transfer.npz", result)]
-
-    say(f"[2/4] relighting {mesh.n_vertices} vertices under {args.frames} rotations of the probe")
-    lighting = load_lighting(scene, n_bands=result.n_bands)
+    say(f"bake, relight, render {scene.name}: {scene.mesh.name}, {b['mode']}, {b['bands']} bands, "
+        f"{b['samples']} samples; {args.frames} rotations of the probe at {w}x{h}")
     yaws = [360.0 * k / args.frames for k in range(args.frames)]
-    Rs = np.stack([rotation_matrix(y, 0.0, 0.0) for y in yaws])
-    t1 = time.perf_counter()
-    rad = relight(result.transfer, lighting.coeffs, Rs)  # (K, v, 3): one batched call
-    t_relight = time.perf_counter() - t1
-
-    say(f"[3/4] rendering {args.frames} frames at {w}x{h}")
-    rs = RayScene(mesh.vertices, mesh.faces)
-    scene.camera["size"] = [w, h]
-    cam = scene_camera(scene, mesh.vertices)
+    sr = render_scene(scene, rotations=[(y, 0.0, 0.0) for y in yaws], size=(w, h), workers=args.workers,
+                      progress=not args.quiet)
+    mesh, result, lighting = sr.mesh, sr.transfer, sr.lighting
+    written = [save_transfer(out / "transfer.npz", result)]
     exposure, method = scene.camera["exposure"], scene.camera["tonemap"]
-    images, labels = [], []
-    for k in tqdm(range(args.frames), desc="frames", unit="frame", disable=args.quiet, file=sys.stderr):
-        img = render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]))
+    labels = []
+    for k, img in enumerate(sr.images):
         stem = f"frame{k:02d}_yaw{yaws[k]:03.0f}"
         written.append(write_exr(out / f"{stem}.exr", img))
         written.append(write_png(out / f"{stem}.png", img, exposure=exposure, method=method))
-        images.append(img)
         labels.append(f"yaw {yaws[k]:.0f} deg")
-    from PIL import Image
-
-    sheet = contact_sheet(images, labels, columns=min(4, args.frames), exposure=exposure, method=method)
-    import io as _io
-
-    buf = _io.BytesIO()
-    Image.fromarray(sheet).save(buf, format="PNG")
-    write_bytes_atomic(out / "contact_sheet.png", buf.getvalue())
-    written.append(out / "contact_sheet.png")
+    sheet = contact_sheet(sr.images, labels, columns=min(4, args.frames), exposure=exposure, method=method)
+    written.append(write_png(out / "contact_sheet.png", sheet))
 
     gt_line = None
     if args.gt_samples and lighting.image is not None and b["mode"] != "interreflected":
-        from ..bake import ray_origin_dirs
-        from ..groundtruth import ground_truth_radiance
-
-        say(f"[4/4] ground truth (no SH): {args.gt_samples} probe/cosine samples per vertex, frame 0")
-        bar = tqdm(total=mesh.n_vertices, desc="ground truth", unit="vertex", disable=args.quiet, file=sys.stderr)
-        gt = ground_truth_radiance(rs, mesh.vertices, mesh.normals, mesh.albedo, lighting.image, up=scene.up,
-                                   rotation=Rs[0], samples=args.gt_samples, rng=b["seed"], progress=bar.update,
-                                   origin_dirs=ray_origin_dirs(mesh))
-        bar.close()
-        gimg = render(rs, mesh.faces, gt, cam, lighting.background(Rs[0]))
+        say(f"ground truth (no SH): {args.gt_samples} probe/cosine samples per vertex, frame 0")
+        gt = ground_truth(sr, samples=args.gt_samples, rng=b["seed"], progress=not args.quiet)
+        gimg = render_view(sr, gt)
         written.append(write_exr(out / "frame00_ground_truth.exr", gimg))
         written.append(write_png(out / "frame00_ground_truth.png", gimg, exposure=exposure, method=method))
-        err = float(np.sqrt(np.mean((rad[0] - gt) ** 2)) / np.sqrt(np.mean(gt**2)))
+        err = float(np.sqrt(np.mean((sr.radiance[0] - gt) ** 2)) / np.sqrt(np.mean(gt**2)))
         gt_line = (f"SH relighting ({result.n_bands} bands) vs ground truth ({args.gt_samples} samples/vertex, "
                    f"direct light, no SH): per-vertex relative RMSE {100 * err:.1f}%")
     else:
-        say("[4/4] ground-truth check skipped (analytic light, interreflected bake, or --gt-samples 0)")
+        say("ground-truth check skipped (analytic light, interreflected bake, or --gt-samples 0)")
     total = time.perf_counter() - t0
 
+    tm = sr.timings
     print(f"prtbake demo: scene {scene.name!r} ({scene.description})")
-    print(f"  {mesh.n_vertices} vertices, {len(mesh.faces)} triangles; bake {t_bake:.1f} s, "
-          f"relight of {args.frames} rotations {1e3 * t_relight:.1f} ms, total {total:.1f} s")
+    print(f"  {mesh.n_vertices} vertices, {len(mesh.faces)} triangles; bake {tm['bake']:.1f} s, "
+          f"relight of {args.frames} rotations {1e3 * tm['relight']:.1f} ms, total {total:.1f} s")
     if gt_line:
         print("  " + gt_line)
     print("wrote:")
     for p in written:
         print(f"  {p}")
-    probe = probe_spec(scene)
-    t = out / "transfer.npz"
+    # commands that run as printed in the shell the demo was started from: the demo's own invocation, quoted
+    prefix = command_prefix()
+    t = str(out / "transfer.npz")
+    light = ["--probe", probe_spec(scene)] + (["--window", scene.probe["window"]]
+                                              if scene.probe["window"] != "none" else [])
+
+    def cmd(*words, note=""):
+        print("  " + shlex.join(prefix + [str(x) for x in words]) + (f"   # {note}" if note else ""))
+
     print("next:")
-    win = f" --window {scene.probe['window']}" if scene.probe["window"] != "none" else ""
-    print(f"  prtbake view {t} --probe {probe}{win} --exposure {exposure:g}   "
-          "# relight it live in the browser: drag to turn the light")
-    print(f"  prtbake relight {t} --probe {probe}{win} --rotate 45,0,0 -o {out / 'radiance.npz'} "
-          f"--ply {out / 'radiance.ply'}")
-    print(f"  prtbake render {t} --probe {probe}{win} --rotate 90,20,0 --exposure {exposure:g} "
-          f"-o {out / 'view.png'}")
+    cmd("view", t, *light, "--exposure", f"{exposure:g}", note="relight it live in the browser: drag to turn the light")
+    cmd("relight", t, *light, "--rotate", "45,0,0", "-o", out / "radiance.npz", "--ply", out / "radiance.ply")
+    cmd("render", t, *light, "--rotate", "90,20,0", "--exposure", f"{exposure:g}", "-o", out / "view.png")
     if scene.probe["file"]:
-        print(f"  prtbake probe {probe} --bands {result.n_bands}")
-    print("  prtbake regress        # re-render every bundled scene against its golden images")
+        cmd("probe", probe_spec(scene), "--bands", result.n_bands)
+    cmd("regress", note="re-render every bundled scene against its golden images")
     return 0
+
