@@ -85,7 +85,7 @@ def start_chromium(window=(1000, 700)):
         from selenium import webdriver
         from selenium.webdriver.chrome.service import Service
     except ImportError:
-        raise PrtbakeError("bench view needs selenium (pip install -e '.[test]')") from None
+        raise PrtbakeError("bench view needs selenium, from the 'bench' extra: pip install 'prtbake[bench]'") from None
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     driver_exe = shutil.which("chromedriver")
