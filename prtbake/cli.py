@@ -43,6 +43,16 @@ def _normalise(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
+def distribution_of(module: str) -> str:
+    """The normalised name of the distribution that installs top-level ``module`` (``cv2``: opencv-python-headless)."""
+    return _normalise(_DISTRIBUTION_OF.get(module, module))
+
+
+def requirement_name(requirement: str) -> str:
+    """The normalised distribution name of a requirement string (``"dask[distributed]>=2024.1"`` → ``"dask"``)."""
+    return _normalise(re.match(r"[A-Za-z0-9._-]+", requirement).group(0))
+
+
 def extras_providing(module: str) -> list[str]:
     """The extras of the installed prtbake that install the top-level ``module``, in declared order.
 
@@ -55,12 +65,11 @@ def extras_providing(module: str) -> list[str]:
         reqs = requires("prtbake") or []
     except PackageNotFoundError:
         return []
-    dist = _normalise(_DISTRIBUTION_OF.get(module, module))
+    dist = distribution_of(module)
     found = []
     for req in reqs:
-        name = re.match(r"[A-Za-z0-9._-]+", req)
         extra = re.search(r"""extra\s*==\s*['"]([^'"]+)['"]""", req)
-        if name and extra and _normalise(name.group(0)) == dist and extra.group(1) not in found:
+        if extra and requirement_name(req) == dist and extra.group(1) not in found:
             found.append(extra.group(1))
     return found
 

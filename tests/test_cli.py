@@ -62,14 +62,12 @@ def _third_party_imports():
 
 def test_every_optional_import_is_a_base_dependency_or_in_an_extra():
     """What the base install lacks must be named by the one-line error, so every import maps to a distribution."""
-    import re
     from importlib.metadata import requires
 
-    from prtbake.cli import _DISTRIBUTION_OF, _normalise, extras_providing
+    from prtbake.cli import distribution_of, extras_providing, requirement_name
 
-    base = {_normalise(re.match(r"[A-Za-z0-9._-]+", r).group(0)) for r in requires("prtbake")
-            if "extra ==" not in r}
+    base = {requirement_name(r) for r in requires("prtbake") if "extra ==" not in r}
     for module in _third_party_imports():
-        if _normalise(_DISTRIBUTION_OF.get(module, module)) in base:
+        if distribution_of(module) in base:
             continue
         assert extras_providing(module), f"{module} is imported but neither a base dependency nor in an extra"

@@ -11,17 +11,17 @@ EPS = np.finfo(np.float64).eps
 
 
 def _residual_tol(A, b, x):
-    # Both residuals are optimal: a coefficient error δ raises ‖Ax − b‖ only at second order (the gradient vanishes
-    # along every free direction at the optimum), so what is left is the rounding of forming A x − b and its norm:
-    # m products and sums each, a few ε of ‖A‖‖x‖ + ‖b‖; 8 m ε bounds it with room.
+    # Both residuals are optimal: a coefficient error δ raises ‖Ax − b‖ only at second order (the gradient
+    # vanishes along every free direction at the optimum), so what is left is the rounding of forming A x − b
+    # and its norm: m products and sums each, a few ε of ‖A‖‖x‖ + ‖b‖; 8 m ε bounds it with room.
     m = A.shape[0]
     return 8 * m * EPS * (np.linalg.norm(A) * np.linalg.norm(x) + np.linalg.norm(b)) + 1e-300
 
 
 def _coef_tol(A, b, x, r):
     # A unique minimiser (full column rank) moves under rounding by the least-squares perturbation bound
-    # ‖δx‖ ≲ m ε (κ ‖x‖ + κ² ‖r‖ / ‖A‖) (Golub & Van Loan 5.3.7); both solvers are backward stable, so
-    # 16 × that bounds the difference of the two (zeros set by a constraint are exact in both).
+    # ‖δx‖ ≲ m ε (κ ‖x‖ + κ² ‖r‖ / ‖A‖) (Golub & Van Loan §5.3); both solvers are backward stable,
+    # so 16 × that bounds the difference of the two (zeros set by a constraint are exact in both).
     m = A.shape[0]
     kappa = np.linalg.cond(A)
     return 16 * m * EPS * (kappa * np.linalg.norm(x) + kappa**2 * r / np.linalg.norm(A)) + 1e-300
