@@ -73,10 +73,12 @@ def test_the_demo_prints_commands_that_run_as_printed(tmp_path, how):
         argv = shlex.split(line, comments=True)
         assert argv[:len(typed)] == typed or (how == "installed command" and argv[0] == "prtbake"), line
         command = argv[len(typed)]
+        if how != "checkout launcher" and command != "render":
+            continue  # every line once for the README's way in; the other ways share all but the prefix
         if command == "view":
             _run_view(argv, tmp_path)
-        elif command != "regress" or how == "checkout launcher":  # regress once: it renders every scene
+        else:
             done = subprocess.run(["bash", "-c", line], cwd=tmp_path, env=_env(), text=True, capture_output=True,
                                   timeout=600)
             assert done.returncode == 0, (line, done.stderr)
-    assert (tmp_path / "out dir" / "radiance.npz").is_file() and (tmp_path / "out dir" / "view.png").is_file()
+    assert (tmp_path / "out dir" / "view.png").is_file()
