@@ -7,7 +7,9 @@ and sets ``func=run`` where ``run(args) -> int`` does the work.
 Errors that come from the user's input (``PrtbakeError``, ``ValueError``,
 ``TypeError``, ``OSError``) are printed as one line, ``prtbake: error: ...``,
 with exit status 2 and no traceback; set ``PRTBAKE_DEBUG=1`` to see the
-traceback.
+traceback.  So is a missing optional dependency: the error names the extra
+that provides it (read from the installed package's metadata, so it cannot
+disagree with ``pyproject.toml``).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import importlib
 import os
 import pkgutil
 import re
+import shutil
 import sys
 
 from . import __version__
@@ -29,6 +32,92 @@ def discover(package: str):
     for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
         if not info.name.startswith("_"):
             yield importlib.import_module(f"{package}.{info.name}")
+
+
+#: import names whose distribution is named otherwise (the metadata lists distributions)
+_DISTRIBUTION_OF = {"cv2": "opencv-python-headless", "distributed": "dask", "mpl_toolkits": "matplotlib",
+                    "PIL": "pillow"}
+
+
+def _normalise(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def distribution_of(module: str) -> str:
+    """The normalised name of the distribution that installs top-level ``module`` (``cv2``: opencv-python-headless)."""
+    return _normalise(_DISTRIBUTION_OF.get(module, module))
+
+
+def requirement_name(requirement: str) -> str:
+    """The normalised distribution name of a requirement string (``"dask[distributed]>=2024.1"`` → ``"dask"``)."""
+    return _normalise(re.match(r"[A-Za-z0-9._-]+", requirement).group(0))
+
+
+def extras_providing(module: str) -> list[str]:
+    """The extras of the installed prtbake that install the top-level ``module``, in declared order.
+
+    Empty when none does, or when prtbake runs from a checkout that was never
+    installed (no metadata to read).
+    """
+    from importlib.metadata import PackageNotFoundError, requires
+
+    try:
+        reqs = requires("prtbake") or []
+    except PackageNotFoundError:
+        return []
+    dist = distribution_of(module)
+    found = []
+    for req in reqs:
+        extra = re.search(r"""extra\s*==\s*['"]([^'"]+)['"]""", req)
+        if extra and requirement_name(req) == dist and extra.group(1) not in found:
+            found.append(extra.group(1))
+    return found
+
+
+def _missing_extra(exc: ModuleNotFoundError, command: str) -> str | None:
+    """The one-line message for an optional dependency that is not installed, or None if ``exc`` is not one."""
+    module = (exc.name or "").split(".")[0]
+    extras = extras_providing(module) if module else []
+    if not extras:
+        return None
+    # the extra named after the command when it has the module (study, bench), else the first that is not test's
+    first = command.split()[0] if command else ""
+    extra = first if first in extras else next((e for e in extras if e != "test"), extras[0])
+    return f"{command or 'this command'} needs {module}, from the {extra!r} extra: pip install 'prtbake[{extra}]'"
+
+
+def _command_name(args) -> str:
+    words = [args.command] if args.command else []
+    sub = getattr(args, f"{args.command}_name", None) if args.command else None
+    return " ".join(words + ([sub] if sub else []))
+
+
+def _same_file_on_path(typed: str, path: str) -> bool:
+    """Whether the shell resolves the command ``typed`` to ``path`` (without following symlinks: a venv's python
+    is a link to the system's, which lacks the venv's packages)."""
+    found = shutil.which(typed)
+    return found is not None and os.path.abspath(found) == os.path.abspath(path)
+
+
+def command_prefix() -> list[str]:
+    """The words that run prtbake again, in the shell (and folder) this process was started from.
+
+    ``.venv/bin/python cli.py`` when started so, ``.venv/bin/prtbake`` (or
+    ``prtbake`` where that is on PATH), ``python -m prtbake``; called from
+    elsewhere (tests, a notebook), ``<this python> -m prtbake``.  The
+    interpreter is named as typed when the shell finds the same one by that
+    name, else by its absolute path.
+    """
+    orig = getattr(sys, "orig_argv", None) or [sys.executable]
+    python = orig[0] if _same_file_on_path(orig[0], sys.executable) else sys.executable
+    top = sys.modules.get("__main__")
+    spec = getattr(top, "__spec__", None)
+    argv0 = sys.argv[0] if sys.argv else ""
+    if getattr(top, "main", None) is main and argv0 and not (spec and spec.name.startswith("prtbake")):
+        if argv0.endswith(".py"):  # the checkout's launcher, run by an interpreter
+            return [python, argv0]
+        return ["prtbake"] if _same_file_on_path("prtbake", argv0) else [argv0]  # the installed command
+    return [python, "-m", "prtbake"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,6 +196,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("prtbake: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        msg = _missing_extra(exc, _command_name(args))
+        if msg is None or os.environ.get("PRTBAKE_DEBUG"):
+            raise
+        print(f"prtbake: error: {msg}", file=sys.stderr)
+        return 2
     except (PrtbakeError, ValueError, TypeError, OSError) as exc:
         if os.environ.get("PRTBAKE_DEBUG"):
             raise
