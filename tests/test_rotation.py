@@ -15,6 +15,9 @@ import numpy as np
 import pytest
 
 from prtbake import rotation as rt
+from prtbake.rotation.convert import ry_matrix, rz_matrix
+from prtbake.rotation import ivanic
+from prtbake.rotation.ivanic import BAND1_INDEX, ivanic_blocks
 from prtbake import sh
 
 # --- tolerances, each with its reason ---------------------------------------
@@ -186,9 +189,9 @@ def test_errata_v_error_is_real(rng):
     """The 1998 errata's V (m < 0) with √(1 − δ) breaks band 2 at row m = −1 only."""
     R = random_rotations(rng, 4)
     T = np.ascontiguousarray(R.reshape(-1, 9).T)
-    D1 = T[rt._IDX1].reshape(3, 3, 4)
-    good = rt._ivanic_blocks(D1, 6)
-    bad = rt._ivanic_blocks(D1, 6, errata=True)
+    D1 = T[BAND1_INDEX].reshape(3, 3, 4)
+    good = ivanic_blocks(D1, 6)
+    bad = ivanic_blocks(D1, 6, errata=True)
     diff = np.abs(good[2] - bad[2]).max(axis=(1, 2))  # per row m of band 2
     assert diff[1] > ERRATA_MIN_ERROR  # m = −1
     assert np.all(diff[[0, 2, 3, 4]] == 0)
@@ -202,7 +205,7 @@ def test_sparse_recurrence_matches_dense(rng, monkeypatch):
     """The five-term sparse path (high bands) equals the dense row map."""
     R = random_rotations(rng, 5)
     dense = rt.sh_rotation(R, 20)
-    monkeypatch.setattr(rt, "_DENSE_UPTO", 0)
+    monkeypatch.setattr(ivanic, "DENSE_UPTO", 0)
     assert np.abs(rt.sh_rotation(R, 20) - dense).max() <= TOL_AGREE
 
 
@@ -316,7 +319,7 @@ def test_krivanek_small_angle_is_close_and_refuses_large():
 # ----------------------------------------------------------------------------
 @pytest.mark.parametrize("method", ["ivanic", "zyz", "krivanek"])
 def test_batch_equals_one_by_one(rng, method):
-    K = 2 * rt._CHUNK + 3  # crosses chunk and thread boundaries
+    K = 2 * rt.CHUNK + 3  # crosses chunk and thread boundaries
     if method == "krivanek":
         R = rt.euler_zyz_to_matrix(rng.uniform(-3, 3, K), rng.uniform(0, 0.01, K), rng.uniform(-3, 3, K))
     else:
@@ -326,7 +329,7 @@ def test_batch_equals_one_by_one(rng, method):
     D = rt.sh_rotation(R, 5, method, n_threads=2, **opts)
     D1 = rt.sh_rotation(R, 5, method, n_threads=1, **opts)
     assert np.array_equal(D, D1)
-    for k in (0, 5, rt._CHUNK - 1, rt._CHUNK, K - 1):
+    for k in (0, 5, rt.CHUNK - 1, rt.CHUNK, K - 1):
         assert np.abs(D[k] - rt.sh_rotation(R[k], 5, method, **opts)).max() <= TOL_AGREE
 
 
@@ -405,7 +408,7 @@ def test_axis_angle(rng):
 def test_euler_zyz_round_trip_and_gimbal_lock(rng):
     a, b, g = rng.uniform(-np.pi, np.pi, 30), rng.uniform(0, np.pi, 30), rng.uniform(-np.pi, np.pi, 30)
     R = rt.euler_zyz_to_matrix(a, b, g)
-    hand = np.einsum("kij,kjl,klm->kim", rt._rz(a), rt._ry(b), rt._rz(g))
+    hand = np.einsum("kij,kjl,klm->kim", rz_matrix(a), ry_matrix(b), rz_matrix(g))
     assert np.abs(R - hand).max() <= TOL_CONVERT
     a2, b2, g2 = rt.matrix_to_euler_zyz(R)
     assert np.abs(b2 - b).max() <= 1e-12
@@ -538,7 +541,7 @@ def test_batches_restore_blas_threads(rng):
 
     np.ones((2, 2)) @ np.ones((2, 2))  # load BLAS
     before = blas_threads()
-    R = random_rotations(rng, 3 * rt._CHUNK)
+    R = random_rotations(rng, 3 * rt.CHUNK)
     with ThreadPoolExecutor(4) as pool:
         results = list(pool.map(lambda k: rt.sh_rotation(R, 4, n_threads=2), range(8)))
     assert all(np.array_equal(r, results[0]) for r in results)
