@@ -14,7 +14,7 @@ import pytest
 from prtbake import sh
 from prtbake.cli import main
 from prtbake.study import bands, epsilon, grazing
-from prtbake.study._regimes import read_csv
+from prtbake.study.kit import read_csv
 
 from tolerances import CAP_TRANSFER_VS_FIBONACCI, FLOAT32_TRANSFER, GRAZING_VISIBLE, GROUNDTRUTH_SIGMAS
 

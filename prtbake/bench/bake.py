@@ -51,13 +51,6 @@ def add_arguments(p):
                    help="also bake with one worker against the one-core rate (overhead without core contention)")
 
 
-def _data_dir() -> Path:
-    env = os.environ.get("PRTBAKE_DATA")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data"
-
-
 def _plan(mesh, n_bands, samples):
     """The bake's own plan (scene, direction set, chunks) for the given settings."""
     from .. import bake as B
@@ -168,6 +161,7 @@ def _process_part(part):
 def run(args) -> int:
     from ..bake import bake
     from ..mesh import load_mesh
+    from ..study.kit import data_dir
 
     cores = os.cpu_count() or 1
     workers = args.workers or cores
@@ -178,7 +172,7 @@ def run(args) -> int:
     if args.mesh:
         paths = [Path(p) for p in args.mesh]
     else:
-        folder = _data_dir() / "meshes"
+        folder = data_dir() / "meshes"
         if not folder.is_dir():
             print(f"bench bake: {folder} is absent; nothing to bench (pass --mesh PATH)")
             return 0

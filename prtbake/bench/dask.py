@@ -71,11 +71,11 @@ def run(args) -> int:
 
     from ..bake import bake
     from ..mesh import load_mesh
-    from .bake import _data_dir
+    from ..study.kit import data_dir
 
     cores = os.cpu_count() or 1
     workers = args.workers or cores
-    path = Path(args.mesh) if args.mesh else _data_dir() / "meshes" / "stanford-bunny.obj"
+    path = Path(args.mesh) if args.mesh else data_dir() / "meshes" / "stanford-bunny.obj"
     if not path.is_file():
         print(f"bench dask: {path} is absent; nothing to bench (pass --mesh PATH)")
         return 0

@@ -47,7 +47,7 @@ def add_arguments(p):
 
 def _mesh(path):
     from ..mesh import Mesh, load_mesh
-    from ..study._regimes import data_dir
+    from ..study.kit import data_dir
 
     if path is not None:
         return load_mesh(path), str(path)

@@ -53,8 +53,9 @@ CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
 
 
 def _default_mesh():
-    data = Path(os.environ.get("PRTBAKE_DATA") or Path(__file__).resolve().parents[2].parent / "shared" / "data")
-    return data / "meshes" / "stanford-bunny.obj"
+    from ..study.kit import data_dir
+
+    return data_dir() / "meshes" / "stanford-bunny.obj"
 
 
 def add_arguments(p):

@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from . import kit
+
 NAME = "all"
 HELP = "run every study (one subfolder each) and write an index with run times"
 
@@ -48,6 +50,6 @@ def run(args) -> int:
         lines.append(f"| {name} | {dt:.1f} | {'ok' if rc == 0 else f'exit {rc}'} | {link} |")
     lines.append("")
     lines.append(f"Total: {sum(r[1] for r in rows):.1f} s{' (quick)' if args.quick else ''}.")
-    (out / "index.md").write_text("\n".join(lines) + "\n")
+    kit.write_text(out / "index.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 1 if failed else 0

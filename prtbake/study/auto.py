@@ -6,7 +6,7 @@ criterion and the measured error are the same quantity:
 
 1. ``--samples auto --tol T`` (T = 0.05, the default, and tighter ones)
    against the measured curve of the default sampler at fixed counts
-   16 … 4096: error = :func:`_bakekit.tol_error` (RMS over vertices of the
+   16 … 4096: error = :func:`prtbake.study.kit.tol_error` (RMS over vertices of the
    unit-albedo transfer error, over ``OPEN_NORM`` — the unit of ``tol``),
    against a converged reference.  S* = the cheapest fixed count on the
    curve that meets T (log-log interpolation between measured counts).
@@ -18,7 +18,7 @@ criterion and the measured error are the same quantity:
    curve: the baker's measure, the RMS over vertices of the dropped bands'
    norm over ``OPEN_NORM``, measured as √(‖f‖² − Σ_{l<n} ‖T_l‖²) with
    ‖f‖² = ∫ (V cos⁺/π)² dω from independent rays
-   (:func:`_bakekit.transfer_energy`, 4096 jittered samples per vertex)
+   (:func:`prtbake.study.kit.transfer_energy`, 4096 jittered samples per vertex)
    and the band energies of the 12-band converged reference (its noise
    energy subtracted), so that every band beyond the reference counts too.
    n* = the fewest bands ≤ 12 meeting T.  Pass: the choice meets T on that
@@ -49,7 +49,7 @@ import time
 
 import numpy as np
 
-from . import _bakekit as kit
+from . import kit
 
 NAME = "auto"
 HELP = "--samples auto / --bands auto against the measured curves; default vs naive baseline factors"
@@ -96,7 +96,6 @@ def _plan(args):
                     band_tols=[0.1, 0.05], energy_samples=1024, ref=1024, auto_seeds=2, repeats=2,
                     counts=[16, 64, 256, 1024], naive_counts=[16, 64, 256, 1024], max_naive=4096, gt_vertices=96,
                     gt_samples=1024)
-    from .pareto import _floats
 
     for flag, v in (("--ref-samples", args.ref_samples), ("--repeats", args.repeats),
                     ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples),
@@ -110,8 +109,8 @@ def _plan(args):
     else:
         scenes = kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip())
     return dict(scenes=scenes, scene_vertices=None, real=None if args.real_mesh.lower() == "none" else args.real_mesh,
-                real_vertices=args.real_vertices, tols=_floats(args.tols, "--tols"),
-                band_tols=_floats(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
+                real_vertices=args.real_vertices, tols=kit.positive_float_list(args.tols, "--tols"),
+                band_tols=kit.positive_float_list(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
                 auto_seeds=args.auto_seeds,
                 repeats=args.repeats, counts=FIXED_COUNTS,
                 naive_counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096], max_naive=16384,
@@ -391,9 +390,7 @@ def _factors(mesh, label, metric, d, naive, floor4, floor5, gt_noise):
 
 # ----------------------------------------------------------------------------
 def chart(out, samples_rows, bands_rows, light_rows, target_rows, curve_rows, plan):
-    plt = kit.pyplot()
-    if plt is None:
-        return None
+    plt = kit.pyplot(NAME)
     from matplotlib.ticker import NullFormatter
 
     meshes = list(dict.fromkeys(r["mesh"] for r in bands_rows))
@@ -601,7 +598,7 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
               f"reference differs from the ground truth by more than {kit.GROSS_DEVIATION:.0%} at {g:.0%} of its "
               f"ground-truth vertices (≤ 1 % on the other meshes): the two renderers do not model the same "
               "thing there, which no sample count or band count changes (see docs/study-bake.md)."]
-    L += ["", f"![auto]({png.name})" if png else kit.NO_MPL]
+    L += ["", f"![auto]({png.name})"]
     return "\n".join(L) + "\n"
 
 
@@ -616,6 +613,7 @@ def _write(out, name, rows):
 def run(args) -> int:
     t0 = time.perf_counter()
     plan = _plan(args)
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     out = kit.out_dir(args)
     samples_rows, bands_rows, light_rows, target_rows, curve_rows, meta = measure(plan)
     for name, rows in (("auto_samples.csv", samples_rows), ("auto_bands.csv", bands_rows),

@@ -54,7 +54,7 @@ import numpy as np
 
 from .. import lighting as lt
 from .. import sh
-from ._regimes import data_dir, pyplot, save_figure, write_csv, write_text
+from .kit import data_dir, pyplot, save_figure, write_csv, write_text
 
 NAME = "bands"
 HELP = "SH truncation error of relit radiance vs n_bands 1-12 per probe (the knee), and ringing per window"
@@ -500,8 +500,8 @@ def run(args) -> int:
     rows, gt_rows = measure(probes, n_max, n_sphere=256 if args.quick else 1024,
                             floor_side=21 if args.quick else 41, gt_samples=gt_samples,
                             gt_points=(32, 48) if args.quick else (64, 96), seed=int(args.seed))
-    write_csv(out / "bands.csv", HEADER, rows)
-    write_csv(out / "bands_groundtruth.csv", GT_HEADER, gt_rows)
+    write_csv(out / "bands.csv", HEADER, rows, line_end="\n")
+    write_csv(out / "bands_groundtruth.csv", GT_HEADER, gt_rows, line_end="\n")
     plot(rows, probes, n_max, out)
     text = summarise(rows, gt_rows, probes, n_max, notes, args.quick, time.perf_counter() - t0)
     write_text(out / "bands.md", text)

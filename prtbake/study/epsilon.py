@@ -44,8 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._regimes import (bake_ray_pattern, generic_rotation, merge_parts, pyplot, quad_grid, save_figure, write_csv,
-                       write_text)
+from .kit import (bake_ray_pattern, generic_rotation, merge_parts, pyplot, quad_grid, save_figure, write_csv,
+                  write_text)
 
 NAME = "epsilon"
 HELP = "self-intersection: fixed ray epsilons vs prtbake's scale-aware one for scenes scaled 1e-3 .. 1e4 (acne, leaks)"
@@ -240,8 +240,8 @@ def run(args) -> int:
     if args.quick:
         samples = min(samples, 64)
     rows, bake_rows = measure(scales, 3 if args.quick else 4, 8 if args.quick else 16, samples, int(args.seed))
-    write_csv(out / "epsilon.csv", HEADER, rows)
-    write_csv(out / "epsilon_bake.csv", BAKE_HEADER, bake_rows)
+    write_csv(out / "epsilon.csv", HEADER, rows, line_end="\n")
+    write_csv(out / "epsilon_bake.csv", BAKE_HEADER, bake_rows, line_end="\n")
     plot(rows, out)
     text = summarise(rows, bake_rows, scales, args.quick, time.perf_counter() - t0, samples)
     write_text(out / "epsilon.md", text)

@@ -43,7 +43,7 @@ float32).  Variants: prtbake's bake at its defaults (``default``), with
 Embree's robust traversal (``robust``), and — tracing the baker's ray
 pattern directly — with no origin offset (``zero ε``) and with the origin
 also pulled by ε towards the vertex's own faces (``inward``,
-:func:`prtbake.study._regimes.one_ring_inward`), the fix this study
+:func:`prtbake.bake.origin_pull`), the fix this study
 proposes for split creases.  Measures: the visible
 fraction T₀₀ / (ρ y₀₀) against the analytic one, and the transfer error
 RMS over vertices of ‖T − T_exact‖ / OPEN_NORM (the unit of the bake's
@@ -61,8 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import sh
-from ._regimes import (bake_ray_pattern, generic_rotation, merge_parts, one_ring_inward, pyplot, quad_grid,
-                       save_figure, weld, write_csv, write_text)
+from .kit import bake_ray_pattern, generic_rotation, merge_parts, pyplot, quad_grid, save_figure, weld, write_csv, write_text
 
 NAME = "grazing"
 HELP = "grazing geometry: creases, thin walls, coplanar faces, double-sided sheets vs the analytic transfer"
@@ -213,9 +212,10 @@ def traced_transfer(v, f, n, ids, n_bands, samples, rng, variant: str) -> np.nda
     """(k, c) unit-albedo transfer by the baker's ray pattern, origin offset by the variant's rule.
 
     ``zero ε``: from the vertex itself; ``inward``: p + ε n + ε · pull with
-    pull = :func:`one_ring_inward`; ``scale-aware``: p + ε n (the bake's rule).
+    pull = :func:`prtbake.bake.origin_pull`; ``scale-aware``: p + ε n (the bake's rule).
     """
-    from ..bake import sh_frame_matrix
+    from ..bake import origin_pull, sh_frame_matrix
+    from ..mesh import Mesh
     from ..raycast import RayScene
 
     scene = RayScene(v, f)
@@ -224,7 +224,9 @@ def traced_transfer(v, f, n, ids, n_bands, samples, rng, variant: str) -> np.nda
     if variant == "zero ε":
         o = v[ids]
     elif variant == "inward":
-        o = v[ids] + scene.eps * (n[ids] + one_ring_inward(v, f, n)[ids])
+        every = np.arange(len(v))
+        pull = origin_pull(Mesh.from_arrays(v, f, normals=n, albedo=1.0), every, every)
+        o = v[ids] + scene.eps * (n[ids] + pull[ids])
     elif variant == "scale-aware":
         o = v[ids] + scene.eps * n[ids]
     else:
@@ -320,7 +322,7 @@ def run(args) -> int:
     pyplot(NAME)
     t0 = time.perf_counter()
     rows = measure(samples, int(args.seed), cells=4 if args.quick else 16)
-    write_csv(out / "grazing.csv", HEADER, rows)
+    write_csv(out / "grazing.csv", HEADER, rows, line_end="\n")
     plot(rows, out)
     text = summarise(rows, args.quick, time.perf_counter() - t0, samples)
     write_text(out / "grazing.md", text)

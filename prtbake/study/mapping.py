@@ -12,13 +12,13 @@ axis, the pixel nearest that axis and the angle between them;
 
 from __future__ import annotations
 
-import csv
 import io
 from pathlib import Path
 
 import numpy as np
 
 from .. import lighting
+from . import kit
 
 NAME = "mapping"
 HELP = "picture of the probe pixel -> world direction mapping (docs/probe-mapping.png)"
@@ -91,10 +91,7 @@ def _panel(ax, layout, up, H, W, marks):
 
 
 def draw(path: Path, H: int):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = kit.pyplot(NAME)
     from PIL import Image
 
     all_rows = []
@@ -119,26 +116,23 @@ def draw(path: Path, H: int):
 
 
 def run(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     H = 48 if args.quick else args.height
     if H < 8:
         raise ValueError(f"--height must be >= 8, got {H}")
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
+    out = kit.out_dir(args)
     from ..io import atomic_output
 
     png = out / "probe-mapping.png"
     with atomic_output(png) as tmp:
         rows = draw(tmp, H)
-    with atomic_output(out / "probe-mapping.csv") as tmp, open(tmp, "w", newline="") as f:
-        wr = csv.writer(f)
-        wr.writerow(["layout", "up", "world_axis", "row", "col", "angle_deg"])
-        wr.writerows(rows)
+    kit.write_csv(out / "probe-mapping.csv", ["layout", "up", "world_axis", "row", "col", "angle_deg"], rows,
+                  digits=None)
     lines = ["# Probe pixel → world direction", "",
              f"Lat-long {2 * H}×{H}, angular {H}×{H}. Pixel nearest each world axis "
              "(row 0 = top, column 0 = left) and its angle from the axis.", "",
              "| layout | up | axis | row | col | angle (°) |", "|---|---|---|---|---|---|"]
     lines += [f"| {a} | {u} | {n} | {r} | {c} | {d:.2f} |" for a, u, n, r, c, d in rows]
-    with atomic_output(out / "probe-mapping.md") as tmp:
-        Path(tmp).write_text("\n".join(lines) + "\n")
+    kit.write_text(out / "probe-mapping.md", "\n".join(lines) + "\n")
     print(f"wrote {png} and probe-mapping.csv/.md in {out}")
     return 0

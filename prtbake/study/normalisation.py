@@ -14,13 +14,12 @@ test/bench dependency), at the sampled (l, m, direction) triples.
 
 from __future__ import annotations
 
-import csv
 import math
-from pathlib import Path
 
 import numpy as np
 
 from .. import sh
+from . import kit
 
 NAME = "normalisation"
 HELP = "B.4 factorial normalisation vs the stable normalised recurrence, as l grows"
@@ -127,19 +126,16 @@ def measure(ls, n_points: int, seed: int, digits: int = 40):
 
 
 def run(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    plt = kit.pyplot(NAME)  # fail before the work when matplotlib is missing
+    out = kit.out_dir(args)
     l_max = 180 if args.quick else args.l_max
     ls = ([0, 4, 20, 40, 60, 80, 84, 86, 100, 150, 180] if args.quick
           else sorted(set(range(0, l_max + 1, 5)) | {84, 85, 86, 87}))
     n_points = 4 if args.quick else args.points
     rows = measure(ls, n_points, args.seed)
     csv_path = out / "normalisation.csv"
-    with open(csv_path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["l", "textbook_max_abs_error", "textbook_nonfinite_fraction",
-                    "float64_recurrence_max_abs_error", "eval_sh_max_abs_error"])
-        w.writerows(rows)
+    kit.write_csv(csv_path, ["l", "textbook_max_abs_error", "textbook_nonfinite_fraction",
+                             "float64_recurrence_max_abs_error", "eval_sh_max_abs_error"], rows, digits=None)
     first_bad = next((r[0] for r in rows if r[2] > 0), None)
     first_1e6 = next((r[0] for r in rows if r[1] > 1e-6 or r[2] > 0), None)
     lines = [
@@ -156,31 +152,23 @@ def run(args) -> int:
         f"{sh._SCALED_ABOVE} bands)",
         f"- eval_sh's worst absolute error over l ≤ {l_max}: {max(r[4] for r in rows):.2e}",
     ]
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
-        tb = [r[1] if r[2] == 0 else np.nan for r in rows]
-        ax.semilogy(ls, np.maximum(tb, 1e-17), "o-", ms=3, label="B.4 factorials + B.5–B.8 (float64)")
-        ax.semilogy(ls, np.maximum([r[3] for r in rows], 1e-17), "^-", ms=3, label="normalised recurrence, float64")
-        ax.semilogy(ls, np.maximum([r[4] for r in rows], 1e-17), "s-", ms=3, label="prtbake eval_sh")
-        if first_bad is not None:
-            ax.axvline(first_bad, color="r", ls=":", label=f"textbook Inf/NaN from l = {first_bad}")
-        ax.set_xlabel("band l")
-        ax.set_ylabel("max |error|")
-        ax.set_title("Normalisation: factorials vs normalised recurrence")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "normalisation.png")
-        plt.close(fig)
-        lines.append("")
-        lines.append("![normalisation](normalisation.png)")
-    except ImportError:
-        lines.append("\n(matplotlib not installed: no chart; `pip install prtbake[study]`)")
-    (out / "normalisation.md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    tb = [r[1] if r[2] == 0 else np.nan for r in rows]
+    ax.semilogy(ls, np.maximum(tb, 1e-17), "o-", ms=3, label="B.4 factorials + B.5–B.8 (float64)")
+    ax.semilogy(ls, np.maximum([r[3] for r in rows], 1e-17), "^-", ms=3, label="normalised recurrence, float64")
+    ax.semilogy(ls, np.maximum([r[4] for r in rows], 1e-17), "s-", ms=3, label="prtbake eval_sh")
+    if first_bad is not None:
+        ax.axvline(first_bad, color="r", ls=":", label=f"textbook Inf/NaN from l = {first_bad}")
+    ax.set_xlabel("band l")
+    ax.set_ylabel("max |error|")
+    ax.set_title("Normalisation: factorials vs normalised recurrence")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    kit.save_figure(fig, out / "normalisation.png", dpi=110)
+    plt.close(fig)
+    lines.append("")
+    lines.append("![normalisation](normalisation.png)")
+    kit.write_text(out / "normalisation.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {csv_path}")
     return 0

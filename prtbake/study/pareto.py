@@ -16,7 +16,7 @@ Two errors per bake:
 (a) transfer-vector relative L2, ‖T − T_ref‖ / ‖T_ref‖ over all vertices,
     against a converged reference: the mean of two independent bakes with
     the default sampler at ``--ref-samples`` directions.  Its own error is
-    estimated from the two replicates' spread (``_bakekit.Reference``); it is
+    estimated from the two replicates' spread (:class:`prtbake.study.kit.Reference`); it is
     reported, drawn as a floor, and subtracted in quadrature in the
     ``*_corrected`` column (test bake and reference are independent).
 (b) relit radiance relative L2 under a real probe: for shadowed bakes
@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from . import _bakekit as kit
+from . import kit
 
 NAME = "pareto"
 HELP = "bake error against wall time per sampler and sample count; the Pareto front and the default"
@@ -78,26 +78,6 @@ def add_arguments(p):
     p.add_argument("--gt-vertices", type=int, default=256, help="ground-truth vertex subset (default 256)")
     p.add_argument("--gt-samples", type=int, default=4096, help="ground-truth samples per vertex per estimate")
     p.add_argument("--modes", default=",".join(MODES), help="modes (default shadowed,interreflected)")
-
-
-def _ints(text, flag):
-    try:
-        vals = [int(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated integers, got {text!r}") from None
-    if not vals or min(vals) < 1:
-        raise ValueError(f"{flag} must list integers >= 1, got {text!r}")
-    return vals
-
-
-def _floats(text, flag):
-    try:
-        vals = [float(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
-    if not vals or min(vals) <= 0:
-        raise ValueError(f"{flag} must list positive numbers, got {text!r}")
-    return vals
 
 
 def _rms(xs) -> float:
@@ -135,8 +115,8 @@ def settings_from_args(args):
             raise ValueError(f"{flag} must be >= 2, got {v}")
     return dict(scenes=kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip()), scene_vertices=None,
                 real=None if args.real_mesh.lower() == "none" else args.real_mesh,
-                real_vertices=args.real_vertices, counts=_ints(args.counts, "--counts"),
-                tols=_floats(args.tols, "--tols"), repeats=args.repeats,
+                real_vertices=args.real_vertices, counts=kit.int_list(args.counts, "--counts"),
+                tols=kit.positive_float_list(args.tols, "--tols"), repeats=args.repeats,
                 ref={"shadowed": args.ref_samples, "interreflected": args.ref_samples_ir},
                 gt_vertices=args.gt_vertices, gt_samples=args.gt_samples, modes=modes)
 
@@ -297,9 +277,7 @@ def _panel(ax, group, col, title, floor=None, floor_label=None):
 
 
 def charts(out, rows, refs, plan):
-    plt = kit.pyplot()
-    if plt is None:
-        return []
+    plt = kit.pyplot(NAME)
     meshes = list(dict.fromkeys(r["mesh"] for r in rows))
     modes = [m for m in plan["modes"] if any(r["mode"] == m for r in rows)]
     paths = []
@@ -390,7 +368,8 @@ def summary(rows, refs, defaults, meta, plan, seconds, pngs):
         if all(at.values()):
             base = np.array(at["sobol"])
             lines.append(f"- {mode}: " + ", ".join(f"{s} {np.mean(np.array(v) / base):.2f}×" for s, v in at.items()))
-    lines += [""] + [f"![{p.stem}]({p.name})" for p in pngs] if pngs else ["", kit.NO_MPL]
+    if pngs:
+        lines += [""] + [f"![{p.stem}]({p.name})" for p in pngs]
     return "\n".join(lines) + "\n"
 
 
@@ -403,6 +382,7 @@ COLUMNS = ["mesh", "mode", "sampler", "samples", "tol", "mean_samples", "repeats
 def run(args) -> int:
     t0 = time.perf_counter()
     plan = settings_from_args(args)
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     out = kit.out_dir(args)
     rows, refs, defaults, meta = measure(plan)
     plan["bands_label"] = f"n_bands {meta['bands']}, probe {meta['probe'].split('/')[-1]}"

@@ -30,18 +30,16 @@ R = Rz(α) Ry(β) Rz(γ) is its ``x = (−γ, −β, −α)``.
 
 from __future__ import annotations
 
-import csv
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
 from .. import rotation as rt
 from .. import sh
-from ..errors import PrtbakeError
 from ..parallel import one_blas_thread
 from ..io import atomic_output
+from . import kit
 
 NAME = "rotation"
 HELP = "SH rotation: accuracy vs band, Krivanek error vs angle, speed vs pyshtools, drift"
@@ -234,19 +232,8 @@ def drift(steps=DRIFT_STEPS, n=DRIFT_BANDS, step=SMALL_ANGLE):
     return out
 
 
-def _write_csv(path, header, rows):
-    with atomic_output(path) as tmp, open(tmp, "w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(header)
-        wr.writerows(rows)
-
-
 def _plot(path, acc, kr, tim, dr, tol_angles):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = kit.pyplot(NAME)
     fig, ax = plt.subplots(2, 2, figsize=(13, 9.5))
     a = ax[0, 0]
     styles = {"ivanic": "C0", "zyz": "C1", "z": "C2", "zonal": "C3", "krivanek": "C4"}
@@ -356,15 +343,11 @@ def _summary(acc, kr, tim, dr, tol_angles, n_max, quick):
 
 
 def run(args) -> int:
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError as exc:
-        raise PrtbakeError("study rotation needs matplotlib: pip install 'prtbake[study]'") from exc
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     n_max = 100 if args.quick else int(getattr(args, "max_band", 120))
     if n_max < 1:
         raise ValueError(f"--max-band must be >= 1, got {n_max}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = kit.out_dir(args)
     rng = np.random.default_rng(int(getattr(args, "seed", 7)))
     with one_blas_thread():  # many small products: BLAS threads would only spin
         acc = accuracy(n_max + 1, rng, 12 if args.quick else 48)
@@ -374,18 +357,18 @@ def run(args) -> int:
     bands = [2, 4, 9] if args.quick else [2, 3, 4, 5, 6, 7, 8, 9, 12, 16, 24]
     tim = timing(bands, rng, 500, 0.003, 3) if args.quick else timing(bands, rng, 10_000)
     dr = drift()
-    _write_csv(out / "rotation_accuracy.csv", ["method", "angle", "l", "equivariance_error", "orthogonality_error"],
-               acc)
-    _write_csv(out / "rotation_krivanek.csv", ["n_bands", "angle_rad", "measured_error", "predicted_error"], kr)
-    _write_csv(out / "rotation_timing.csv", ["method", "n_bands", "mode", "seconds_per_rotation",
-                                             "peer_agreement"], tim)
-    _write_csv(out / "rotation_drift.csv", ["method", "n_bands", "steps", "step_rad", "drift_error",
-                                            "orthogonality_error"], dr)
+    kit.write_csv(out / "rotation_accuracy.csv", ["method", "angle", "l", "equivariance_error", "orthogonality_error"],
+                  acc, digits=None)
+    kit.write_csv(out / "rotation_krivanek.csv", ["n_bands", "angle_rad", "measured_error", "predicted_error"], kr,
+                  digits=None)
+    kit.write_csv(out / "rotation_timing.csv", ["method", "n_bands", "mode", "seconds_per_rotation", "peer_agreement"],
+                  tim, digits=None)
+    kit.write_csv(out / "rotation_drift.csv", ["method", "n_bands", "steps", "step_rad", "drift_error",
+                                               "orthogonality_error"], dr, digits=None)
     with atomic_output(out / "rotation.png") as tmp:
         _plot(tmp, acc, kr, tim, dr, tol_angles)
     text = _summary(acc, kr, tim, dr, tol_angles, n_max, args.quick)
-    with atomic_output(out / "rotation.md") as tmp:
-        Path(tmp).write_text(text)
+    kit.write_text(out / "rotation.md", text)
     print(text)
     print(f"wrote rotation_*.csv, rotation.png and rotation.md in {out}")
     return 0

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from . import _bakekit as kit
+from . import kit
 
 NAME = "scaling"
 HELP = "bake time against vertices, samples and triangles; relight time against vertices; fitted exponents"
@@ -228,9 +228,7 @@ def fits(rows, plan):
 
 
 def chart(out, rows, fit_rows):
-    plt = kit.pyplot()
-    if plt is None:
-        return None
+    plt = kit.pyplot(NAME)
     from matplotlib.ticker import NullFormatter
 
     fig, axes = plt.subplots(2, 2, figsize=(8.6, 6.4))
@@ -310,13 +308,14 @@ def summary(rows, fit_rows, plan, seconds, png):
               "wall time grows with the mesh only through that per-mesh work and the BVH depth, and the time per "
               "ray inside Embree grows far slower than the triangle count (a BVH: about log F). Relighting is one "
               "BLAS product, linear in vertices once past the per-call overhead.", ""]
-    lines.append(f"![scaling]({png.name})" if png else kit.NO_MPL)
+    lines.append(f"![scaling]({png.name})")
     return "\n".join(lines) + "\n"
 
 
 def run(args) -> int:
     t0 = time.perf_counter()
     plan = _plan(args)
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     out = kit.out_dir(args)
     rows = measure(plan)
     fit_rows = fits(rows, plan)
