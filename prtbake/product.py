@@ -39,6 +39,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import sh
+from .validate import check_bands
 
 __all__ = ["Gaunt", "gaunt", "product_project", "transfer_matrix"]
 
@@ -126,9 +127,9 @@ def gaunt(n_i: int, n_j: int | None = None, n_k: int | None = None) -> Gaunt:
     >>> bool(np.allclose(g.dense(), gaunt(2, 2, 3).dense().transpose(2, 0, 1)))
     True
     """
-    n_i = sh._check_bands(n_i, "n_i")
-    n_j = n_i if n_j is None else sh._check_bands(n_j, "n_j")
-    n_k = n_i if n_k is None else sh._check_bands(n_k, "n_k")
+    n_i = check_bands(n_i, "n_i")
+    n_j = n_i if n_j is None else check_bands(n_j, "n_j")
+    n_k = n_i if n_k is None else check_bands(n_k, "n_k")
     return _gaunt_cached(n_i, n_j, n_k)
 
 
@@ -346,7 +347,7 @@ def product_project(a, b, n_bands: int | None = None) -> np.ndarray:
         raise ValueError(
             f"a and b must have the same number of channels, got {a.shape[1]} and {b.shape[1]}"
         )
-    n = max(na, nb) if n_bands is None else sh._check_bands(n_bands)
+    n = max(na, nb) if n_bands is None else check_bands(n_bands)
     if a.ndim == 2 and b.ndim == 1:
         return transfer_matrix(b, na, n_out=n) @ a
     if a.ndim == 1 and b.ndim == 2:
@@ -389,8 +390,8 @@ def transfer_matrix(b, n_bands: int | None = None, *, n_out: int | None = None) 
     (4, 9)
     """
     b, nb = _check_coeffs(b, "b")
-    n = nb if n_bands is None else sh._check_bands(n_bands, "n_bands")
-    no = n if n_out is None else sh._check_bands(n_out, "n_out")
+    n = nb if n_bands is None else check_bands(n_bands, "n_bands")
+    no = n if n_out is None else check_bands(n_out, "n_out")
     g = gaunt(no, n, nb)
     key = g.i * (n * n) + g.j  # sorted, since entries are sorted by (i, j)
     vals = g.value * b[g.k] if b.ndim == 1 else g.value[:, None] * b[g.k]

@@ -1,16 +1,19 @@
-"""Argument validators shared by the library's modules.
+"""Argument validators shared by the library's modules, studies and benchmarks.
 
 Each raises the exception a Python caller expects (TypeError for a wrong
 kind of value, ValueError for a wrong value) with a one-line message that
-names the argument, so the command line can print it as
-``prtbake: error: …`` unchanged.
+names the argument or the flag, so the command line can print it as
+``prtbake: error: …`` unchanged.  The first group checks function
+arguments; the second, command-line flags (values argparse has already
+converted, and comma-separated lists).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["check_int", "check_bands", "float_array", "check_finite"]
+__all__ = ["check_int", "check_bands", "float_array", "check_finite", "check_flag", "int_list",
+           "positive_float_list"]
 
 
 def check_int(value, name: str, *, at_least: int = 1) -> int:
@@ -61,3 +64,50 @@ def check_finite(a, name: str) -> None:
     """Raise ValueError when the array ``a`` holds a NaN or an infinity."""
     if not np.isfinite(a).all():
         raise ValueError(f"{name} contains NaN or Inf")
+
+
+# ----------------------------------------------------------------------------
+# command-line flags
+# ----------------------------------------------------------------------------
+def check_flag(value, flag: str, at_least: int = 1):
+    """A flag's value (a number argparse has parsed) that must be ≥ ``at_least``; returned unchanged.
+
+    >>> check_flag(3, "--repeats")
+    3
+    >>> check_flag(0, "--repeats")
+    Traceback (most recent call last):
+    ValueError: --repeats must be >= 1, got 0
+    """
+    if value < at_least:
+        raise ValueError(f"{flag} must be >= {at_least}, got {value}")
+    return value
+
+
+def int_list(text, flag: str) -> list[int]:
+    """A comma-separated list of integers ≥ 1, such as ``--counts 16,64,256``.
+
+    >>> int_list("16, 64,", "--counts")
+    [16, 64]
+    """
+    try:
+        vals = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated integers, got {text!r}") from None
+    if not vals or min(vals) < 1:
+        raise ValueError(f"{flag} must list integers >= 1, got {text!r}")
+    return vals
+
+
+def positive_float_list(text, flag: str) -> list[float]:
+    """A comma-separated list of positive numbers, such as ``--tols 0.02,0.01``.
+
+    >>> positive_float_list("0.02,1e-3", "--tols")
+    [0.02, 0.001]
+    """
+    try:
+        vals = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    if not vals or min(vals) <= 0:
+        raise ValueError(f"{flag} must list positive numbers, got {text!r}")
+    return vals

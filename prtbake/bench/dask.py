@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..validate import check_flag
+
 NAME = "dask"
 HELP = "dask: the bake on a Dask LocalCluster (1, 2 worker processes) against the threaded bake, same run"
 
@@ -85,8 +87,7 @@ def run(args) -> int:
         raise ValueError(f"--dask-workers must be comma-separated integers, got {args.dask_workers!r}") from None
     if not sizes or min(sizes) < 1:
         raise ValueError(f"--dask-workers must be integers >= 1, got {args.dask_workers!r}")
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+    check_flag(args.repeats, "--repeats")
     mesh = load_mesh(path)
     kw = dict(n_bands=args.bands, samples=args.samples, mode=args.mode, seed=0)
     print(f"bench dask: {path.name}, {mesh.n_vertices} vertices, {args.mode}, {args.samples} samples, "

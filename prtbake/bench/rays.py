@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..validate import check_flag
+
 NAME = "rays"
 HELP = "ray throughput: prtbake RayScene.occluded on the bake's rays vs Open3D RaycastingScene (same run, ratios)"
 
@@ -90,15 +92,10 @@ def _threaded(fn, o, d, threads):
 
 
 def run(args) -> int:
-    if args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
-    if args.max_vertices < 1:
-        raise ValueError(f"--max-vertices must be >= 1, got {args.max_vertices}")
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    threads = args.threads or os.cpu_count() or 1
-    if threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {threads}")
+    check_flag(args.samples, "--samples")
+    check_flag(args.max_vertices, "--max-vertices")
+    check_flag(args.repeats, "--repeats")
+    threads = check_flag(args.threads or os.cpu_count() or 1, "--threads")
     if args.mesh is not None and not Path(args.mesh).is_file():
         raise FileNotFoundError(f"--mesh: no such file: {args.mesh}")
     from ..raycast import RayScene

@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from ..validate import check_flag
+
 NAME = "sh"
 HELP = "eval_sh against sphericart at n_bands 3, 5, 9, 17 for 10^6 directions, float64 and float32"
 
@@ -71,10 +73,8 @@ def run(args) -> int:
         raise PrtbakeError(f"--bands must be comma-separated integers, got {args.bands!r}") from None
     if not bands or min(bands) < 1:
         raise PrtbakeError(f"--bands must be integers >= 1, got {args.bands!r}")
-    if args.points < 1:
-        raise PrtbakeError(f"--points must be >= 1, got {args.points}")
-    if args.repeats < 5:
-        raise PrtbakeError(f"--repeats must be >= 5, got {args.repeats}")
+    check_flag(args.points, "--points")
+    check_flag(args.repeats, "--repeats", 5)
     try:
         import sphericart
     except ImportError:

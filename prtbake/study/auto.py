@@ -50,6 +50,7 @@ import time
 import numpy as np
 
 from . import kit
+from ..validate import positive_float_list
 
 NAME = "auto"
 HELP = "--samples auto / --bands auto against the measured curves; default vs naive baseline factors"
@@ -109,8 +110,8 @@ def _plan(args):
     else:
         scenes = kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip())
     return dict(scenes=scenes, scene_vertices=None, real=None if args.real_mesh.lower() == "none" else args.real_mesh,
-                real_vertices=args.real_vertices, tols=kit.positive_float_list(args.tols, "--tols"),
-                band_tols=kit.positive_float_list(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
+                real_vertices=args.real_vertices, tols=positive_float_list(args.tols, "--tols"),
+                band_tols=positive_float_list(args.band_tols, "--band-tols"), energy_samples=4096, ref=args.ref_samples,
                 auto_seeds=args.auto_seeds,
                 repeats=args.repeats, counts=FIXED_COUNTS,
                 naive_counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096], max_naive=16384,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import lighting
+from ..validate import check_flag
 from . import kit
 
 NAME = "mapping"
@@ -117,8 +118,7 @@ def draw(path: Path, H: int):
 
 def run(args) -> int:
     H = 48 if args.quick else args.height
-    if H < 8:
-        raise ValueError(f"--height must be >= 8, got {H}")
+    check_flag(H, "--height", 8)
     kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     out = kit.out_dir(args)
     from ..io import atomic_output

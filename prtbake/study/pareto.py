@@ -47,6 +47,7 @@ import time
 import numpy as np
 
 from . import kit
+from ..validate import check_flag, int_list, positive_float_list
 
 NAME = "pareto"
 HELP = "bake error against wall time per sampler and sample count; the Pareto front and the default"
@@ -106,17 +107,15 @@ def settings_from_args(args):
     for m in modes:
         if m not in MODES:
             raise ValueError(f"--modes: unknown mode {m!r} (known: {', '.join(MODES)})")
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+    check_flag(args.repeats, "--repeats")
     for flag, v in (("--ref-samples", args.ref_samples), ("--ref-samples-ir", args.ref_samples_ir),
                     ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples),
                     ("--real-vertices", args.real_vertices)):
-        if v < 2:
-            raise ValueError(f"{flag} must be >= 2, got {v}")
+        check_flag(v, flag, 2)
     return dict(scenes=kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip()), scene_vertices=None,
                 real=None if args.real_mesh.lower() == "none" else args.real_mesh,
-                real_vertices=args.real_vertices, counts=kit.int_list(args.counts, "--counts"),
-                tols=kit.positive_float_list(args.tols, "--tols"), repeats=args.repeats,
+                real_vertices=args.real_vertices, counts=int_list(args.counts, "--counts"),
+                tols=positive_float_list(args.tols, "--tols"), repeats=args.repeats,
                 ref={"shadowed": args.ref_samples, "interreflected": args.ref_samples_ir},
                 gt_vertices=args.gt_vertices, gt_samples=args.gt_samples, modes=modes)
 

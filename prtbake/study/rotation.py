@@ -38,6 +38,7 @@ import numpy as np
 from .. import rotation as rt
 from .. import sh
 from ..parallel import one_blas_thread
+from ..validate import check_flag
 from ..io import atomic_output
 from . import kit
 
@@ -345,8 +346,7 @@ def _summary(acc, kr, tim, dr, tol_angles, n_max, quick):
 def run(args) -> int:
     kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     n_max = 100 if args.quick else int(getattr(args, "max_band", 120))
-    if n_max < 1:
-        raise ValueError(f"--max-band must be >= 1, got {n_max}")
+    check_flag(n_max, "--max-band")
     out = kit.out_dir(args)
     rng = np.random.default_rng(int(getattr(args, "seed", 7)))
     with one_blas_thread():  # many small products: BLAS threads would only spin

@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from . import kit
+from ..validate import check_flag
 
 NAME = "scaling"
 HELP = "bake time against vertices, samples and triangles; relight time against vertices; fitted exponents"
@@ -57,10 +58,8 @@ def _plan(args):
         return dict(repeats=2, samples=128, v_mesh=4, v_subsets=[162, 642, 2562], ir_subdivs=[], s_mesh=3,
                     s_counts=[16, 64, 256, 1024], f_subdivs=[2, 3, 4, 5], f_fixed=162,
                     relight_sizes=[10 ** 3, 10 ** 4, 10 ** 5], fit_v_min=642, fit_s_min=64, fit_r_min=10 ** 3)
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    if args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
+    check_flag(args.repeats, "--repeats")
+    check_flag(args.samples, "--samples")
     if not 2 <= args.mesh_subdivisions <= 7:
         raise ValueError(f"--mesh-subdivisions must be between 2 and 7, got {args.mesh_subdivisions}")
     nv = 10 * 4 ** args.mesh_subdivisions + 2

@@ -15,9 +15,9 @@ a study.  Its modules, each one concept:
     the failure-regime studies' generic rotation, planar meshes, and the
     baker's ray pattern for studies that trace their own rays;
 ``output``
-    CSV, markdown and PNG writers, all atomic, and :func:`pyplot`;
-``flags``
-    parsing of the list-valued flags.
+    CSV, markdown and PNG writers, all atomic, and :func:`pyplot`.
+
+The studies' flags are checked by :mod:`prtbake.validate`.
 
 Every name is importable from ``prtbake.study.kit`` itself.
 """
@@ -27,7 +27,6 @@ from __future__ import annotations
 from .bakes import (GROSS_DEVIATION, GROSS_FRACTION, GroundTruth, Reference, albedo_rows, gross_disagreement,
                     ground_truth, reference_bake, rel_l2, relit, timed_bake, tol_error, tol_error_rows, transfer_energy,
                     warm_up)
-from .flags import int_list, positive_float_list
 from .geometry import GENERIC_ANGLE, GENERIC_AXIS, bake_ray_pattern, generic_rotation, merge_parts, quad_grid, weld
 from .inputs import (REAL_MESH, SMOOTH_PROBE, SUN_PROBE, StudyMesh, check_scenes, data_dir, decimate, decimated,
                      probe_image, real_mesh, repo_scenes_dir, scene_mesh)
@@ -44,8 +43,6 @@ __all__ = [
     "gross_disagreement",
     # stats
     "median", "spread", "loglog_fit", "loglog_interp", "crossing", "pareto_mask", "front_error",
-    # flags
-    "int_list", "positive_float_list",
     # geometry
     "GENERIC_AXIS", "GENERIC_ANGLE", "generic_rotation", "bake_ray_pattern", "quad_grid", "merge_parts", "weld",
     # output
