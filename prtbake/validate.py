@@ -83,16 +83,20 @@ def check_flag(value, flag: str, at_least: int = 1):
     return value
 
 
+def _comma_list(text, flag: str, kind, kind_name: str):
+    try:
+        return [kind(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated {kind_name}, got {text!r}") from None
+
+
 def int_list(text, flag: str) -> list[int]:
     """A comma-separated list of integers ≥ 1, such as ``--counts 16,64,256``.
 
     >>> int_list("16, 64,", "--counts")
     [16, 64]
     """
-    try:
-        vals = [int(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated integers, got {text!r}") from None
+    vals = _comma_list(text, flag, int, "integers")
     if not vals or min(vals) < 1:
         raise ValueError(f"{flag} must list integers >= 1, got {text!r}")
     return vals
@@ -104,10 +108,7 @@ def positive_float_list(text, flag: str) -> list[float]:
     >>> positive_float_list("0.02,1e-3", "--tols")
     [0.02, 0.001]
     """
-    try:
-        vals = [float(x) for x in str(text).split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    vals = _comma_list(text, flag, float, "numbers")
     if not vals or min(vals) <= 0:
         raise ValueError(f"{flag} must list positive numbers, got {text!r}")
     return vals
