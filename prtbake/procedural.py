@@ -31,6 +31,7 @@ import numpy as np
 from .io import atomic_output
 
 __all__ = [
+    "icosphere",
     "sphere_on_plane",
     "rock",
     "box_room",
@@ -81,7 +82,8 @@ def _merge(parts):
     return np.concatenate(vs), np.concatenate(fs), np.concatenate(ns), np.concatenate(cs)
 
 
-def _icosphere(subdivisions: int):
+def icosphere(subdivisions: int):
+    """(vertices (v, 3) float64 on the unit sphere, faces (f, 3) int64) of trimesh's icosphere, projected exactly onto the sphere."""
     import trimesh
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
@@ -126,7 +128,7 @@ def sphere_on_plane(subdivisions: int = 3, floor_cells: int = 40, floor_size: fl
     >>> m["vertices"].shape, m["faces"].shape
     ((67, 3), (112, 3))
     """
-    sv, sf = _icosphere(subdivisions)
+    sv, sf = icosphere(subdivisions)
     s = floor_size
     fv, ff, fnrm = _quad([-s / 2, 0.0, s / 2], [s, 0, 0], [0, 0, -s], floor_cells)
     v, f, n, c = _merge([(sv + [0.0, 1.0, 0.0], sf, sv.copy(), (0.8, 0.8, 0.8)),
@@ -162,7 +164,7 @@ def rock(subdivisions: int = 4, seed: int = 7, depth: float = 0.45) -> dict:
     >>> m["vertices"].shape
     (162, 3)
     """
-    v, f = _icosphere(subdivisions)
+    v, f = icosphere(subdivisions)
     rng = np.random.default_rng(seed)
     n = _ridged_noise(v, rng)
     n = n - n.mean()

@@ -211,7 +211,7 @@ def test_default_bake_is_scale_invariant(eps_out):
 def test_sheet_view_factor_closed_form():
     # far from the edges the sheet covers the whole sky: visible fraction ~ 0; the corner formula of a
     # quarter-infinite rectangle is exactly 1/4
-    assert epsilon._corner_view_factor(1e9, 1e9, 1.0) == pytest.approx(0.25, abs=1e-8)
+    assert epsilon.corner_view_factor(1e9, 1e9, 1.0) == pytest.approx(0.25, abs=1e-8)
     v = epsilon.sheet_visible_fraction(np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.5]]))
     assert 0 <= v[0] < v[1] < 0.01
 

@@ -283,10 +283,10 @@ def bands_for(ns, errors, tol: float):
 # ----------------------------------------------------------------------------
 def _gt_scenes():
     """(sphere-alone RayScene, sphere-on-floor RayScene) in the world frame (+Y up)."""
-    from ..procedural import _icosphere, sphere_on_plane
+    from ..procedural import icosphere, sphere_on_plane
     from ..raycast import RayScene
 
-    v, f = _icosphere(5)
+    v, f = icosphere(5)
     alone = RayScene(v, f)
     m = sphere_on_plane(subdivisions=5, floor_cells=4, floor_size=12.0)
     return alone, RayScene(m["vertices"], m["faces"])

@@ -73,9 +73,9 @@ def add_arguments(p):
 # ----------------------------------------------------------------------------
 def dome(subdivisions: int):
     """Open upper half (z ≥ 0) of a unit icosphere: (vertices, faces, radial normals)."""
-    from ..procedural import _icosphere
+    from ..procedural import icosphere
 
-    v, f = _icosphere(subdivisions)
+    v, f = icosphere(subdivisions)
     f = f[(v[f][:, :, 2] >= -1e-12).all(axis=1)]
     used = np.unique(f)
     remap = np.full(len(v), -1, dtype=np.int64)
@@ -103,7 +103,7 @@ def sheet_blocked(points, dirs) -> np.ndarray:
     return (np.abs(hit[..., 0]) <= SHEET_HALF) & (np.abs(hit[..., 2]) <= SHEET_HALF)
 
 
-def _corner_view_factor(a, b, c):
+def corner_view_factor(a, b, c):
     """View factor from a differential area to a parallel a × b rectangle at height c, normal through a corner."""
     X, Y = a / c, b / c
     sx, sy = np.sqrt(1 + X * X), np.sqrt(1 + Y * Y)
@@ -114,7 +114,7 @@ def sheet_visible_fraction(points) -> np.ndarray:
     """(v,) exact cosine-weighted visible fraction of floor points under the sheet: 1 − view factor."""
     x, z = points[:, 0], points[:, 2]
     a = SHEET_HALF
-    F = sum(_corner_view_factor(sx, sz, GAP_REL) for sx in (a - x, a + x) for sz in (a - z, a + z))
+    F = sum(corner_view_factor(sx, sz, GAP_REL) for sx in (a - x, a + x) for sz in (a - z, a + z))
     return 1.0 - F
 
 
