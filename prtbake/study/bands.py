@@ -54,7 +54,7 @@ import numpy as np
 
 from .. import lighting as lt
 from .. import sh
-from ._regimes import data_dir, pyplot, save_figure, write_csv, write_text
+from .kit import data_dir, pyplot, save_figure, write_csv, write_text
 
 NAME = "bands"
 HELP = "SH truncation error of relit radiance vs n_bands 1-12 per probe (the knee), and ringing per window"
@@ -283,10 +283,10 @@ def bands_for(ns, errors, tol: float):
 # ----------------------------------------------------------------------------
 def _gt_scenes():
     """(sphere-alone RayScene, sphere-on-floor RayScene) in the world frame (+Y up)."""
-    from ..procedural import _icosphere, sphere_on_plane
+    from ..procedural import icosphere, sphere_on_plane
     from ..raycast import RayScene
 
-    v, f = _icosphere(5)
+    v, f = icosphere(5)
     alone = RayScene(v, f)
     m = sphere_on_plane(subdivisions=5, floor_cells=4, floor_size=12.0)
     return alone, RayScene(m["vertices"], m["faces"])
@@ -500,8 +500,8 @@ def run(args) -> int:
     rows, gt_rows = measure(probes, n_max, n_sphere=256 if args.quick else 1024,
                             floor_side=21 if args.quick else 41, gt_samples=gt_samples,
                             gt_points=(32, 48) if args.quick else (64, 96), seed=int(args.seed))
-    write_csv(out / "bands.csv", HEADER, rows)
-    write_csv(out / "bands_groundtruth.csv", GT_HEADER, gt_rows)
+    write_csv(out / "bands.csv", HEADER, rows, line_end="\n")
+    write_csv(out / "bands_groundtruth.csv", GT_HEADER, gt_rows, line_end="\n")
     plot(rows, probes, n_max, out)
     text = summarise(rows, gt_rows, probes, n_max, notes, args.quick, time.perf_counter() - t0)
     write_text(out / "bands.md", text)

@@ -44,8 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._regimes import (bake_ray_pattern, generic_rotation, merge_parts, pyplot, quad_grid, save_figure, write_csv,
-                       write_text)
+from .kit import (bake_ray_pattern, generic_rotation, merge_parts, pyplot, quad_grid, save_figure, write_csv,
+                  write_text)
 
 NAME = "epsilon"
 HELP = "self-intersection: fixed ray epsilons vs prtbake's scale-aware one for scenes scaled 1e-3 .. 1e4 (acne, leaks)"
@@ -73,9 +73,9 @@ def add_arguments(p):
 # ----------------------------------------------------------------------------
 def dome(subdivisions: int):
     """Open upper half (z ≥ 0) of a unit icosphere: (vertices, faces, radial normals)."""
-    from ..procedural import _icosphere
+    from ..procedural import icosphere
 
-    v, f = _icosphere(subdivisions)
+    v, f = icosphere(subdivisions)
     f = f[(v[f][:, :, 2] >= -1e-12).all(axis=1)]
     used = np.unique(f)
     remap = np.full(len(v), -1, dtype=np.int64)
@@ -103,7 +103,7 @@ def sheet_blocked(points, dirs) -> np.ndarray:
     return (np.abs(hit[..., 0]) <= SHEET_HALF) & (np.abs(hit[..., 2]) <= SHEET_HALF)
 
 
-def _corner_view_factor(a, b, c):
+def corner_view_factor(a, b, c):
     """View factor from a differential area to a parallel a × b rectangle at height c, normal through a corner."""
     X, Y = a / c, b / c
     sx, sy = np.sqrt(1 + X * X), np.sqrt(1 + Y * Y)
@@ -114,7 +114,7 @@ def sheet_visible_fraction(points) -> np.ndarray:
     """(v,) exact cosine-weighted visible fraction of floor points under the sheet: 1 − view factor."""
     x, z = points[:, 0], points[:, 2]
     a = SHEET_HALF
-    F = sum(_corner_view_factor(sx, sz, GAP_REL) for sx in (a - x, a + x) for sz in (a - z, a + z))
+    F = sum(corner_view_factor(sx, sz, GAP_REL) for sx in (a - x, a + x) for sz in (a - z, a + z))
     return 1.0 - F
 
 
@@ -240,8 +240,8 @@ def run(args) -> int:
     if args.quick:
         samples = min(samples, 64)
     rows, bake_rows = measure(scales, 3 if args.quick else 4, 8 if args.quick else 16, samples, int(args.seed))
-    write_csv(out / "epsilon.csv", HEADER, rows)
-    write_csv(out / "epsilon_bake.csv", BAKE_HEADER, bake_rows)
+    write_csv(out / "epsilon.csv", HEADER, rows, line_end="\n")
+    write_csv(out / "epsilon_bake.csv", BAKE_HEADER, bake_rows, line_end="\n")
     plot(rows, out)
     text = summarise(rows, bake_rows, scales, args.quick, time.perf_counter() - t0, samples)
     write_text(out / "epsilon.md", text)

@@ -37,7 +37,8 @@ import time
 
 import numpy as np
 
-from . import _bakekit as kit
+from . import kit
+from ..validate import check_flag
 
 NAME = "scaling"
 HELP = "bake time against vertices, samples and triangles; relight time against vertices; fitted exponents"
@@ -57,10 +58,8 @@ def _plan(args):
         return dict(repeats=2, samples=128, v_mesh=4, v_subsets=[162, 642, 2562], ir_subdivs=[], s_mesh=3,
                     s_counts=[16, 64, 256, 1024], f_subdivs=[2, 3, 4, 5], f_fixed=162,
                     relight_sizes=[10 ** 3, 10 ** 4, 10 ** 5], fit_v_min=642, fit_s_min=64, fit_r_min=10 ** 3)
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
-    if args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
+    check_flag(args.repeats, "--repeats")
+    check_flag(args.samples, "--samples")
     if not 2 <= args.mesh_subdivisions <= 7:
         raise ValueError(f"--mesh-subdivisions must be between 2 and 7, got {args.mesh_subdivisions}")
     nv = 10 * 4 ** args.mesh_subdivisions + 2
@@ -228,9 +227,7 @@ def fits(rows, plan):
 
 
 def chart(out, rows, fit_rows):
-    plt = kit.pyplot()
-    if plt is None:
-        return None
+    plt = kit.pyplot(NAME)
     from matplotlib.ticker import NullFormatter
 
     fig, axes = plt.subplots(2, 2, figsize=(8.6, 6.4))
@@ -310,13 +307,14 @@ def summary(rows, fit_rows, plan, seconds, png):
               "wall time grows with the mesh only through that per-mesh work and the BVH depth, and the time per "
               "ray inside Embree grows far slower than the triangle count (a BVH: about log F). Relighting is one "
               "BLAS product, linear in vertices once past the per-call overhead.", ""]
-    lines.append(f"![scaling]({png.name})" if png else kit.NO_MPL)
+    lines.append(f"![scaling]({png.name})")
     return "\n".join(lines) + "\n"
 
 
 def run(args) -> int:
     t0 = time.perf_counter()
     plan = _plan(args)
+    kit.pyplot(NAME)  # fail before the work when matplotlib is missing
     out = kit.out_dir(args)
     rows = measure(plan)
     fit_rows = fits(rows, plan)
