@@ -22,13 +22,16 @@ one SHA-256 per output file:
 
 What is not a function of the inputs is left out of the hash: the bake's
 ``meta["timing"]`` (wall clock, workers, route, chunks run or resumed) and
-the regression manifest (timings, git commit, platform).  Everything else
+the regression manifest (timings, git commit, platform); the temporary
+folder's path, where an output records it (relight's meta names its
+input), is written as ``{out}``.  Everything else
 in an ``.npz`` (every array's dtype, shape and bytes, the rest of the meta)
 and every other file's bytes are hashed.  Sample counts are kept small: the
 whole run takes a few minutes on two cores.
 
 ``check`` exits 1 and lists the outputs whose hash differs (or that are
-missing or new).
+missing or new).  The list of commands is this script's own: record and
+check with the same copy of it (``--repo`` picks the code that runs).
 """
 
 from __future__ import annotations
@@ -116,8 +119,9 @@ def commands() -> list[tuple[str, list[str]]]:
     return cmds
 
 
-def _npz_digest(data: bytes) -> str:
-    """SHA-256 over every array of an .npz (name, dtype, shape, bytes), a ``meta`` JSON without ``timing``."""
+def _npz_digest(data: bytes, out: Path) -> str:
+    """SHA-256 over every array of an .npz (name, dtype, shape, bytes), a ``meta`` JSON without ``timing``
+    and with the output folder ``out`` written as ``{out}`` (relight records its input's path)."""
     import numpy as np
 
     h = hashlib.sha256()
@@ -125,7 +129,7 @@ def _npz_digest(data: bytes) -> str:
         for name in sorted(z.files):
             a = z[name]
             if name == "meta":
-                meta = json.loads(a.item())
+                meta = json.loads(a.item().replace(str(out), "{out}"))
                 if isinstance(meta, dict):
                     meta.pop("timing", None)
                 a = np.array(json.dumps(meta, sort_keys=True))
@@ -153,10 +157,11 @@ def _glb_digest(data: bytes) -> str:
     return h.hexdigest()
 
 
-def digest(path: Path) -> str:
+def digest(path: Path, out: Path) -> str:
+    """The SHA-256 recorded for the output ``path`` of a run into the folder ``out``."""
     data = path.read_bytes()
     if path.suffix == ".npz" and zipfile.is_zipfile(io.BytesIO(data)):
-        return _npz_digest(data)
+        return _npz_digest(data, out)
     if path.suffix == ".glb":
         return _glb_digest(data)
     return hashlib.sha256(data).hexdigest()
@@ -187,7 +192,7 @@ def run(repo: Path, out: Path, log) -> dict:
     hashes = {}
     for p in sorted(out.rglob("*")):
         if p.is_file() and p.name != "manifest.json":
-            hashes[str(p.relative_to(out))] = digest(p)
+            hashes[str(p.relative_to(out))] = digest(p, out)
     return hashes
 
 
