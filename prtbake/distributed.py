@@ -3,14 +3,16 @@
 The only module that imports dask / distributed, and only when a bake is
 given a scheduler (the optional ``distributed`` extra:
 ``pip install 'prtbake[distributed]'``).  It is a runner for
-:mod:`prtbake.bake`: the same chunk functions run on the workers, so the
-result is bit-identical to the threaded bake whatever the number of
-workers or the order in which chunks finish.
+:mod:`prtbake.bake` (a :class:`prtbake.bake.runners.Runner`): the workers run
+the same chunk task as the threads, :func:`prtbake.bake.task.worker_chunk`,
+so the result is bit-identical to the threaded bake whatever the number of
+workers or the order in which chunks finish.  The baker imports this module
+only when a bake is given a scheduler.
 
 What travels
 ------------
 * **Once per bake, to every worker** (``Client.scatter(broadcast=True)``):
-  the plan inputs, :class:`prtbake.bake._PlanInputs` — the mesh (positions,
+  the plan inputs, :class:`prtbake.bake.task.PlanInputs` — the mesh (positions,
   faces, normals, albedo, vertex map), the settings and the unique-vertex
   map.  A worker builds its Embree scene and direction set from them on its
   first chunk and keeps them with the scattered object for the rest of the
@@ -36,6 +38,7 @@ import os
 import uuid
 from concurrent.futures import CancelledError
 
+from .bake.task import worker_chunk
 from .errors import PrtbakeError
 
 __all__ = ["CONNECT_TIMEOUT", "DaskRunner"]
@@ -80,15 +83,27 @@ def _probe(address: str, timeout: float) -> None:
         raise box["e"]
 
 
+def _code_digest() -> str:
+    """The first 16 hex digits of the SHA-256 of the code a chunk runs: every module of :mod:`prtbake.bake`."""
+    import hashlib
+    from pathlib import Path
+
+    from . import bake
+
+    h = hashlib.sha256()
+    for path in sorted(Path(bake.__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _environment() -> dict:
     """What a chunk's bytes depend on beyond its inputs: prtbake's code and the numeric libraries."""
-    import hashlib
     from importlib import metadata
 
-    from . import __version__, bake
+    from . import __version__
 
-    with open(bake.__file__, "rb") as fh:
-        digest = hashlib.sha256(fh.read()).hexdigest()[:16]
+    digest = _code_digest()
     libs = {}
     for name in ("numpy", "embreex"):
         try:
@@ -127,7 +142,7 @@ class DaskRunner:
         ``"local"`` (a LocalCluster of ``n_workers`` single-threaded worker
         processes on 127.0.0.1, closed on exit), or a connected Client
         (left open).
-    inputs : prtbake.bake._PlanInputs
+    inputs : prtbake.bake.task.PlanInputs
         Scattered to every worker once.
     n_workers : int, optional
         Processes for ``"local"`` (default: all cores).
@@ -223,8 +238,6 @@ class DaskRunner:
 
         ``shared`` arrays are scattered to every worker once for the pass.
         """
-        from .bake import _worker_chunk
-
         dd = self._dd
         ks = list(ks)
         if not ks:
@@ -233,7 +246,7 @@ class DaskRunner:
         by_key = {}
         try:
             for k in ks:
-                f = self.client.submit(_worker_chunk, self._inputs, kind, k,
+                f = self.client.submit(worker_chunk, self._inputs, kind, k,
                                        None if per_chunk is None else per_chunk[k], *shared_f,
                                        key=f"prtbake-{name}-{k}-{self._token}", pure=False)
                 by_key[f.key] = k

@@ -198,6 +198,21 @@ class RayScene:
         with self._lock:
             self._scene.run(np.zeros((1, 3), _F32), np.array([[0, 0, 1]], _F32), query="OCCLUDED")
 
+    @property
+    def vertices(self) -> np.ndarray:
+        """(V, 3) float64 the scene's vertices as given (world frame; for building another scene of them)."""
+        return self._vertices
+
+    @property
+    def faces(self) -> np.ndarray:
+        """(F, 3) int64 the scene's faces."""
+        return self._faces
+
+    @property
+    def embree_scene(self):
+        """The committed ``embreex.rtcore_scene.EmbreeScene``: for benchmarks timing bare Embree on the same BVH."""
+        return self._scene
+
     # ------------------------------------------------------------------
     # frames
     # ------------------------------------------------------------------

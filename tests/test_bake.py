@@ -337,6 +337,12 @@ def test_adaptive_samples_are_worker_independent_powers_of_two():
 def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     """The calibration vertices are traced with the bake's own rays: their first m0 batches are their pilot."""
     from prtbake import bake as B
+    from prtbake.bake.auto_samples import auto_calibrate
+    from prtbake.bake.directions import estimate
+    from prtbake.bake.geometry import unique_vertices
+    from prtbake.bake.plan import make_plan
+    from prtbake.bake.settings import make_settings
+    from prtbake.bake.trace import Stats, new_state, trace_chunk
 
     v, f = _bumpy(3, 2)
     m = Mesh.from_arrays(v, f, up="z")
@@ -351,34 +357,34 @@ def test_adaptive_samples_calibrate_on_the_bakes_own_rays():
     errs = [cal["rms_error_at"][str(n)] for n in measured]
     assert len(errs) >= 3 and all(a > b for a, b in zip(errs, errs[1:]))
     # the same pilot: the bake's chunk state after m0 batches against _auto_calibrate's own first m0 batches
-    st = B._settings(4, "shadowed", None, "auto", "sobol", 1, 0.05, 1, "z")
-    rep, inverse = B._unique_vertices(m)
-    plan = B._make_plan(m, st, rep, False, inverse)
+    st = make_settings(4, "shadowed", None, "auto", "sobol", 1, 0.05, 1, "z")
+    rep, inverse = unique_vertices(m)
+    plan = make_plan(m, st, rep, False, inverse)
     m0 = B.AUTO_MIN_SAMPLES // B.AUTO_BATCH
-    state = B._new_state(plan, 0)
-    B._trace_chunk(plan, state, np.full(len(state.ids), m0), B._Stats())
-    pilot = dict(zip(state.ids.tolist(), B._estimate(plan, state)))
+    state = new_state(plan, 0)
+    trace_chunk(plan, state, np.full(len(state.ids), m0), Stats())
+    pilot = dict(zip(state.ids.tolist(), estimate(plan, state)))
     noisy = state.hit_any & state.miss_any
     a_u = np.ones(len(rep))
     a_u[state.ids] = np.where(noisy, 1.0, 0.5)
     is_noisy = np.zeros(len(rep), dtype=bool)
     is_noisy[state.ids] = noisy
     for m_hi in (None, 4):  # every count (reference: all 4096 samples), or up to 128 (reference 1024)
-        cal = B._auto_calibrate(plan, a_u, is_noisy, m_hi)
-        kappa, rate, pick, err_c = cal["noisy"]
-        m_ref = cal["notes"]["reference_samples"] // B.AUTO_BATCH
+        cal = auto_calibrate(plan, a_u, is_noisy, m_hi)
+        pick, err_c = cal.noisy.pick, cal.noisy.err
+        m_ref = cal.notes["reference_samples"] // B.AUTO_BATCH
         assert m_ref == (len(plan.ds.batch_slices) if m_hi is None else 8 * 8)
-        full = B._new_state(plan, 0)
-        B._trace_chunk(plan, full, np.full(len(full.ids), m_ref), B._Stats())
-        T_ref = dict(zip(full.ids.tolist(), B._estimate(plan, full)))
+        full = new_state(plan, 0)
+        trace_chunk(plan, full, np.full(len(full.ids), m_ref), Stats())
+        T_ref = dict(zip(full.ids.tolist(), estimate(plan, full)))
         want = np.array([np.linalg.norm(pilot[i] - T_ref[i]) / OPEN_NORM for i in pick.tolist()])
         # the nested prefixes' difference, undone for the reference's own error: e² = d² / (1 − (m/m_ref)^(2 rate))
-        nested = cal["notes"]["nested_rate"]  # the raw fit's rate, which the correction used
+        nested = cal.notes["nested_rate"]  # the raw fit's rate, which the correction used
         np.testing.assert_allclose(err_c[:, 0], want / np.sqrt(1.0 - (m0 / m_ref) ** (2 * nested)), rtol=1e-12)
 
 
 def test_adaptive_allocation_judges_its_budget_on_measured_errors():
-    from prtbake.bake import _auto_allocate
+    from prtbake.bake.auto_samples import auto_allocate
 
     n = 400
     a = np.full(n, 0.1)
@@ -386,16 +392,16 @@ def test_adaptive_allocation_judges_its_budget_on_measured_errors():
     cap = np.full(n, 128)
     cand = 2 * 2 ** np.arange(7)  # 2 … 128 batches
     model = a[:, None] * cand[None, :] ** -0.5
-    plain = _auto_allocate(a, r, 2, cap, 0.03)
+    plain = auto_allocate(a, r, 2, cap, 0.03)
     # measured errors twice the model's on a sample of the vertices: the allocation takes more
     pick = np.arange(0, n, 4)
     everyone = np.ones(n, dtype=bool)
-    checked = _auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, 2 * model[pick]))
+    checked = auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, 2 * model[pick]))
     assert checked.sum() > plain.sum()
     j = np.log2(checked / 2).astype(int)
     assert np.sqrt(np.mean((2 * model[np.arange(n), j]) ** 2)) <= 0.03  # on the measured errors
     # measured equal to the model: the same allocation
-    np.testing.assert_array_equal(_auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, model[pick])), plain)
+    np.testing.assert_array_equal(auto_allocate(a, r, 2, cap, 0.03, check=(everyone, pick, model[pick])), plain)
 
 
 def test_fully_open_and_blocked_vertices_stop_early():

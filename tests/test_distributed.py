@@ -368,12 +368,12 @@ def test_bench_dask_runs(mesh_file, capsys):
 
 
 def test_refuses_workers_with_other_prtbake_code(tmp_path):
-    """A worker importing a different prtbake.bake (a copy with one changed line) is refused by name."""
+    """A worker importing a different prtbake.bake (a copy with one changed line in one module) is refused by name."""
     import shutil
 
     copy = tmp_path / "site"
-    shutil.copytree(Path(B.__file__).parent, copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
-    with open(copy / "prtbake" / "bake.py", "a") as fh:
+    shutil.copytree(Path(B.__file__).parents[1], copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(copy / "prtbake" / "bake" / "trace.py", "a") as fh:
         fh.write("\n# a changed line\n")
     cluster = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0")
     env = dict(os.environ, PYTHONPATH=str(copy))

@@ -58,30 +58,34 @@ def _data_dir() -> Path:
     return Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
-def _plan(mesh, n_bands, samples):
-    """The bake's own plan (scene, direction set, chunks) for the given settings."""
-    from .. import bake as B
+def bake_plan(mesh, n_bands, samples):
+    """The bake's own plan (scene, direction set, chunks) for the given settings (shadowed, default sampler)."""
+    from ..bake.geometry import unique_vertices
+    from ..bake.plan import make_plan
+    from ..bake.settings import DEFAULT_SAMPLER, DEFAULT_TOL, make_settings
 
-    st = B._settings(n_bands, "shadowed", None, samples, B.DEFAULT_SAMPLER, 0, B.DEFAULT_TOL, 1, mesh.up)
-    rep, inverse = B._unique_vertices(mesh)
-    return B._make_plan(mesh, st, rep, inverse=inverse)
+    st = make_settings(n_bands, "shadowed", None, samples, DEFAULT_SAMPLER, 0, DEFAULT_TOL, 1, mesh.up)
+    rep, inverse = unique_vertices(mesh)
+    return make_plan(mesh, st, rep, inverse=inverse)
 
 
-def _chunk_rays(plan, k):
-    from .. import bake as B
+def chunk_rays(plan, k):
+    """(origins, directions) float32, internal frame: the rays of chunk k's first batch, as the bake traces them."""
+    from ..bake.plan import chunk_ids, chunk_rotations
+    from ..bake.trace import trace_dirs, trace_origins
 
-    ids = B._chunk_ids(plan, k)
-    M, _ = B._chunk_rotations(plan, k, ids)
-    d, n = B._trace_dirs(plan, M.astype(np.float32), plan.ds.batch_slices[0])
-    return B._trace_origins(plan, ids, n), d
+    ids = chunk_ids(plan, k)
+    M, _ = chunk_rotations(plan, k, ids)
+    d, n = trace_dirs(plan, M.astype(np.float32), plan.ds.batch_slices[0])
+    return trace_origins(plan, ids, n), d
 
 
 def _bare(plan, chunks):
     """(rays, seconds inside EmbreeScene.run) for bare occlusion of the bake's rays of ``chunks``."""
     rays, secs = 0, 0.0
-    run = plan.scene._scene.run
+    run = plan.scene.embree_scene.run
     for k in chunks:
-        o, d = _chunk_rays(plan, k)
+        o, d = chunk_rays(plan, k)
         t0 = time.perf_counter()
         run(o, d, query="OCCLUDED")
         secs += time.perf_counter() - t0
@@ -90,7 +94,8 @@ def _bare(plan, chunks):
 
 
 def _profile(plan, n_chunks=12):
-    from .. import bake as B
+    from ..bake.plan import chunk_ids, chunk_rotations
+    from ..bake.trace import project, to_sh, trace_dirs, trace_origins
 
     acc = {}
 
@@ -100,24 +105,24 @@ def _profile(plan, n_chunks=12):
     ds = plan.ds
     for k in range(min(n_chunks, plan.n_chunks)):
         t0 = time.perf_counter()
-        ids = B._chunk_ids(plan, k)
-        M, R = B._chunk_rotations(plan, k, ids)
+        ids = chunk_ids(plan, k)
+        M, R = chunk_rotations(plan, k, ids)
         M32 = M.astype(np.float32)
         tic("frames + angles", t0)
         t0 = time.perf_counter()
-        d, n = B._trace_dirs(plan, M32, ds.batch_slices[0])
+        d, n = trace_dirs(plan, M32, ds.batch_slices[0])
         tic("directions", t0)
         t0 = time.perf_counter()
-        o = B._trace_origins(plan, ids, n)
+        o = trace_origins(plan, ids, n)
         tic("origins", t0)
         t0 = time.perf_counter()
         occ = plan.scene.occluded_internal(o, d).reshape(len(ids), n)
         tic("RAYS (Embree)", t0)
         t0 = time.perf_counter()
-        est = B._project(~occ, ds.WY32) / ds.batch_size
+        est = project(~occ, ds.WY32) / ds.batch_size
         tic("projection", t0)
         t0 = time.perf_counter()
-        B._to_sh(est, R, plan.st.n_bands)
+        to_sh(est, R, plan.st.n_bands)
         tic("SH rotation", t0)
     return acc
 
@@ -158,7 +163,7 @@ def _process_part(part):
 
     plan = _ROUTE_PLAN
     t0 = time.perf_counter()
-    scene = RayScene(plan.scene._vertices, plan.scene._faces)
+    scene = RayScene(plan.scene.vertices, plan.scene.faces)
     build = time.perf_counter() - t0
     plan.scene = scene
     _bare(plan, part)
@@ -212,7 +217,7 @@ def run(args) -> int:
                 tm = r.meta["timing"]
                 walls.append(wall)
                 nonray.append(1.0 - tm["ray_seconds"] / (w * wall))
-                plan = _plan(mesh, args.bands, S)
+                plan = bake_plan(mesh, args.bands, S)
                 bare_rays, secs = _bare(plan, range(plan.n_chunks))
                 if bare_rays != rays:
                     raise RuntimeError(f"ceiling traced {bare_rays} rays, the bake {rays}")
@@ -230,13 +235,13 @@ def run(args) -> int:
     if args.profile and paths:
         mesh = load_mesh(paths[0])
         for S in sample_list:
-            acc = _profile(_plan(mesh, args.bands, S))
+            acc = _profile(bake_plan(mesh, args.bands, S))
             tot = sum(acc.values())
             print(f"profile {paths[0].name}, S={S}, one worker, first chunks: " +
                   ", ".join(f"{k} {100 * v / tot:.1f}%" for k, v in acc.items()))
     if args.routes and paths:
         mesh = load_mesh(paths[0])
-        res = _routes(_plan(mesh, args.bands, sample_list[0]), workers)
+        res = _routes(bake_plan(mesh, args.bands, sample_list[0]), workers)
         print(f"routes on {paths[0].name}, S={sample_list[0]}, bare Embree on the bake's rays:")
         for k, v in res.items():
             print(f"  {k}: {v / 1e6:.2f} Mrays/s")

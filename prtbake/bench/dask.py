@@ -48,19 +48,21 @@ def add_arguments(p):
 def _sizes(mesh, samples, n_bands, mode):
     """Bytes sent: plan inputs (once per worker), a chunk's task and result, a bounce's shared array, and
     the pilot state a ``--samples auto`` chunk carries to its second pass."""
-    from .. import bake as B
+    from ..bake.geometry import unique_vertices
+    from ..bake.settings import DEFAULT_SAMPLER, DEFAULT_TOL, make_settings
+    from ..bake.task import PlanInputs, chunk_work
 
-    st = B._settings(n_bands, mode, None, samples, B.DEFAULT_SAMPLER, 0, B.DEFAULT_TOL, 1, mesh.up)
-    rep, inverse = B._unique_vertices(mesh)
-    inputs = B._PlanInputs(mesh, st, rep, inverse, False)
-    r = B._chunk_work(inputs, "direct", 0)
-    st_auto = B._settings(n_bands, mode, None, "auto", B.DEFAULT_SAMPLER, 0, B.DEFAULT_TOL, 1, mesh.up)
-    pilot = B._chunk_work(B._PlanInputs(mesh, st_auto, rep, inverse, False), "pilot", 0)
+    st = make_settings(n_bands, mode, None, samples, DEFAULT_SAMPLER, 0, DEFAULT_TOL, 1, mesh.up)
+    rep, inverse = unique_vertices(mesh)
+    inputs = PlanInputs(mesh, st, rep, inverse, False)
+    r = chunk_work(inputs, "direct", 0)
+    st_auto = make_settings(n_bands, mode, None, "auto", DEFAULT_SAMPLER, 0, DEFAULT_TOL, 1, mesh.up)
+    pilot = chunk_work(PlanInputs(mesh, st_auto, rep, inverse, False), "pilot", 0)
     C = 1 if mesh.grey else 3
     size = lambda x: len(pickle.dumps(x, protocol=5))  # noqa: E731
     return {"plan inputs (once per worker)": size(inputs.for_workers()),
             "task arguments (pass, chunk index)": size(("direct", 0)),
-            f"result rows of one chunk ({len(r[0])} vertices)": size(r),
+            f"result rows of one chunk ({len(r.ids)} vertices)": size(r),
             "per bounce pass (once per worker)": 4 * mesh.n_vertices * C * st.n_bands ** 2 + 8 * len(rep),
             "--samples auto: a chunk's pilot result, and its pass-2 task": size(pilot),
             }

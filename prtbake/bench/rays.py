@@ -62,11 +62,11 @@ def _mesh(path):
 
 def bake_rays(mesh, samples: int, max_vertices: int):
     """(scene, origins32, dirs32): the baker's rays of its first chunks, internal frame."""
-    from .bake import _chunk_rays, _plan
+    from .bake import bake_plan, chunk_rays
 
-    plan = _plan(mesh, 4, samples)
+    plan = bake_plan(mesh, 4, samples)
     n_chunks = min(plan.n_chunks, max(1, -(-max_vertices // 512)))
-    parts = [_chunk_rays(plan, k) for k in range(n_chunks)]
+    parts = [chunk_rays(plan, k) for k in range(n_chunks)]
     o = np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float32)
     d = np.ascontiguousarray(np.concatenate([p[1] for p in parts]), dtype=np.float32)
     return plan.scene, o, d
