@@ -5,9 +5,9 @@ whose ``sampling.py`` or ``rotation.py`` differs from the client's would
 return other bytes for the same chunk.  :func:`code_digests` follows the
 ``import`` statements of prtbake's own modules — at module level and inside
 functions, absolute (``prtbake.x``) and relative (``from .x import y``) —
-from a root module, and hashes every file it reaches.  Only the source
-files are read: nothing is imported, so the answer is the same on a client
-and on a worker whatever each has already loaded.
+from a root module, and hashes every file it reaches.  The source files
+are read, not the loaded modules (finding a submodule's file imports its
+parent packages, as ``importlib.util.find_spec`` does).
 """
 
 from __future__ import annotations

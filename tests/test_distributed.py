@@ -368,19 +368,18 @@ def test_bench_dask_runs(mesh_file, capsys):
     assert "plan inputs (once per worker)" in out and "result rows of one chunk (512 vertices)" in out
 
 
-@pytest.mark.parametrize("changed", ["bake.py", "sampling.py", "rotation.py"])
-def test_refuses_workers_with_other_prtbake_code(tmp_path, changed):
+@pytest.mark.parametrize("changed, module", [("bake/trace.py", "prtbake.bake.trace"),
+                                            ("sampling.py", "prtbake.sampling"),
+                                            ("rotation/batch.py", "prtbake.rotation.batch")])
+def test_refuses_workers_with_other_prtbake_code(tmp_path, changed, module):
     """A worker importing a copy of prtbake with one changed line in any module a chunk runs — the
-    baker's own or one it imports, as sampling.py and rotation.py — is refused, naming that module."""
+    baker's own or one it imports, as sampling.py and the rotation package — is refused, naming that module."""
     import shutil
 
     copy = tmp_path / "site"
-    shutil.copytree(Path(B.__file__).parent, copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
-    target = next((copy / "prtbake").glob(changed.replace(".py", "") + "*"))  # a module or, split, a package
-    target = target if target.is_file() else target / "__init__.py"
-    with open(target, "a") as fh:
+    shutil.copytree(Path(B.__file__).parents[1], copy / "prtbake", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(copy / "prtbake" / changed, "a") as fh:
         fh.write("\n# a changed line\n")
-    module = "prtbake." + changed.replace(".py", "")
     cluster = distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=":0")
     env = dict(os.environ, PYTHONPATH=str(copy))
     worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
