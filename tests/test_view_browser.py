@@ -345,8 +345,12 @@ def test_readout_and_frame_stats(bakes, page):
         assert info["version"].startswith("WebGL 2.0")
 
 
-def test_a_broken_page_says_why(bakes, browser, tmp_path):
-    """Without shrot.js the page cannot rotate the light: `ready` rejects and the page shows the error."""
+@pytest.mark.parametrize("missing, named", [("shrot.js", ("shrot.js",)), ("controls.js", ("controls.js",)),
+                                             ("lod.js", ("api.js", "renderer.js"))])
+def test_a_broken_page_says_why(bakes, browser, tmp_path, missing, named):
+    """Without one of its modules the page cannot run: `ready` rejects and the page shows the error,
+    naming the module viewer.js failed to import (for lod.js, one of the two that import it: the
+    browser reports whichever import failed first)."""
     import shutil
 
     from selenium.webdriver.common.by import By
@@ -355,14 +359,15 @@ def test_a_broken_page_says_why(bakes, browser, tmp_path):
 
     static = tmp_path / "static"
     static.mkdir()
-    for name in ("index.html", "viewer.js", "viewer.css"):
-        shutil.copy(STATIC_DIR / name, static / name)
+    for f in STATIC_DIR.iterdir():
+        if f.is_file() and f.name != missing:
+            shutil.copy(f, static / f.name)
     with ViewerServer(bakes["shadowed"], str(SKY), static_dir=static) as server:
         browser.get(server.url)
         r = _await_ready(browser)
-        assert not r["ok"] and "shrot.js" in r["error"]
+        assert not r["ok"] and any(n in r["error"] for n in named), r["error"]
         box = browser.find_element(By.ID, "error")
-        assert box.is_displayed() and box.text.startswith("prtbake view: ") and "shrot.js" in box.text
+        assert box.is_displayed() and box.text.startswith("prtbake view: ") and any(n in box.text for n in named)
 
 
 def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):

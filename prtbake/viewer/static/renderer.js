@@ -1,0 +1,426 @@
+// renderer.js: every GL resource of the page and the three passes that draw a frame.
+//
+// Owns: the buffers and textures built from the payloads (mesh, transfers, light, probe), the
+// radiance pass (pass 1: the rotated light, B = T . L' by transform feedback), the hit buffer
+// (pass 2), the full-screen resolve (pass 3), the forward path with its half-resolution target
+// and the coarse proxy of lod.js, and the frame statistics.  Its own bookkeeping (the rotated
+// light, which hit buffer is current, the last path, the frame times) lives in `rs` and is read
+// only through the returned object; what the user or the hook sets comes in through the view
+// state `st` (viewer.js), read at each draw, plus the two flags the renderer clears: st.lightDirty
+// (rotate the light again) and st.dirty (a frame is due).
+//
+// Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
+// the hit buffer (faces, barycentrics), 5 the per-vertex radiance.
+
+import { cullBackFaces, viewProj } from "./camera.js";
+import { floatTexture, program } from "./gl.js";
+import { buildProxy } from "./lod.js";
+import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
+         TONEMAP_IDS } from "./shaders.js";
+
+// The renderer of one scene.  gl, canvas: the context (gl.js createContext) and its canvas; scene,
+// light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
+// (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
+// the float-texture transfer path even where the vertex attributes would do (?transfer=texture).
+export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture }) {
+  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
+               lastPath: null, frames: 0, times: [], drawMs: [] };
+  const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+
+  // -- geometry --------------------------------------------------------------------------------
+  const nv = scene.n_vertices, nf = scene.n_faces;
+  if (meshBuf.byteLength !== nv * 12 + nf * 12) throw new Error(`mesh.bin has ${meshBuf.byteLength} bytes, expected ${nv * 12 + nf * 12}`);
+  const positions = new Float32Array(meshBuf, 0, nv * 3);
+  const indices = new Uint32Array(meshBuf, nv * 12, nf * 3);
+  // unindexed corners for pass 2: positions and, on each corner, the triangle's vertex indices
+  const corners = new Float32Array(nf * 9);
+  for (let k = 0; k < nf * 3; ++k) {
+    const v = indices[k];
+    corners[3 * k] = positions[3 * v]; corners[3 * k + 1] = positions[3 * v + 1]; corners[3 * k + 2] = positions[3 * v + 2];
+  }
+  const cornerFaces = new Uint32Array(nf * 9);
+  for (let k = 0; k < nf; ++k) {
+    for (let c = 0; c < 3; ++c) cornerFaces.set(indices.subarray(3 * k, 3 * k + 3), 9 * k + 3 * c);
+  }
+  const hitProg = program(gl, HIT_VS, HIT_FS, null, ["aPos", "aFace"]);
+  const vao = gl.createVertexArray();
+  gl.bindVertexArray(vao);
+  const vbo = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, vbo);
+  gl.bufferData(gl.ARRAY_BUFFER, corners, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(0);
+  gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+  const fbuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, fbuf);
+  gl.bufferData(gl.ARRAY_BUFFER, cornerFaces, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(1);
+  gl.vertexAttribIPointer(1, 3, gl.UNSIGNED_INT, 0, 0);
+  gl.bindVertexArray(null);
+  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // the radiance table: vertex i at (i mod 2^k, i >> k), a power-of-two width (shifts, no division)
+  const radShift = Math.min(Math.log2(maxTex) | 0, Math.max(0, Math.ceil(Math.log2(Math.max(1, nv)))));
+  const radTex = { width: 1 << radShift };
+  radTex.height = Math.ceil(nv / radTex.width);
+  if (radTex.height > maxTex) throw new Error(`${nv} vertices do not fit a ${maxTex}² texture`);
+  radTex.tex = floatTexture(gl, 5, gl.RGBA32F, gl.RGBA, radTex.width, radTex.height,
+                            new Float32Array(radTex.width * radTex.height * 4));
+  // pass 1 writes (v, 4) float32 here by transform feedback; it is then copied into radTex
+  const radianceBuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+  gl.bufferData(gl.ARRAY_BUFFER, radTex.width * radTex.height * 16, gl.DYNAMIC_COPY);
+  gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // the indexed mesh for the forward path: positions and pass 1's radiance as vertex attributes
+  const meshProg = program(gl, MESH_VS, MESH_FS, null, ["aPos", "aRadiance"]);
+  const posBuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+  gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
+  function meshVertexArray(faces) {  // positions and the radiance as attributes, indexed by faces
+    const a = gl.createVertexArray();
+    gl.bindVertexArray(a);
+    gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+    gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.enableVertexAttribArray(1);
+    gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, faces, gl.STATIC_DRAW);
+    gl.bindVertexArray(null);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return a;
+  }
+  const meshVao = meshVertexArray(indices);
+  // the coarse proxy drawn while the camera moves (large meshes only): the same vertex buffers, its
+  // own index buffer
+  const proxy = buildProxy(positions, indices);
+  const proxyVao = proxy ? meshVertexArray(proxy.faces) : null;
+  // pass 2's target: the hit texture and a depth buffer, the canvas's size
+  // the half-resolution target of moving-camera frames
+  const lodFbo = gl.createFramebuffer();
+  const lodColor = gl.createRenderbuffer(), lodDepth = gl.createRenderbuffer();
+  let lodSize = [0, 0];
+  function ensureLodTarget(w, h) {
+    if (lodSize[0] === w && lodSize[1] === h) return;
+    gl.bindRenderbuffer(gl.RENDERBUFFER, lodColor);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, lodDepth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, lodFbo);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, lodColor);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, lodDepth);
+    const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the half-resolution buffer is incomplete (status ${status})`);
+    lodSize = [w, h];
+  }
+  const hitFbo = gl.createFramebuffer();
+  const hitDepth = gl.createRenderbuffer();
+  let hitFace = null, hitUV = null, hitSize = [0, 0];
+  function ensureHitTarget(w, h) {
+    if (hitSize[0] === w && hitSize[1] === h) return;
+    if (hitFace) { gl.deleteTexture(hitFace); gl.deleteTexture(hitUV); }
+    hitFace = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    hitUV = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, hitDepth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, hitFace, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, hitUV, 0);
+    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, hitDepth);
+    const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the hit buffer is incomplete (status ${status})`);
+    hitSize = [w, h];
+    rs.hitKey = null;
+  }
+  const prtProg = program(gl, PRT_VS, PRT_FS, ["vRadiance"]);
+  const prtVao = gl.createVertexArray();  // no attributes: the vertex is gl_VertexID
+  const feedback = gl.createTransformFeedback();
+  const fullVao = gl.createVertexArray();
+  const resolveProg = program(gl, FULL_VS, RESOLVE_FS);
+
+  // -- transfers (one texture per mode) ---------------------------------------------------------
+  const modes = scene.modes.map((m, i) => {
+    const K = m.texels_per_channel;
+    const per = (m.coloured ? 3 : 1) * K;
+    const texels = nv * per;
+    const data = new Float32Array(transferBufs[i]);
+    if (data.length !== texels * 4) throw new Error(`transfer ${m.name}: ${data.length} floats, expected ${texels * 4}`);
+    const width = Math.min(maxTex, Math.max(1, texels));
+    const height = Math.ceil(texels / width);
+    if (height > maxTex) throw new Error(`transfer ${m.name}: ${texels} texels do not fit a ${maxTex}² texture`);
+    const mode = { ...m, K, per, width };
+    if (!forceTexture && per <= Math.min(MAX_ATTRIB_TEXELS, gl.getParameter(gl.MAX_VERTEX_ATTRIBS))) {
+      // vertex attributes: one buffer, per texels (vec4) a vertex, interleaved
+      const names = Array.from({ length: per }, (_, j) => `aT${j}`);
+      mode.prog = program(gl, prtAttribSource(K, m.coloured), PRT_FS, ["vRadiance"], names);
+      mode.vao = gl.createVertexArray();
+      gl.bindVertexArray(mode.vao);
+      const buf = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
+      for (let j = 0; j < per; ++j) {
+        gl.enableVertexAttribArray(j);
+        gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
+      }
+      gl.bindVertexArray(null);
+      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      mode.path = "attributes";
+    } else {
+      const padded = new Float32Array(width * height * 4);
+      padded.set(data);
+      mode.tex = floatTexture(gl, 0, gl.RGBA32F, gl.RGBA, width, height, padded);
+      mode.prog = prtProg;
+      mode.vao = prtVao;
+      mode.path = "texture";
+    }
+    return mode;
+  });
+
+  // -- lighting ---------------------------------------------------------------------------------
+  const nl = light.n_bands;
+  const L = Float64Array.from(light.coeffs);  // (nl^2, 3) row-major, SH frame
+  const P = scene.P;                           // (3, 3) row-major, d_sh = P d_world
+  const Kmax = Math.max(...modes.map((m) => m.K));
+  const lightTex = floatTexture(gl, 1, gl.RGBA32F, gl.RGBA, Kmax, 3, new Float32Array(Kmax * 12));
+
+  // -- probe ------------------------------------------------------------------------------------
+  const pw = scene.probe.width, ph = scene.probe.height;
+  const probeData = new Float32Array(probeBuf);
+  if (probeData.length !== pw * ph * 3) throw new Error(`probe.bin has ${probeData.length} floats, expected ${pw * ph * 3}`);
+  const probeTex = floatTexture(gl, 2, gl.RGB32F, gl.RGB, pw, ph, probeData);
+
+  function updateLight() {
+    const R = sh.rotationMatrix(st.rot[0], st.rot[1], st.rot[2]);
+    const D = sh.shRotation(R, nl);
+    const Lr = sh.rotateCoeffs(D, L, nl);
+    rs.Rotated = Lr;
+    rs.R = Array.from(R);
+    const m = modes[st.mode];
+    const cUse = Math.min(m.n_bands, nl) ** 2;  // the double product's common bands
+    const stride = m.path === "attributes" ? m.K : Kmax;
+    const data = new Float32Array(stride * 12);
+    for (let ch = 0; ch < 3; ++ch) {
+      for (let i = 0; i < cUse; ++i) data[(ch * stride) * 4 + i] = Lr[i * 3 + ch];
+    }
+    if (m.path === "attributes") {
+      rs.lightUniform = data;
+    } else {
+      gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, lightTex);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, Kmax, 3, gl.RGBA, gl.FLOAT, data);
+    }
+    st.lightDirty = false;
+    rs.radianceDirty = true;
+  }
+
+  function radiancePass() {
+    const m = modes[st.mode];
+    gl.useProgram(m.prog.p);
+    if (m.path === "attributes") {
+      gl.uniform4fv(m.prog.u.uL, rs.lightUniform);
+    } else {
+      gl.activeTexture(gl.TEXTURE0);
+      gl.bindTexture(gl.TEXTURE_2D, m.tex);
+      gl.uniform1i(m.prog.u.uTransfer, 0);
+      gl.uniform1i(m.prog.u.uLight, 1);
+      gl.uniform1i(m.prog.u.uTexWidth, m.width);
+      gl.uniform1i(m.prog.u.uK, m.K);
+      gl.uniform1i(m.prog.u.uColoured, m.coloured ? 1 : 0);
+    }
+    gl.bindVertexArray(m.vao);
+    gl.enable(gl.RASTERIZER_DISCARD);
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, radianceBuf);
+    gl.beginTransformFeedback(gl.POINTS);
+    gl.drawArrays(gl.POINTS, 0, nv);
+    gl.endTransformFeedback();
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
+    gl.disable(gl.RASTERIZER_DISCARD);
+    gl.bindVertexArray(null);
+    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
+    gl.activeTexture(gl.TEXTURE5);
+    gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
+    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
+    rs.radianceDirty = false;
+  }
+
+  function resize() {
+    let w, h;
+    if (st.fixedSize) {
+      [w, h] = st.fixedSize;
+      canvas.style.width = `${w}px`;
+      canvas.style.height = `${h}px`;
+    } else {
+      canvas.style.width = "";
+      canvas.style.height = "";
+      const dpr = window.devicePixelRatio || 1;
+      w = Math.max(1, Math.round(canvas.clientWidth * dpr));
+      h = Math.max(1, Math.round(canvas.clientHeight * dpr));
+    }
+    if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+  }
+
+  function draw() {
+    const t0 = performance.now();
+    resize();
+    if (st.lightDirty) updateLight();
+    if (rs.radianceDirty) radiancePass();
+    const w = canvas.width, h = canvas.height;
+    const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
+    const scaleExp = Math.pow(2, st.exposure);
+    const tm = TONEMAP_IDS[st.tonemap];
+    ensureHitTarget(w, h);
+    const cull = cullNow();
+    const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
+    const moved = camKey !== rs.camKey;
+    rs.camKey = camKey;
+    // deferred (passes 2 + 3) once the camera is still; forward while it moves
+    const path = (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+      (rs.hitKey === camKey || !moved ? "deferred" : "forward");
+    if (path === "deferred" && rs.hitKey !== camKey) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+      gl.viewport(0, 0, w, h);
+      gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
+      gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
+      gl.clearBufferfv(gl.DEPTH, 0, new Float32Array([1]));
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthFunc(gl.LESS);
+      gl.depthMask(true);
+      if (cull) gl.enable(gl.CULL_FACE);
+      gl.useProgram(hitProg.p);
+      gl.uniformMatrix4fv(hitProg.u.uViewProj, false, vp);
+      gl.bindVertexArray(vao);
+      gl.drawArrays(gl.TRIANGLES, 0, nf * 3);
+      gl.disable(gl.CULL_FACE);
+      gl.disable(gl.DEPTH_TEST);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      rs.hitKey = camKey;
+    }
+    // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
+    const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
+    const lod = moving && st.lod;
+    const coarse = proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
+    const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
+    rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : path;
+    // M = R^T P (column-major for GL) for the background
+    const R = rs.R;
+    const M = new Float32Array(9);
+    for (let i = 0; i < 3; ++i) {
+      for (let j = 0; j < 3; ++j) {
+        let s = 0;
+        for (let k = 0; k < 3; ++k) s += R[k * 3 + i] * P[k * 3 + j];
+        M[j * 3 + i] = s;
+      }
+    }
+    if (lod) {
+      ensureLodTarget(rw, rh);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, lodFbo);
+    }
+    gl.viewport(0, 0, rw, rh);
+    function fullScreen(mode) {
+      gl.useProgram(resolveProg.p);
+      const U = resolveProg.u;
+      gl.uniform1i(U.uMode, mode);
+      gl.uniform1i(U.uHitFace, 3);
+      gl.uniform1i(U.uHitUV, 4);
+      gl.uniform1i(U.uRadiance, 5);
+      gl.uniform1i(U.uRadShift, radShift);
+      gl.uniform1i(U.uProbe, 2);
+      gl.uniform1i(U.uBackground, st.background ? 1 : 0);
+      gl.uniform3fv(U.uForward, f);
+      gl.uniform3fv(U.uRight, r);
+      gl.uniform3fv(U.uUp, u);
+      gl.uniform1f(U.uTanHalf, t);
+      gl.uniform2f(U.uSize, rw, rh);
+      gl.uniformMatrix3fv(U.uM, false, M);
+      gl.uniform1f(U.uScale, scaleExp);
+      gl.uniform1i(U.uTonemap, tm);
+      gl.bindVertexArray(fullVao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+    if (path === "deferred") {
+      gl.disable(gl.DEPTH_TEST);
+      fullScreen(0);
+    } else {
+      gl.clearColor(0, 0, 0, 1);
+      gl.clearDepth(1);
+      gl.depthMask(true);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      gl.enable(gl.DEPTH_TEST);
+      gl.depthFunc(gl.LESS);
+      if (cull) gl.enable(gl.CULL_FACE);
+      gl.useProgram(meshProg.p);
+      gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
+      gl.uniform1f(meshProg.u.uScale, scaleExp);
+      gl.uniform1i(meshProg.u.uTonemap, tm);
+      gl.bindVertexArray(coarse ? proxyVao : meshVao);
+      gl.drawElements(gl.TRIANGLES, coarse ? proxy.faces.length : nf * 3, gl.UNSIGNED_INT, 0);
+      gl.disable(gl.CULL_FACE);
+      if (st.background) {
+        gl.depthFunc(gl.LEQUAL);
+        gl.depthMask(false);
+        fullScreen(1);
+        gl.depthMask(true);
+      }
+      gl.disable(gl.DEPTH_TEST);
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
+    }
+    gl.bindVertexArray(null);
+    const t1 = performance.now();
+    rs.frames += 1;
+    rs.times.push(t1);
+    rs.drawMs.push(t1 - t0);
+    while (rs.times.length > 2 && t1 - rs.times[0] > 2000) { rs.times.shift(); rs.drawMs.shift(); }
+    st.dirty = false;
+    return cull;
+  }
+
+  const cullNow = () => cullBackFaces(st.cullSetting, st.cam, scene);
+
+  function frameStats() {
+    const n = rs.times.length;
+    const span = n > 1 ? rs.times[n - 1] - rs.times[0] : 0;
+    const fps = span > 0 ? (n - 1) / (span / 1000) : 0;
+    const drawMs = n ? rs.drawMs.reduce((a, b) => a + b, 0) / n : 0;
+    return { fps, ms: fps > 0 ? 1000 / fps : 0, frames: rs.frames, drawMs, window: n, now: performance.now() };
+  }
+
+  // pass 1's output, (v, 3) flat, brought up to date first
+  function vertexRadiance() {
+    if (st.lightDirty) updateLight();
+    if (rs.radianceDirty) radiancePass();
+    const out = new Float32Array(nv * 4);
+    gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return Array.from(out.filter((_, i) => i % 4 !== 3));
+  }
+
+  // the rotated SH-frame light D(R) L, (nl^2, 3) flat, brought up to date first
+  function lightCoefficients() { if (st.lightDirty) updateLight(); return Array.from(rs.Rotated); }
+
+  function glInfo() {
+    const ext = gl.getExtension("WEBGL_debug_renderer_info");
+    return { version: gl.getParameter(gl.VERSION), renderer: gl.getParameter(ext ? ext.UNMASKED_RENDERER_WEBGL : gl.RENDERER),
+             maxTextureSize: maxTex };
+  }
+
+  return {
+    nv, nf, nl, modes, proxy, maxTex,
+    draw,                           // one frame now; returns whether back faces were culled
+    finish: () => gl.finish(),
+    snapshot: () => canvas.toDataURL("image/png"),  // the last frame drawn (in the same task)
+    cull: cullNow,
+    lastPath: () => rs.lastPath,
+    frameStats, vertexRadiance, lightCoefficients, glInfo,
+  };
+}
