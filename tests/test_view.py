@@ -111,6 +111,28 @@ def test_page_and_static_files(server):
     assert _get(server, "/viewer.js?v=1")[0] == 200
 
 
+def test_every_module_the_page_imports_is_served_as_javascript(server):
+    """The page's ES modules, followed from viewer.js through their static and dynamic imports: each
+    is a file directly in static/ (what the package data `viewer/static/*` ships), served as
+    text/javascript (a module with another type is refused by the browser), and no .js file there
+    is left unimported."""
+    spec = re.compile(r"""(?:\bfrom\s*|\bimport\s*\(\s*)["']\./([A-Za-z0-9_.-]+\.js)["']""")
+    seen, todo = set(), ["viewer.js"]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        path = STATIC_DIR / name
+        assert path.is_file() and path.parent == STATIC_DIR, name
+        status, h, body = _get(server, "/" + name)
+        assert status == 200 and h["content-type"].startswith("text/javascript"), name
+        assert body == path.read_bytes()
+        todo += spec.findall(body.decode())
+    assert {"shaders.js", "gl.js", "lod.js", "camera.js", "renderer.js", "controls.js", "api.js", "shrot.js"} < seen
+    assert seen == {p.name for p in STATIC_DIR.glob("*.js")}
+
+
 def test_scene_json(server, bakes):
     status, h, body = _get(server, "/api/scene.json")
     assert status == 200 and h["content-type"] == "application/json" and h["cache-control"] == "no-store"

@@ -393,7 +393,7 @@ def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):
 # the coarse proxy drawn while the camera moves (level of detail)
 # ----------------------------------------------------------------------------
 def _cluster_reference(vertices32, faces, g):
-    """The page's vertex clustering (viewer.js ``clusterFaces``) in numpy: cells of a g³ grid over
+    """The page's vertex clustering (lod.js ``clusterFaces``) in numpy: cells of a g³ grid over
     the bounding box, each cell's representative the vertex nearest the cell's mean (the first on a
     tie), faces remapped, collapsed and repeated (same three corners) faces dropped.  Returns the
     set of sorted corner triples."""

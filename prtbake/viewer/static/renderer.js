@@ -94,7 +94,6 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   // own index buffer
   const proxy = buildProxy(positions, indices);
   const proxyVao = proxy ? meshVertexArray(proxy.faces) : null;
-  // pass 2's target: the hit texture and a depth buffer, the canvas's size
   // the half-resolution target of moving-camera frames
   const lodFbo = gl.createFramebuffer();
   const lodColor = gl.createRenderbuffer(), lodDepth = gl.createRenderbuffer();
@@ -113,6 +112,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the half-resolution buffer is incomplete (status ${status})`);
     lodSize = [w, h];
   }
+  // pass 2's target: the hit textures and a depth buffer, the canvas's size
   const hitFbo = gl.createFramebuffer();
   const hitDepth = gl.createRenderbuffer();
   let hitFace = null, hitUV = null, hitSize = [0, 0];
