@@ -48,8 +48,8 @@ VIEWER_RADIANCE_RTOL = 3e-6
 #: still) interpolate in different float32 orders: measured identical (0 pixels differ, SwiftShader);
 #: one level allows another rasteriser's rounding, a wrong vertex or corner is tens of levels
 VIEWER_PATHS_8BIT = 1
-#: the coarse proxy drawn while the camera moves (viewer.js, vertex clustering to <= 12 000 faces) against
-#: the exact frame: mean |coarse − exact| in 8-bit sRGB levels over the pixels either mesh covers.  It is
+#: the coarse proxy drawn while the camera moves (vertex clustering to <= 12 000 faces) against
+#: the exact frame (lod.js): mean |coarse − exact| in 8-bit sRGB levels over the pixels either mesh covers.  It is
 #: the level of detail's own error (crevices and silhouettes simplified), not a rounding: measured 8.1 on
 #: the 81 920-face rock at 320 × 240 (tests/test_view_browser.py), 4.8 on the bunny at 640 × 480; 1.5x
 #: the rock's.  A loose bound (it catches a blank or misplaced proxy frame); the exact check is the next.
