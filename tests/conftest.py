@@ -1,7 +1,7 @@
 """Shared fixtures: a headless system Chromium driven by Selenium, and throwaway static servers.
 
 ``browser`` (session scope) is one ``selenium.webdriver.Chrome`` on Debian's ``chromium`` and
-``chromedriver`` (both on PATH), started with the flags issue 8 names and a fresh user-data dir,
+``chromedriver`` (both on PATH), started with the flags below and a fresh user-data dir,
 so WebGL2 runs in software (SwiftShader).  It skips, with the reason, when selenium, chromium or
 chromedriver is missing — unless ``PRTBAKE_REQUIRE_BROWSER=1``, which turns a missing browser into
 a failure (for CI, where ``.ci/run`` installs them).  A browser that is present but fails to
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-#: Chromium flags (issue 8): headless, no sandbox (CI runs as root), software GL, and nothing that
+#: Chromium flags: headless, no sandbox (CI runs as root), software GL, and nothing that
 #: reaches the network or runs background jobs during a test.
 CHROMIUM_ARGS = (
     "--headless",

@@ -17,7 +17,7 @@ import pytest
 from prtbake import product, sh
 
 # --- tolerances, each with its reason ---------------------------------------
-#: Issue 2's bound for Gaunt coefficients and product projections against
+#: The SH core's accuracy target for Gaunt coefficients and product projections against
 #: exact quadrature (sums of ~10³ float64 terms of size ≤ 1).
 TOL_QUAD = 1e-12
 #: Against the exact 3j reference: both sides are a handful of correctly

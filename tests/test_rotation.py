@@ -21,7 +21,7 @@ from prtbake.rotation.ivanic import BAND1_INDEX, ivanic_blocks
 from prtbake import sh
 
 # --- tolerances, each with its reason ---------------------------------------
-#: Issue 3's bound for the exact methods ("ivanic", "zyz", "z"): equivariance,
+#: The exact methods' accuracy target ("ivanic", "zyz", "z"): equivariance,
 #: orthogonality, group laws, quadrature round trip, n_bands <= 20.  Measured
 #: worst cases here are 3e-14 (equivariance, l = 19: basis values up to
 #: √(39/4π) ≈ 1.8 summed over 39 terms) and 1.1e-14 (ivanic ‖DDᵀ − I‖).

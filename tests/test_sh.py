@@ -16,7 +16,7 @@ from prtbake import sh
 scipy_special = pytest.importorskip("scipy.special")
 
 # --- tolerances, each with its reason ---------------------------------------
-#: Issue 2's bound on eval_sh against an independent reference (absolute).
+#: The SH core's accuracy target for eval_sh against an independent reference (absolute).
 TOL_EVAL = 1e-13
 #: scipy's own float64 recurrence drifts by ~7e-13 at l = 150 (measured
 #: against the 50-digit reference below); agreement with scipy at high l can
@@ -25,15 +25,15 @@ TOL_SCIPY_HIGH_L = 2e-12
 #: Highest l where scipy itself stays within TOL_EVAL of the exact value on
 #: random directions (it reaches 1.3e-13 at l = 50).
 L_SCIPY_EXACT = 40
-#: Addition theorem at l = 500 and 2000 (issue 2), relative.
+#: Addition theorem at l = 500 and 2000 (the SH core's target), relative.
 TOL_ADDITION = 1e-12
 #: float32 path vs float64 for l <= 16, relative to the band's scale
 #: sqrt((2l+1)/4π) (a value's magnitude can be near zero; the band's scale is
 #: what float32's 6e-8 rounding is relative to).
 TOL_F32 = 1e-6
-#: Orthonormality Gram matrix under exact quadrature, spectral norm (issue 2).
+#: Orthonormality Gram matrix under exact quadrature, spectral norm (the SH core's target).
 TOL_GRAM = 1e-13
-#: Projection + reconstruction of a band-limited function (issue 2).
+#: Projection + reconstruction of a band-limited function (the SH core's target).
 TOL_ROUNDTRIP = 1e-12
 #: Closed forms evaluated in float64: a few ulps of π.
 TOL_CLOSED = 1e-14

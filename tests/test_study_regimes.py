@@ -1,4 +1,4 @@
-"""Failure regimes: band truncation and ringing, ray epsilon, grazing geometry (issue 6).
+"""Failure regimes: band truncation and ringing, ray epsilon, grazing geometry.
 
 Each study runs once, ``--quick``, into a temporary folder; the tests read
 its CSV and assert the trends and that prtbake's defaults stay correct in

@@ -8,7 +8,7 @@ Python it ports: :func:`prtbake.rotation.sh_rotation` (default method "ivanic"),
 with :func:`prtbake.sh.eval_sh`.  The functions are reached two ways, each a ``page`` parameter:
 
 * ``viewer``: the viewer page itself (:class:`prtbake.viewer.server.ViewerServer` on a tiny bake),
-  through ``window.prtbakeView`` (which re-exports shrot.js), as issue 8 asks;
+  through ``window.prtbakeView`` (which re-exports shrot.js), the page's public hook;
 * ``module``: shrot.js alone on a bare page, through the ``globalThis.prtbakeSH`` it sets — so a
   fault in the port is told apart from one in the page.
 
@@ -30,7 +30,7 @@ import pytest
 from prtbake import frames, lighting, relight, sh
 from prtbake import rotation as rt
 
-#: Issue 8's bound on |D_js − D_python|: what a float32 shader needs (the rotated light goes to the
+#: The viewer's bound on |D_js − D_python|: what a float32 shader needs (the rotated light goes to the
 #: GPU as float32 uniforms, ~6e-8 relative), with margin.
 ISSUE_TOL = 1e-5
 #: The bound measured for it here.  Both sides run the same recurrence in float64 and differ only in

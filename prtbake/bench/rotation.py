@@ -1,6 +1,6 @@
 """``prtbake bench rotation``: SH rotation against pyshtools and a memory ceiling.
 
-Two targets of issue 3, each timed side by side with its yardstick in one run:
+Two speed targets of the rotation (one rotation against pyshtools, and a batch's throughput), each timed side by side with its yardstick in one run:
 
 * one rotation at n_bands ≤ 9: ``rotate(f, R)`` and ``sh_rotation(R, n)``
   against pyshtools' ``SHRotateRealCoef`` rotating the same coefficients by

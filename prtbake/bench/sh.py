@@ -7,7 +7,7 @@ C++ kernel and OpenMP threads; it is a benchmark-only dependency (the
 float64 and float32, with the calls interleaved so that each ratio compares
 two runs that saw the same load from other processes.  Before timing, the two
 results are compared (max abs difference) so the comparison is of the same
-function.  Issue 2's target: eval_sh at most sphericart's time per point for
+function.  The SH kernel's target: eval_sh at most sphericart's time per point for
 n_bands ≤ 9 on the same thread count.
 """
 
@@ -23,7 +23,7 @@ from ..validate import check_flag
 NAME = "sh"
 HELP = "eval_sh against sphericart at n_bands 3, 5, 9, 17 for 10^6 directions, float64 and float32"
 
-#: Issue 2's target applies up to this many bands.
+#: The SH kernel's speed target applies up to this many bands.
 TARGET_MAX_BANDS = 9
 
 

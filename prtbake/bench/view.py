@@ -1,9 +1,9 @@
 """``prtbake bench view``: frame rate of the browser viewer in headless Chromium (software WebGL2).
 
-Issue 8's target: the page stays interactive, >= 30 frames/s, for the Stanford bunny at 4 bands in
+The viewer's target: the page stays interactive, >= 30 frames/s, for the Stanford bunny at 4 bands in
 software WebGL (SwiftShader).  The benchmark bakes the mesh (``--bands 4 --samples 64`` by default:
 the frame rate does not depend on the samples), serves it with
-:class:`prtbake.viewer.server.ViewerServer`, loads the page in the system Chromium with issue 8's
+:class:`prtbake.viewer.server.ViewerServer`, loads the page in the system Chromium with the browser tests'
 flags (``--headless --no-sandbox --disable-gpu --disable-background-networking --no-first-run``,
 a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 ``requestAnimationFrame`` over ``--seconds``:
@@ -45,9 +45,9 @@ from pathlib import Path
 NAME = "view"
 HELP = "frame rate of the WebGL2 viewer in headless Chromium (software) for the bunny at 4 bands, vs 30 fps"
 
-#: issue 8's frame-rate target
+#: the viewer's frame-rate target
 TARGET_FPS = 30.0
-#: issue 8's Chromium flags (and a few that keep a fresh profile quiet)
+#: the browser tests' Chromium flags (and a few that keep a fresh profile quiet)
 CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--no-first-run", "--disable-component-update", "--disable-sync")
 
@@ -76,7 +76,7 @@ def add_arguments(p):
 
 
 def start_chromium(window=(1000, 700)):
-    """A selenium Chrome driver on the system Chromium with issue 8's flags and a fresh profile.
+    """A selenium Chrome driver on the system Chromium with the browser tests' flags and a fresh profile.
 
     Returns (driver, profile folder); quit the driver and remove the folder when done.
     """
