@@ -11,10 +11,12 @@ both :func:`render_scene` of a :class:`prtbake.scenes.Scene`:
 4. render each view through the scene's camera, the probe as background
    (:func:`prtbake.render.render`).
 
-:func:`ground_truth` adds the reference without SH for one view (the
-ground-truth renderer against the probe's pixels, rays started where the
-baker starts them), and :func:`render_view` draws any per-vertex radiance
-(that reference, say) as a view is drawn.
+:func:`pixel_truth` adds the reference without SH for one view, per pixel
+(:func:`prtbake.pixeltruth.pixel_ground_truth`: Monte Carlo at every pixel's
+own point, the transfer's bounces as a path tracer, with its noise);
+:func:`ground_truth` is the per-vertex one (rays started where the baker
+starts them), and :func:`render_view` draws any per-vertex radiance as a
+view is drawn.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["SceneRender", "render_scene", "render_view", "ground_truth"]
+__all__ = ["SceneRender", "render_scene", "render_view", "ground_truth", "pixel_truth"]
 
 
 @dataclass
@@ -135,3 +137,28 @@ def ground_truth(sr: SceneRender, *, samples: int, rng=0, view: int = 0, progres
         return ground_truth_radiance(sr.ray_scene, mesh.vertices, mesh.normals, mesh.albedo, sr.lighting.image,
                                      up=sr.scene.up, rotation=sr.rotations[view], samples=samples, rng=rng,
                                      progress=bar.update, origin_dirs=ray_origin_dirs(mesh))
+
+
+def pixel_truth(sr: SceneRender, *, samples: int, seed: int = 0, view: int = 0, bounces: int | None = None,
+                progress: bool = False, background: bool = True):
+    """The per-pixel ground truth of view ``view`` through the render's camera (:class:`prtbake.pixeltruth.PixelTruth`).
+
+    ``bounces`` defaults to the bake's (0 unless interreflected).  Needs a
+    probe image (``sr.lighting.image``); ``seed`` seeds the Monte Carlo,
+    ``progress`` shows a bar over the mesh pixels (stderr).
+    """
+    from tqdm import tqdm
+
+    from .pixeltruth import pixel_ground_truth
+
+    mesh = sr.mesh
+    if sr.lighting.image is None:
+        raise ValueError(f"the ground truth needs a probe image; scene {sr.scene.name!r} is lit by an analytic light")
+    if bounces is None:
+        meta = sr.transfer.meta
+        bounces = int(meta.get("bounces") or 0) if meta["mode"] == "interreflected" else 0
+    bg = sr.lighting.background(sr.rotations[view]) if background else None
+    with tqdm(desc="ground truth", unit="pixel", disable=not progress, file=sys.stderr) as bar:
+        return pixel_ground_truth(sr.ray_scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo,
+                                  sr.lighting.image, sr.camera, up=sr.scene.up, rotation=sr.rotations[view],
+                                  samples=samples, bounces=bounces, seed=seed, background=bg, progress=bar.update)

@@ -14,7 +14,7 @@ with ``tests/golden/<scene>__<view>.exr`` by two named metrics:
   ``regress.max_bad_fraction``.
 
 Both must pass.  Scenes that set ``regress.gt_rel_rmse`` are also checked
-against the ground-truth renderer (:func:`ground_truth_check`), which does
+against the per-pixel ground truth (:func:`ground_truth_check`), which does
 not depend on the goldens.  The defaults (scenes.DEFAULTS["regress"]) are sized so that
 what does not matter passes — a rerun or another worker count is
 bit-identical by construction (seeded bakes), and other numpy/BLAS/CPU
@@ -44,7 +44,6 @@ from .bundled import checkout_folder, checkout_root, scenes_dir
 from .errors import PrtbakeError
 from .io import write_bytes_atomic
 from .pipeline import SceneRender, render_scene
-from .pipeline import ground_truth as ground_truth_without_sh
 
 __all__ = [
     "Comparison",
@@ -131,12 +130,14 @@ def compare_images(image, reference, *, rel_rmse: float, pixel_tol: float, max_b
 # ----------------------------------------------------------------------------
 @dataclass
 class GroundTruthCheck:
-    """SH relighting of a scene's first view against the ground-truth renderer (no SH)."""
+    """SH relighting of a scene's first view against the per-pixel ground truth (no SH, no interpolation)."""
 
     name: str
     rel_rmse: float
     bound: float
     samples: int
+    noise: float = 0.0  # the truth's own relative noise (RMS standard error of its luminance), taken out of rel_rmse
+    bounces: int = 0
 
     @property
     def passed(self) -> bool:
@@ -144,24 +145,39 @@ class GroundTruthCheck:
 
     def summary(self) -> str:
         flag = "ok  " if self.passed else "FAIL"
-        return (f"{flag} {self.name}: SH vs ground truth ({self.samples} samples/vertex), per-vertex relative "
-                f"RMSE {self.rel_rmse:.3f} (bound {self.bound:g})")
+        light = "direct light" if not self.bounces else f"{self.bounces} bounce{'s' * (self.bounces > 1)}"
+        return (f"{flag} {self.name}: SH vs per-pixel ground truth ({self.samples} samples/pixel, {light}), "
+                f"relative RMSE of luminance {self.rel_rmse:.3f} (bound {self.bound:g}; the truth's own noise "
+                f"{self.noise:.3f}, taken out)")
 
 
 def ground_truth_check(sr: SceneRender, *, rng: int = 0) -> GroundTruthCheck:
-    """Compare the first view's relit radiance with :func:`prtbake.groundtruth.ground_truth_radiance`.
+    """Compare the first view's image with the per-pixel ground truth (:func:`prtbake.pipeline.pixel_truth`).
 
-    The bound ``regress.gt_rel_rmse`` of the scene is the band-limit's cost
-    (plus Monte-Carlo noise) measured when the scene was made: it does not
-    depend on the goldens, so it catches a baker that is wrong from the start
-    (a lost shadow term, a wrong normalisation) even right after ``--update``.
+    The bound ``regress.gt_rel_rmse`` of the scene is what the band limit and
+    the surface between the vertices cost, measured when the scene was made
+    (the truth's own noise taken out): it does not depend on the goldens, so
+    it catches a baker that is wrong from the start (a lost shadow term, a
+    wrong normalisation, a bounce too many) even right after ``--update``.
     """
+    from .groundtruth import LUMINANCE
+    from .pipeline import pixel_truth
+    from .pixeltruth import relative_rmse
+
+    from .bake import DEFAULT_BOUNCES
+
     scene = sr.scene
     r = scene.regress
-    gt = ground_truth_without_sh(sr, samples=r["gt_samples"], rng=rng)
-    B = sr.radiance[0]
-    err = float(np.sqrt(np.mean((B - gt) ** 2) / np.mean(gt**2)))
-    return GroundTruthCheck(f"{scene.name}__{sr.views[0]}", err, float(r["gt_rel_rmse"]), int(r["gt_samples"]))
+    b = scene.bake
+    # the scene's own light transport, not the bake's: a bake that lost its bounces must fail
+    bounces = (DEFAULT_BOUNCES if b["bounces"] is None else int(b["bounces"])) if b["mode"] == "interreflected" else 0
+    pt = pixel_truth(sr, samples=r["gt_samples"], seed=rng, bounces=bounces)
+    m = pt.mask
+    yt = pt.image[m].astype(np.float64) @ LUMINANCE
+    se = pt.half_difference[m].astype(np.float64) @ LUMINANCE
+    noise = float(np.sqrt(np.mean(se**2) / np.mean(yt**2))) if m.any() and np.any(yt) else 0.0
+    return GroundTruthCheck(f"{scene.name}__{sr.views[0]}", relative_rmse(sr.images[0], pt), float(r["gt_rel_rmse"]),
+                            int(r["gt_samples"]), noise, pt.bounces)
 
 
 @dataclass

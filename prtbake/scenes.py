@@ -255,9 +255,9 @@ def load_scene(path) -> Scene:
     _number(path, "regress.gt_samples", r["gt_samples"], integer=True, lo=2)
     if r["gt_rel_rmse"] is not None:
         _number(path, "regress.gt_rel_rmse", r["gt_rel_rmse"], lo=0)
-        if p["analytic"] is not None or b["mode"] == "interreflected":
-            raise _err(path, "regress.gt_rel_rmse", "the ground-truth check needs a probe image and a direct "
-                                                    "(unshadowed or shadowed) bake")
+        if p["analytic"] is not None:
+            raise _err(path, "regress.gt_rel_rmse", "the ground-truth check needs a probe image, not an analytic "
+                                                    "light")
 
     return Scene(path=path, name=path.stem, description=desc, mesh=mesh, up=up, albedo=albedo, bake=b,
                  probe=p, rotations=rots, camera=c, regress=r, raw=raw)

@@ -109,9 +109,10 @@ def test_a_bake_without_the_shadow_term_fails(path, tmp_path):
     assert _mesh_only_differs(load_scene(path), bake_overrides={"mode": "unshadowed"})
 
 
-@pytest.mark.parametrize("name", ["sphere", "rock"])
+@pytest.mark.parametrize("name", ["sphere", "rock", "room"])
 def test_the_ground_truth_check_needs_no_goldens(name):
-    """The SH-vs-ground-truth bound passes for the scene's bake and fails without the shadow term."""
+    """The SH-vs-per-pixel-truth bound passes for the scene's bake and fails without the shadow term
+    (the room's truth is a path tracer with the scene's bounce)."""
     from prtbake.regress import ground_truth_check
 
     s = load_scene(scenes_dir() / f"{name}.toml")
