@@ -67,8 +67,8 @@ def test_the_demo_prints_commands_that_run_as_printed(tmp_path, how):
                        capture_output=True, timeout=300)
     assert r.returncode == 0, r.stderr
     steps = _next_steps(r.stdout)
-    assert [shlex.split(s, comments=True)[len(typed)] for s in steps] == ["view", "relight", "render", "probe",
-                                                                         "regress"]
+    assert [shlex.split(s, comments=True)[len(typed)] for s in steps] == ["view", "relight", "render", "render",
+                                                                         "probe", "regress"]
     for line in steps:
         argv = shlex.split(line, comments=True)
         assert argv[:len(typed)] == typed or (how == "installed command" and argv[0] == "prtbake"), line
@@ -81,4 +81,4 @@ def test_the_demo_prints_commands_that_run_as_printed(tmp_path, how):
             done = subprocess.run(["bash", "-c", line], cwd=tmp_path, env=_env(), text=True, capture_output=True,
                                   timeout=600)
             assert done.returncode == 0, (line, done.stderr)
-    assert (tmp_path / "out dir" / "view.png").is_file()
+    assert (tmp_path / "out dir" / "view.png").is_file() and (tmp_path / "out dir" / "view_truth.png").is_file()

@@ -29,8 +29,9 @@ def register(sub):
     p.add_argument("--frames", type=int, default=8, help="probe rotations, evenly in yaw (default 8)")
     p.add_argument("--size", default="320x240", metavar="WxH", help="frame size (default 320x240)")
     p.add_argument("--workers", type=int, default=None, help="bake workers (default: all cores)")
-    p.add_argument("--gt-samples", type=int, default=512,
-                   help="ground-truth samples per vertex for the SH-vs-ground-truth check (0: skip; default 512)")
+    p.add_argument("--gt-samples", type=int, default=256,
+                   help="samples per pixel of the per-pixel ground truth of frame 0 (even, >= 4; 0: skip; "
+                        "default 256)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run)
 
@@ -53,15 +54,15 @@ def run(args) -> int:
 
     from ..cli import command_prefix
     from ..image import contact_sheet, write_exr, write_png
-    from ..pipeline import ground_truth, render_scene, render_view
+    from ..pipeline import pixel_truth, render_scene
     from ..scenes import load_scene, probe_spec
     from ..transfer import save_transfer
     from .render import parse_size
 
     if args.frames < 1:
         raise PrtbakeError(f"--frames must be >= 1, got {args.frames}")
-    if args.gt_samples < 0 or args.gt_samples == 1:
-        raise PrtbakeError(f"--gt-samples must be 0 (skip) or >= 2, got {args.gt_samples}")
+    if args.gt_samples != 0 and (args.gt_samples < 4 or args.gt_samples % 2):
+        raise PrtbakeError(f"--gt-samples must be 0 (skip) or an even integer >= 4, got {args.gt_samples}")
     if args.workers is not None and args.workers < 1:
         raise PrtbakeError(f"--workers must be >= 1, got {args.workers}")
     w, h = parse_size(args.size)
@@ -89,17 +90,19 @@ def run(args) -> int:
     written.append(write_png(out / "contact_sheet.png", sheet))
 
     gt_line = None
-    if args.gt_samples and lighting.image is not None and b["mode"] != "interreflected":
-        say(f"ground truth (no SH): {args.gt_samples} probe/cosine samples per vertex, frame 0")
-        gt = ground_truth(sr, samples=args.gt_samples, rng=b["seed"], progress=not args.quiet)
-        gimg = render_view(sr, gt)
-        written.append(write_exr(out / "frame00_ground_truth.exr", gimg))
-        written.append(write_png(out / "frame00_ground_truth.png", gimg, exposure=exposure, method=method))
-        err = float(np.sqrt(np.mean((sr.radiance[0] - gt) ** 2)) / np.sqrt(np.mean(gt**2)))
-        gt_line = (f"SH relighting ({result.n_bands} bands) vs ground truth ({args.gt_samples} samples/vertex, "
-                   f"direct light, no SH): per-vertex relative RMSE {100 * err:.1f}%")
+    if args.gt_samples and lighting.image is not None:
+        from ..pixeltruth import relative_rmse
+
+        say(f"ground truth (no SH): {args.gt_samples} samples per pixel, frame 0")
+        truth = pixel_truth(sr, samples=args.gt_samples, seed=b["seed"], progress=not args.quiet)
+        written.append(write_exr(out / "frame00_ground_truth.exr", truth.image))
+        written.append(write_png(out / "frame00_ground_truth.png", truth.image, exposure=exposure, method=method))
+        light = "direct light" if not truth.bounces else f"{truth.bounces} diffuse bounces"
+        gt_line = (f"SH relighting ({result.n_bands} bands) vs per-pixel ground truth ({args.gt_samples} "
+                   f"samples/pixel, {light}, no SH): relative RMSE of luminance "
+                   f"{100 * relative_rmse(sr.images[0], truth):.1f}% (the truth's own noise taken out)")
     else:
-        say("ground-truth check skipped (analytic light, interreflected bake, or --gt-samples 0)")
+        say("ground-truth check skipped (analytic light, or --gt-samples 0)")
     total = time.perf_counter() - t0
 
     tm = sr.timings
@@ -124,6 +127,9 @@ def run(args) -> int:
     cmd("view", t, *light, "--exposure", f"{exposure:g}", note="relight it live in the browser: drag to turn the light")
     cmd("relight", t, *light, "--rotate", "45,0,0", "-o", out / "radiance.npz", "--ply", out / "radiance.ply")
     cmd("render", t, *light, "--rotate", "90,20,0", "--exposure", f"{exposure:g}", "-o", out / "view.png")
+    if lighting.image is not None:
+        cmd("render", t, *light, "--rotate", "90,20,0", "--exposure", f"{exposure:g}", "--ground-truth",
+            "-o", out / "view_truth.png", note="the same view without SH: Monte Carlo at every pixel")
     if scene.probe["file"]:
         cmd("probe", probe_spec(scene), "--bands", result.n_bands)
     cmd("regress", note="re-render every bundled scene against its golden images")
