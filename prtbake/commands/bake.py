@@ -49,7 +49,7 @@ def register(sub):
     p.add_argument("--samples", default=str(DEFAULT_SAMPLES), metavar="S|auto",
                    help=f"directions per vertex, or 'auto' (adaptive to --tol; default {DEFAULT_SAMPLES})")
     p.add_argument("--tol", default=DEFAULT_TOL, metavar="T",
-                   help=f"tolerance for 'auto', a fraction of a fully open white vertex's transfer norm "
+                   help=f"tolerance for 'auto' and --refine auto, a fraction of a fully open white vertex's transfer norm (with --probe, of the relit radiance) "
                         f"(default {DEFAULT_TOL})")
     p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=SAMPLERS,
                    help=f"direction sampler (default: {DEFAULT_SAMPLER})")
@@ -66,6 +66,11 @@ def register(sub):
                         "is at most --tol (relative radiance)")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
+    p.add_argument("--refine", default="off", metavar="auto|off",
+                   help="'auto': split the surface where the interpolated transfer (with --probe, the relit "
+                        "radiance) misses the baked transfer at edge midpoints by more than --tol, and bake the "
+                        "new vertices, until none does (default off; see docs/baking.md)")
+    p.add_argument("--max-vertices", default=None, metavar="N", help="vertex budget of --refine auto")
     g = p.add_argument_group("distributed bakes (needs the 'distributed' extra: dask.distributed)")
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT|local",
                    help="run the chunks on the Dask cluster at this scheduler address, or on a LocalCluster of "
@@ -130,7 +135,17 @@ def run(args) -> int:
                            "(use --dask-workers for a local cluster)")
     if args.resume and args.checkpoint is False:
         raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
-    use_checkpoint = args.resume or (args.checkpoint if args.checkpoint is not None else scheduler is not None)
+    from ..refine import REFINE_MODES
+
+    if args.refine not in REFINE_MODES:
+        raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
+    max_vertices = _int("--max-vertices", args.max_vertices, 1)
+    if max_vertices is not None and args.refine == "off":
+        raise PrtbakeError("--max-vertices is the budget of --refine auto")
+    if args.refine == "auto" and (args.resume or args.checkpoint):
+        raise PrtbakeError("--refine auto bakes several meshes in turn: it cannot --checkpoint or --resume")
+    use_checkpoint = args.resume or (args.checkpoint if args.checkpoint is not None else
+                                     scheduler is not None and args.refine == "off")
     folder = checkpoint_folder(out) if use_checkpoint else None
 
     def log(msg):
@@ -145,7 +160,13 @@ def run(args) -> int:
     mesh = load_mesh(args.mesh, up=args.up)
     light = None
     if args.probe is not None:
-        if bands != "auto":
+        if args.refine == "auto":
+            from ..bake import AUTO_MAX_BANDS
+            from ..scenes import resolve_probe
+
+            light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS if bands == "auto" else bands, up=mesh.up,
+                                  flip=args.probe_flip, window="none").coeffs
+        elif bands != "auto":
             log(f"--probe only informs --bands auto; baking {bands} bands as asked")
         else:
             from ..bake import AUTO_MAX_BANDS
@@ -153,11 +174,18 @@ def run(args) -> int:
 
             light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS, up=mesh.up, flip=args.probe_flip,
                                   window="none").coeffs
+    kw = dict(n_bands=bands, mode=args.mode, bounces=bounces, samples=samples, sampler=args.sampler, seed=seed,
+              tol=tol, workers=workers, progress=not args.quiet, robust=args.robust, log=log, light=light,
+              scheduler=scheduler, dask_workers=dask_workers, checkpoint=folder, resume=args.resume,
+              control_variate=args.control_variate)
     try:
-        result = bake(mesh, n_bands=bands, mode=args.mode, bounces=bounces, samples=samples,
-                      sampler=args.sampler, seed=seed, tol=tol, workers=workers, progress=not args.quiet,
-                      robust=args.robust, log=log, light=light, scheduler=scheduler, dask_workers=dask_workers,
-                      checkpoint=folder, resume=args.resume, control_variate=args.control_variate)
+        if args.refine == "auto":
+            from ..refine import refine_bake
+
+            result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log,
+                                 bake_kwargs={k: v for k, v in kw.items() if k not in ("checkpoint", "resume")})
+        else:
+            result = bake(mesh, **kw)
     except BaseException as exc:
         refused = isinstance(exc, PrtbakeError) and str(exc).startswith(("--resume", "checkpoint"))
         if folder is not None and folder.is_dir() and not refused and not args.quiet:
@@ -170,7 +198,12 @@ def run(args) -> int:
     m = result.meta
     extra = f", {m['bounces']} bounces" if m["bounces"] else ""
     samples_txt = (f"auto ~{m['samples_auto']['mean']:.0f}" if m.get("samples_auto") else str(m["samples"]))
-    log(f"baked {mesh.n_vertices} vertices ({m['n_bands']} bands, {m['mode']}{extra}, {samples_txt} "
+    if m.get("refine"):
+        r = m["refine"]
+        log(f"refined {r['input_vertices']} -> {r['vertices']} vertices ({r['added']} added in {r['passes']} passes, "
+            f"{r['stopped']}; worst remaining miss {r['worst_miss']:.3g}, {r['input_detail_vertices']} input vertices "
+            f"carry detail above --tol)")
+    log(f"baked {len(result.vertices)} vertices ({m['n_bands']} bands, {m['mode']}{extra}, {samples_txt} "
         f"{m['sampler']} samples, {m['rays']} rays) in {time.perf_counter() - t0:.2f} s -> {out}")
     if m["timing"].get("chunks_resumed"):
         log(f"resumed {m['timing']['chunks_resumed']} chunks from {folder}, baked {m['timing']['chunks_run']}")

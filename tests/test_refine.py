@@ -1,0 +1,219 @@
+"""Adaptive refinement: a conforming mesh, its attributes, determinism, where it refines, and the error it removes."""
+
+import numpy as np
+import pytest
+
+from prtbake.cli import main
+from prtbake.mesh import Mesh
+from prtbake.refine import edges, refine_bake, split_edges, subdivide
+from prtbake.study.surface import box_on_floor
+from prtbake.transfer import load_transfer, save_transfer
+
+#: small bakes: the box's contact shadow is visible at 4 bands and 128 samples
+BAKE = dict(n_bands=4, samples=128, seed=3)
+
+
+@pytest.fixture
+def tri_obj(tmp_path):
+    p = tmp_path / "tri.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    return p
+
+
+def _geo_edge_use(vertices, faces):
+    """{(position a, position b): faces using it}, positions as exact byte strings (a < b)."""
+    use = {}
+    for f in faces:
+        for k in range(3):
+            a, b = vertices[f[k]].tobytes(), vertices[f[(k + 1) % 3]].tobytes()
+            key = (min(a, b), max(a, b))
+            use[key] = use.get(key, 0) + 1
+    return use
+
+
+def _boundary(vertices, faces):
+    use = _geo_edge_use(vertices, faces)
+    return [k for k, n in use.items() if n == 1]
+
+
+def _length(edge_keys):
+    return sum(float(np.linalg.norm(np.frombuffer(a) - np.frombuffer(b))) for a, b in edge_keys)
+
+
+def _closed_box():
+    """The box of box_on_floor alone: closed, 24 vertices with split (flat) normals along every edge."""
+    m = box_on_floor()
+    keep = np.arange(4, 28)
+    return Mesh.from_arrays(m.vertices[keep], m.faces[2:] - 4, m.normals[keep])
+
+
+@pytest.fixture(scope="module")
+def refined_box():
+    m = box_on_floor()
+    return m, refine_bake(m, tol=0.1, max_vertices=800, bake_kwargs=dict(BAKE, workers=2))
+
+
+def test_random_splits_of_a_closed_mesh_stay_closed():
+    # split random geometric edges three times over: every edge (by position) is still shared by exactly
+    # two faces, so no crack opened where the box's copies of an edge (split normals) meet
+    rng = np.random.default_rng(11)
+    m = _closed_box()
+    for _ in range(3):
+        es = edges(m)
+        m, sv, parent = split_edges(m, rng.random(es.n_geo) < 0.4, es)
+        assert set(_geo_edge_use(m.vertices, m.faces).values()) == {2}
+    # the copies of a split edge got bit-identical midpoints; normals stay unit and flat per side
+    assert np.allclose(np.linalg.norm(m.normals, axis=1), 1.0, rtol=0, atol=1e-15)
+    V, F = m.vertices, m.faces
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    # every corner's normal is its flat face's normal (split normals kept, winding kept)
+    for k in range(3):
+        assert np.allclose(m.normals[F[:, k]], fn, rtol=0, atol=1e-12)
+
+
+def test_area_is_kept_and_red_green_counts():
+    m = box_on_floor()
+    es = edges(m)
+    split = np.zeros(es.n_geo, dtype=bool)
+    split[es.ve_geo[0]] = True  # one edge: its faces become two each
+    out, sv, parent = split_edges(m, split, es)
+    n_faces_on_edge = sum(1 for f in es.face_ve for k in range(3) if es.ve_geo[f[k]] == es.ve_geo[0])
+    assert len(out.faces) == len(m.faces) + n_faces_on_edge
+    assert subdivide(m, 1).faces.shape[0] == 4 * len(m.faces)
+
+    def area(mesh):
+        V, F = mesh.vertices, mesh.faces
+        return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum()
+
+    # splitting at midpoints covers the same surface: the area agrees to the rounding of 16 sums of ~1e1
+    assert area(subdivide(m, 2)) == pytest.approx(area(m), rel=1e-13)
+
+
+def test_refined_boundary_is_the_input_boundary_split(refined_box):
+    m, tf = refined_box
+    assert tf.meta["refine"]["added"] > 0
+    before = _boundary(m.vertices, m.faces)
+    for mesh in (tf, subdivide(m, 2)):  # the refined mesh, and one whose outline is split for certain
+        _check_split_boundary(before, _boundary(mesh.vertices, mesh.faces))
+    fine = subdivide(m, 2)
+    assert len(_boundary(fine.vertices, fine.faces)) == 4 * len(before)
+    # the box stays closed: its edges are still shared by exactly two of its faces
+    floor = (tf.vertices[tf.faces][:, :, 1] == 0).all(axis=1) & (tf.normals[tf.faces[:, 0], 1] == 1)
+    box = np.flatnonzero(~floor)
+    assert set(_geo_edge_use(tf.vertices, tf.faces[box]).values()) == {2}
+
+
+def _check_split_boundary(before, after):
+    # summed lengths of float64 edges of ~1: equal to ~1e-15 relative
+    assert _length(after) == pytest.approx(_length(before), rel=1e-12)
+    # every refined boundary edge lies on an input boundary edge (collinear, within it)
+    segs = [(np.frombuffer(a), np.frombuffer(b)) for a, b in before]
+    for a, b in after:
+        pa, pb = np.frombuffer(a), np.frombuffer(b)
+        assert any(np.linalg.norm(np.cross(q - p, pa - p)) < 1e-12 and np.linalg.norm(np.cross(q - p, pb - p)) < 1e-12
+                   and np.dot(pa - p, q - p) >= -1e-12 and np.dot(pa - q, p - q) >= -1e-12 for p, q in segs)
+
+
+def test_refinement_goes_to_the_contact_shadow(refined_box):
+    m, tf = refined_box
+    r = tf.meta["refine"]
+    assert r["input_vertices"] == m.n_vertices and r["vertices"] == len(tf.vertices) == m.n_vertices + r["added"]
+    new = tf.vertices[m.n_vertices:]
+    on_floor = new[np.abs(new[:, 1]) == 0.0]
+    assert len(on_floor) > 20
+    # the floor is 4 x 4 and the box 0.8 x 0.8: refinement crowds round the box (its shadow and occlusion)
+    dist = np.max(np.abs(on_floor[:, [0, 2]]), axis=1)  # Chebyshev distance from the box's axis
+    assert np.median(dist) < 1.0
+    # new vertices take their edge's attributes: grey albedo, node 0, no source record
+    assert (tf.vertex_index[m.n_vertices:] == -1).all() and (tf.vertex_node == 0).all()
+    assert np.allclose(tf.albedo, 0.8)
+
+
+def test_no_refinement_on_an_open_plane(capsys):
+    plane = Mesh.from_arrays([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], [[0, 2, 1], [0, 3, 2]])
+    notes = []
+    tf = refine_bake(plane, tol=0.01, bake_kwargs=BAKE, log=notes.append)
+    r = tf.meta["refine"]
+    assert (r["added"], r["passes"], r["stopped"]) == (0, 0, "tolerance met")
+    assert len(tf.vertices) == 4 and any("0 vertices added" in n for n in notes)
+
+
+def test_deterministic_for_any_worker_count():
+    m = box_on_floor()
+    a = refine_bake(m, tol=0.15, max_vertices=300, bake_kwargs=dict(BAKE, workers=1))
+    b = refine_bake(m, tol=0.15, max_vertices=300, bake_kwargs=dict(BAKE, workers=2))
+    assert a.transfer.tobytes() == b.transfer.tobytes()
+    assert a.vertices.tobytes() == b.vertices.tobytes() and a.faces.tobytes() == b.faces.tobytes()
+    assert a.meta["mesh_hash"] == b.meta["mesh_hash"]
+
+
+def test_glb_and_npz_round_trip_with_attributes(tmp_path, refined_box):
+    trimesh = pytest.importorskip("trimesh")
+    _, tf = refined_box
+    for suffix in (".npz", ".glb"):
+        path = save_transfer(tmp_path / f"r{suffix}", tf)
+        back = load_transfer(path)
+        assert back.meta["refine"] == tf.meta["refine"]
+        np.testing.assert_array_equal(back.transfer, tf.transfer)
+        np.testing.assert_array_equal(back.faces, tf.faces)
+        np.testing.assert_array_equal(back.vertex_index, tf.vertex_index)
+    scene = trimesh.load(tmp_path / "r.glb", process=False)
+    g = next(iter(scene.geometry.values()))
+    assert len(g.vertices) == len(tf.vertices) and len(g.faces) == len(tf.faces)
+    attrs = g.vertex_attributes
+    assert {"_TRANSFER0", "_ALBEDO", "_VERTEX_NODE", "_VERTEX_INDEX"} <= set(attrs)
+    np.testing.assert_array_equal(np.asarray(attrs["_TRANSFER0"])[:, :4], tf.transfer[:, :4])
+    np.testing.assert_array_equal(np.asarray(attrs["_VERTEX_INDEX"]).ravel(), tf.vertex_index.astype(np.float32))
+
+
+def test_per_pixel_error_falls(refined_box):
+    from prtbake.pixeltruth import pixel_ground_truth, relative_rmse
+    from prtbake.raycast import RayScene
+    from prtbake.render import frame_mesh
+    from prtbake.scenes import resolve_probe
+    from prtbake.study.surface import _render
+    from prtbake.bake import bake
+
+    m, tf = refined_box
+    light = resolve_probe("procedural:sky", n_bands=4, window="none", height=64)
+    cam = frame_mesh(m.vertices, width=64, height=48)
+    truth = pixel_ground_truth(RayScene(m.vertices, m.faces), m.vertices, m.faces, m.normals, m.albedo, light.image,
+                               cam, samples=64, seed=4)
+    e_in = relative_rmse(_render(bake(m, **BAKE), light, cam), truth)
+    e_ref = relative_rmse(_render(tf, light, cam), truth)
+    # measured 0.25 -> 0.12 (the contact shadow the floor's two triangles cannot show); a seeded run, so the
+    # margin covers only other machines' float kernels, which move these figures by ~1e-6
+    assert e_ref < 0.75 * e_in, (e_in, e_ref)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--refine", "yes"], "--refine must be 'auto' or 'off'"),
+    (["--refine", "auto", "--max-vertices", "3"], "--max-vertices must be an integer of at least the input's 4"),
+    (["--refine", "auto", "--max-vertices", "many"], "--max-vertices must be an integer"),
+    (["--max-vertices", "100"], "--max-vertices is the budget of --refine auto"),
+    (["--refine", "auto", "--checkpoint"], "cannot --checkpoint or --resume"),
+])
+def test_cli_bad_refine_flags(tmp_path, tri_obj, capsys, argv, match):
+    out = tmp_path / "o.npz"
+    assert main(["bake", str(tri_obj), "-o", str(out), "--quiet", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("prtbake: error:") and len(err.splitlines()) == 1 and match in err, err
+    assert not out.exists()
+
+
+def test_cli_budget_note(tmp_path, capsys):
+    from prtbake.study.surface import box_on_floor as bof
+
+    m = bof()
+    obj = tmp_path / "box.obj"
+    lines = [f"v {x} {y} {z}" for x, y, z in m.vertices.tolist()] + [f"vn {x} {y} {z}" for x, y, z in m.normals.tolist()]
+    lines += [f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}" for a, b, c in m.faces]
+    obj.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "r.glb"
+    assert main(["bake", str(obj), "-o", str(out), "--refine", "auto", "--max-vertices", "40", "--tol", "0.1",
+                 "--bands", "4", "--samples", "128"]) == 0
+    err = capsys.readouterr().err
+    assert "--max-vertices 40 reached before --tol 0.1" in err
+    r = load_transfer(out).meta["refine"]
+    assert r["stopped"] == "budget reached" and 28 < r["vertices"] <= 40 and r["edges_over_tol"] > 0
