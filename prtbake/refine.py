@@ -20,17 +20,25 @@ interpolation misses it and no sample count or band count can repair it.
    as extra vertices in zero-area faces would bake them without that pull:
    on a split floor–wall crease the origin would stay in the wall's plane.)
    ``interreflected`` transfer needs every vertex's value for its bounces,
-   so there the whole split mesh is baked.
+   so there the whole split mesh is baked.  Each candidate is baked twice,
+   from two independent halves of a quarter of the bake's samples
+   (:data:`DETECT_DIVISOR`; different seeds): their mean is its transfer,
+   their difference its noise.
 3. **The miss** of an edge is the difference between a midpoint's baked
    transfer and the mean of its two vertices' transfer: without a light
    its L2 norm over coefficients (RMS over colour channels) as a fraction
    of :data:`prtbake.bake.OPEN_NORM`, as ``samples="auto"`` measures; with
    ``light`` the luminance of the relit radiance difference as a fraction
    of the RMS relit luminance over the mesh's vertices, the per-pixel
-   error's yardstick (:func:`prtbake.pixeltruth.relative_rmse`).
+   error's yardstick (:func:`prtbake.pixeltruth.relative_rmse`).  The
+   noise is taken out as the per-pixel error takes the truth's out:
+   miss² − 1.5 σ̂², with σ̂² the candidates' squared half-difference
+   averaged over their faces (:data:`NOISE_FACTOR`), so that a tolerance
+   below the bake's noise does not refine noise.
 4. **Split** every edge whose miss exceeds ``tol`` (the largest misses
-   first when ``max_vertices`` would be exceeded), keeping the midpoints'
-   baked transfer as the new vertices' transfer.  Stop when no edge misses
+   first when ``max_vertices`` would be exceeded), and bake the new
+   vertices with the full sample count on the refined mesh (again the only
+   live vertices), with everything else unchanged.  Stop when no edge misses
    by more than ``tol``, when the budget allows no further split, or after
    :data:`MAX_PASSES` passes.
 
@@ -60,7 +68,9 @@ its transfer are too.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -81,6 +91,10 @@ MAX_PASSES = 8
 #: The miss's noise variance in units of a candidate's own: its midpoint (1) and the mean of its two
 #: vertices (2 × 1/4), each about as noisy as the candidate (baked with as many samples).
 NOISE_FACTOR = 1.5
+#: Candidates are tested with 1/DETECT_DIVISOR of the bake's samples (their miss's noise is taken out, see
+#: NOISE_FACTOR), and only the midpoints that are kept are baked again with all of them: testing every edge
+#: of a mesh (about 3 per vertex) at the full count would cost three bakes of the input.
+DETECT_DIVISOR = 4
 #: A normal whose two parents cancel (a fold) is shorter than this before normalising.
 _NORMAL_MIN = 1e-12
 
@@ -316,9 +330,9 @@ def _candidate_mesh(mesh: Mesh, es: EdgeSet, cand: np.ndarray, whole: bool):
     return cm, new_id[cand]
 
 
-def _halves(kw: dict, meta: dict) -> list:
-    """The bake settings of the candidates: two independent halves of the samples (different seeds), whose
-    mean is the candidates' transfer and whose difference their noise; one bake for the noise-free
+def _halves(kw: dict, meta: dict, detect: int | None) -> list:
+    """The bake settings of the candidates: two independent halves of ``detect`` samples (different seeds),
+    whose mean is the candidates' transfer and whose difference their noise; one bake for the noise-free
     unshadowed mode or a single sample."""
     s = meta["samples"]
     if meta["mode"] == "unshadowed" or s == 1:
@@ -327,7 +341,8 @@ def _halves(kw: dict, meta: dict) -> list:
     other = (seed + 1) % (2 ** 63)
     if s == "auto":
         return [kw, dict(kw, seed=other)]
-    return [dict(kw, samples=s // 2), dict(kw, samples=s - s // 2, seed=other)]
+    d = max(2, min(int(s), int(detect) if detect else int(s) // DETECT_DIVISOR))
+    return [dict(kw, samples=d // 2), dict(kw, samples=d - d // 2, seed=other)]
 
 
 def _local_mean(es: EdgeSet, cand: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -352,7 +367,7 @@ def _local_mean(es: EdgeSet, cand: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, light=None, bake_kwargs=None,
-                log=None, max_passes: int = MAX_PASSES) -> TransferFile:
+                log=None, max_passes: int = MAX_PASSES, detect_samples: int | None = None) -> TransferFile:
     """Bake ``mesh`` and refine it adaptively (see the module docstring).
 
     Parameters
@@ -372,6 +387,10 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
     log : callable, optional
         Receives one-line notes (each pass, and a budget note).
     max_passes : int >= 1
+    detect_samples : int, optional
+        Samples per candidate for testing the edges (two halves; default a
+        quarter of the bake's, :data:`DETECT_DIVISOR`); kept midpoints are
+        baked again with the full count.  Ignored for ``samples="auto"``.
 
     Returns
     -------
@@ -398,12 +417,31 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         kw.pop(key, None)
     if light is not None:
         light = np.asarray(light, dtype=np.float64)
+    if kw.get("scheduler") == "local":
+        # one local cluster for every bake of the refinement, not one per bake
+        try:
+            from dask import distributed as dd
+        except ImportError as exc:
+            raise PrtbakeError(f"--scheduler needs dask.distributed ({exc}): pip install 'prtbake[distributed]'") from None
+        n = kw.pop("dask_workers", None) or (os.cpu_count() or 1)
+        with dd.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                             dashboard_address=":0") as cluster, dd.Client(cluster, set_as_default=False) as client:
+            kw["scheduler"] = client
+            return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
+    return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
+
+
+def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples) -> TransferFile:
+    from .bake import bake
+
     t0 = time.perf_counter()
     tf0 = bake(mesh, **kw)
-    halves = _halves(kw, tf0.meta)
+    whole = tf0.meta["mode"] == "interreflected"
+    halves = _halves(kw, tf0.meta, detect_samples)
+    full = tf0.meta["samples"]
+    rebake = not whole and isinstance(full, int) and sum(k.get("samples", full) for k in halves) < full
     n_bands = tf0.n_bands
     kw["n_bands"] = n_bands
-    whole = tf0.meta["mode"] == "interreflected"
     T = np.asarray(tf0.transfer)
     scale = _scale(T, light, ~mesh.orphan)
     detail = detail_vertices(mesh, T, tol, light)
@@ -440,7 +478,8 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
                 m = np.sqrt(np.maximum(0.0, m ** 2 - NOISE_FACTOR * _local_mean(es, cand, noise2)))
             for i, e, mi in zip(cand.tolist(), Tm.astype(np.float32), m.tolist()):
                 miss_of[keys[i]] = mi
-                keep_T[keys[i]] = e
+                if not rebake:
+                    keep_T[keys[i]] = e
         miss = np.array([miss_of.get(k, 0.0) for k in keys])
         geo_miss = np.zeros(es.n_geo)
         np.maximum.at(geo_miss, es.ve_geo, miss)
@@ -464,9 +503,18 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         split[take] = True
         new_mesh, sv, _ = split_edges(mesh, split, es)
         rows = np.zeros((len(sv),) + T.shape[1:], dtype=np.float32)
-        for j, i in enumerate(sv.tolist()):
-            if es.ve_live[i]:
-                rows[j] = keep_T[keys[i]]
+        if rebake:  # the kept midpoints with the bake's full sample count, on the refined mesh
+            nb = dataclasses.replace(new_mesh, orphan=new_mesh.orphan | (np.arange(new_mesh.n_vertices)
+                                                                         < mesh.n_vertices))
+            tfr = bake(nb, **kw)
+            rays += int(tfr.meta["rays"])
+            baked += int(tfr.meta["vertices_baked"])
+            bake_seconds.append(float(tfr.meta["timing"]["wall_seconds"]))
+            rows[:] = np.asarray(tfr.transfer)[mesh.n_vertices:][..., : n_bands * n_bands]
+        else:
+            for j, i in enumerate(sv.tolist()):
+                if es.ve_live[i]:
+                    rows[j] = keep_T[keys[i]]
         T = np.concatenate([T.astype(np.float32), rows])
         for i in sv.tolist():
             miss_of.pop(keys[i], None)

@@ -148,6 +148,16 @@ def test_deterministic_for_any_worker_count():
     assert a.meta["mesh_hash"] == b.meta["mesh_hash"]
 
 
+def test_dask_route_gives_the_same_bytes():
+    pytest.importorskip("distributed")
+    m = box_on_floor()
+    kw = dict(tol=0.15, max_vertices=200, max_passes=2)
+    a = refine_bake(m, bake_kwargs=dict(BAKE, workers=2), **kw)
+    b = refine_bake(m, bake_kwargs=dict(BAKE, scheduler="local", dask_workers=2), **kw)
+    assert a.transfer.tobytes() == b.transfer.tobytes() and a.faces.tobytes() == b.faces.tobytes()
+    assert b.meta["timing"]["route"] == "dask"
+
+
 def test_glb_and_npz_round_trip_with_attributes(tmp_path, refined_box):
     trimesh = pytest.importorskip("trimesh")
     _, tf = refined_box

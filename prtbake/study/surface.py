@@ -44,7 +44,7 @@ NAME = "surface"
 HELP = "per-pixel error against vertex count and bake time: input mesh, uniform subdivision, adaptive refinement"
 
 HEADER = ("scene", "variant", "level_or_tol", "vertices", "faces", "bake_seconds", "rel_rmse", "band_limit",
-          "truth_noise", "refine_stopped")
+          "truth_noise", "refine_stopped", "refine_passes")
 
 #: data/meshes and data/probes of the shared data folder (repository's ../shared/data)
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -67,14 +67,16 @@ def _scenes():
                         window="none"),
         "duck": dict(mesh=d / "meshes" / "gltf" / "Duck.glb", probe=grace, bands=8, window="none"),
         "spot": dict(mesh=d / "meshes" / "spot" / "spot_triangulated.obj", probe=grace, bands=8, window="none"),
-        "demo": dict(scene=repo / "sphere.toml"),
+        # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at
+        "demo": dict(scene=repo / "sphere.toml", bands=12),
     }
 
 
 def add_arguments(p):
     p.add_argument("--scenes", nargs="*", default=None, metavar="NAME",
                    help="truck cornell duck spot demo (default: all whose data exist)")
-    p.add_argument("--tols", default="0.4,0.2,0.1", help="adaptive tolerances, relit relative (default 0.4,0.2,0.1)")
+    p.add_argument("--tols", default="0.8,0.4,0.2,0.1,0.05",
+                   help="adaptive tolerances, relit relative (default 0.8,0.4,0.2,0.1,0.05)")
     p.add_argument("--samples", type=int, default=1024, help="bake samples per vertex (default 1024)")
     p.add_argument("--gt-samples", type=int, default=512, help="ground-truth samples per pixel (default 512)")
     p.add_argument("--max-level", type=int, default=3, help="uniform subdivision levels, x4 each (default 3: x64)")
@@ -129,7 +131,7 @@ def _load(name: str, spec: dict):
     if "scene" in spec:
         sc = load_scene(spec["scene"])
         mesh = load_mesh(sc.mesh, up=sc.up)
-        bands = sc.bake["bands"] if isinstance(sc.bake["bands"], int) else 8
+        bands = spec.get("bands") or (sc.bake["bands"] if isinstance(sc.bake["bands"], int) else 8)
         cam = {k: sc.camera[k] for k in ("eye", "target", "direction", "fov")}
         return mesh, load_lighting(sc, bands), cam, bands
     mesh = load_mesh(spec["mesh"])
@@ -176,11 +178,11 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     kw = dict(n_bands=bands, samples=samples, workers=workers, seed=0)
     rows, images = [], {}
 
-    def add(variant, level, tf, seconds, stopped=""):
+    def add(variant, level, tf, seconds, stopped="", passes=""):
         img = _render(tf, light, cam)
         e = relative_rmse(img, truth)
         rows.append([name, variant, level, int(len(tf.vertices)), int(len(tf.faces)), seconds, e, band_limit,
-                     noise, stopped])
+                     noise, stopped, passes])
         log(f"[{name}] {variant} {level}: {len(tf.vertices)} vertices, {seconds:.2f} s, per-pixel error {e:.4f}")
         return img
 
@@ -209,7 +211,8 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
         t = time.perf_counter()
         tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), light=light.coeffs,
                          bake_kwargs=kw)
-        img = add("adaptive", tol, tf, time.perf_counter() - t, tf.meta["refine"]["stopped"])
+        img = add("adaptive", tol, tf, time.perf_counter() - t, tf.meta["refine"]["stopped"],
+                  tf.meta["refine"]["passes"])
         best = img
     images["refined"] = best
     images["truth"] = truth.image
