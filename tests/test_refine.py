@@ -227,3 +227,24 @@ def test_cli_budget_note(tmp_path, capsys):
     assert "--max-vertices 40 reached before --tol 0.1" in err
     r = load_transfer(out).meta["refine"]
     assert r["stopped"] == "budget reached" and 28 < r["vertices"] <= 40 and r["edges_over_tol"] > 0
+
+
+def test_study_surface_quick_trends(tmp_path):
+    import csv
+
+    pytest.importorskip("matplotlib")
+    assert main(["study", "surface", "--quick", "-o", str(tmp_path), "--figure", str(tmp_path / "side.png")]) == 0
+    with open(tmp_path / "surface.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert (tmp_path / "surface.png").stat().st_size > 0 and (tmp_path / "side.png").stat().st_size > 0
+    err = {(r["variant"], r["level_or_tol"]): float(r["rel_rmse"]) for r in rows}
+    verts = {(r["variant"], r["level_or_tol"]): int(r["vertices"]) for r in rows}
+    base = err[("input", "0")]
+    # seeded runs: measured 0.251 (input), 0.242 / 0.168 (x4 / x16), 0.122 / 0.140 (adaptive 0.3 / 0.1); the
+    # margins are for other machines' float kernels only, which move these by ~1e-6
+    assert err[("uniform", "16")] < err[("uniform", "4")] < base
+    adaptive = sorted((float(k[1]), v) for k, v in err.items() if k[0] == "adaptive")
+    assert all(e < 0.8 * base for _, e in adaptive)
+    # a tighter tolerance adds vertices
+    counts = [verts[("adaptive", f"{t:g}")] for t, _ in sorted(adaptive, reverse=True)]
+    assert counts == sorted(counts) and counts[0] > verts[("input", "0")]

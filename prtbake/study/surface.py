@@ -63,8 +63,9 @@ def _scenes():
     repo = Path(__file__).resolve().parents[2] / "scenes"
     return {
         "truck": dict(mesh=d / "meshes" / "gltf" / "CesiumMilkTruck.glb", probe=grace, bands=8, window="none"),
+        # looking in through the open front, where the probe's light enters
         "cornell": dict(mesh=d / "meshes" / "cornell_box_mcguire" / "CornellBox-Original.obj", probe=grace, bands=8,
-                        window="none"),
+                        window="none", direction=(0.0, 0.25, 1.0)),
         "duck": dict(mesh=d / "meshes" / "gltf" / "Duck.glb", probe=grace, bands=8, window="none"),
         "spot": dict(mesh=d / "meshes" / "spot" / "spot_triangulated.obj", probe=grace, bands=8, window="none"),
         # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at
@@ -135,7 +136,8 @@ def _load(name: str, spec: dict):
         cam = {k: sc.camera[k] for k in ("eye", "target", "direction", "fov")}
         return mesh, load_lighting(sc, bands), cam, bands
     mesh = load_mesh(spec["mesh"])
-    return mesh, resolve_probe(str(spec["probe"]), n_bands=spec["bands"], window=spec["window"]), {}, spec["bands"]
+    light = resolve_probe(str(spec["probe"]), n_bands=spec["bands"], window=spec["window"])
+    return mesh, light, {"direction": spec.get("direction")}, spec["bands"]
 
 
 # ----------------------------------------------------------------------------
