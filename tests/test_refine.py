@@ -227,6 +227,11 @@ def test_cli_budget_note(tmp_path, capsys):
     assert "--max-vertices 40 reached before --tol 0.1" in err
     r = load_transfer(out).meta["refine"]
     assert r["stopped"] == "budget reached" and 28 < r["vertices"] <= 40 and r["edges_over_tol"] > 0
+    # the refined file works unchanged downstream
+    assert main(["relight", str(out), "--probe", "procedural:sky", "-o", str(tmp_path / "rad.npz")]) == 0
+    assert main(["render", str(out), "--probe", "procedural:sky", "--size", "32x24", "-o",
+                 str(tmp_path / "img.png")]) == 0
+    assert (tmp_path / "img.png").stat().st_size > 0
 
 
 def test_study_surface_quick_trends(tmp_path):
@@ -248,3 +253,19 @@ def test_study_surface_quick_trends(tmp_path):
     # a tighter tolerance adds vertices
     counts = [verts[("adaptive", f"{t:g}")] for t, _ in sorted(adaptive, reverse=True)]
     assert counts == sorted(counts) and counts[0] > verts[("input", "0")]
+
+
+@pytest.mark.parametrize("kw", [dict(mode="interreflected", bounces=1, samples=64, n_bands=3),
+                                dict(n_bands="auto", samples=64, tol=0.2),
+                                dict(mode="unshadowed", n_bands=3)])
+def test_other_modes_refine_into_valid_files(tmp_path, kw):
+    m = box_on_floor()
+    tf = refine_bake(m, tol=0.1, max_vertices=120, bake_kwargs=dict(kw, seed=1))
+    save_transfer(tmp_path / "x.npz", tf)  # validates shapes, bands and the mesh hash
+    back = load_transfer(tmp_path / "x.npz")
+    assert back.transfer.shape[0] == len(back.vertices) == tf.meta["refine"]["vertices"]
+    if kw.get("mode") == "unshadowed":
+        # the closed form depends on the normal alone: flat faces with flat normals have nothing to refine
+        assert tf.meta["refine"]["added"] == 0
+    else:
+        assert tf.meta["refine"]["added"] > 0
