@@ -566,8 +566,11 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
         "untested_edges": remaining[2],
         "last_pass": {"worst_miss": last[0], "rms_miss": last[1], "edges_over_tol": int(last[2])},
         "input_detail_vertices": int(detail),
-        "estimate": ("candidate edge midpoints baked on the mesh with those edges split, the baked vertices "
-                     "skipped as orphans" if not whole else "the whole split mesh baked (interreflected)"),
+        "estimate": ("candidate edge midpoints baked (two seeded halves of the detection samples) on the mesh with "
+                     "those edges split, the baked vertices skipped as orphans; kept midpoints baked again at the "
+                     "full count" if rebake else "candidate edge midpoints baked on the mesh with those edges split"
+                     + (" (the whole split mesh: interreflected), then the refined mesh baked" if whole else "")),
+        "detect_samples": sum(int(k.get("samples", 0) or 0) for k in halves) if rebake else None,
         "new_vertex_index": -1,
     }
     if stopped == "budget reached":

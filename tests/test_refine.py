@@ -269,3 +269,23 @@ def test_other_modes_refine_into_valid_files(tmp_path, kw):
         assert tf.meta["refine"]["added"] == 0
     else:
         assert tf.meta["refine"]["added"] > 0
+
+
+def test_viewer_serves_a_refined_glb(tmp_path, refined_box):
+    import http.client
+
+    from prtbake.viewer.server import ViewerServer
+
+    _, tf = refined_box
+    path = save_transfer(tmp_path / "r.glb", tf)
+    with ViewerServer(str(path), "procedural:sky") as s:
+        conn = http.client.HTTPConnection("127.0.0.1", s.port, timeout=10)
+        try:
+            conn.request("GET", "/api/transfer/0.bin")
+            r = conn.getresponse()
+            body = r.read()
+        finally:
+            conn.close()
+    assert r.status == 200
+    t = np.frombuffer(body, "<f4").reshape(len(tf.vertices), -1)
+    np.testing.assert_array_equal(t[:, :16], tf.transfer)

@@ -49,8 +49,8 @@ def register(sub):
     p.add_argument("--samples", default=str(DEFAULT_SAMPLES), metavar="S|auto",
                    help=f"directions per vertex, or 'auto' (adaptive to --tol; default {DEFAULT_SAMPLES})")
     p.add_argument("--tol", default=DEFAULT_TOL, metavar="T",
-                   help=f"tolerance for 'auto' and --refine auto, a fraction of a fully open white vertex's transfer norm (with --probe, of the relit radiance) "
-                        f"(default {DEFAULT_TOL})")
+                   help=f"tolerance for 'auto' and --refine auto, a fraction of a fully open white vertex's transfer "
+                        f"norm (with --probe, of the relit radiance) (default {DEFAULT_TOL})")
     p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=SAMPLERS,
                    help=f"direction sampler (default: {DEFAULT_SAMPLER})")
     p.add_argument("--no-control-variate", dest="control_variate", action="store_false",
@@ -63,7 +63,7 @@ def register(sub):
     p.add_argument("--probe", default=None, metavar="FILE|SPEC",
                    help="the light the bake will be relit with (as for relight: EXR/HDR file, procedural:sky, "
                         "'sun-sky', ...): makes --bands auto keep the fewest bands whose relit error under it "
-                        "is at most --tol (relative radiance)")
+                        "is at most --tol (relative radiance), and --refine auto measure its misses in relit radiance")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
     p.add_argument("--refine", default="off", metavar="auto|off",
@@ -160,20 +160,14 @@ def run(args) -> int:
     mesh = load_mesh(args.mesh, up=args.up)
     light = None
     if args.probe is not None:
-        if args.refine == "auto":
+        if bands != "auto" and args.refine == "off":
+            log(f"--probe only informs --bands auto and --refine auto; baking {bands} bands as asked")
+        else:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
 
             light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS if bands == "auto" else bands, up=mesh.up,
                                   flip=args.probe_flip, window="none").coeffs
-        elif bands != "auto":
-            log(f"--probe only informs --bands auto; baking {bands} bands as asked")
-        else:
-            from ..bake import AUTO_MAX_BANDS
-            from ..scenes import resolve_probe
-
-            light = resolve_probe(args.probe, n_bands=AUTO_MAX_BANDS, up=mesh.up, flip=args.probe_flip,
-                                  window="none").coeffs
     kw = dict(n_bands=bands, mode=args.mode, bounces=bounces, samples=samples, sampler=args.sampler, seed=seed,
               tol=tol, workers=workers, progress=not args.quiet, robust=args.robust, log=log, light=light,
               scheduler=scheduler, dask_workers=dask_workers, checkpoint=folder, resume=args.resume,
