@@ -141,7 +141,7 @@ def edges(mesh: Mesh) -> EdgeSet:
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     ve, inv = np.unique(np.stack([lo, hi], axis=1), axis=0, return_inverse=True)
     inv = inv.ravel()
-    pid = _row_ids(V)
+    pid = _row_ids(V + 0.0)  # + 0.0 turns −0.0 into 0.0: one position, one key
     plo, phi = np.minimum(pid[ve[:, 0]], pid[ve[:, 1]]), np.maximum(pid[ve[:, 0]], pid[ve[:, 1]])
     geo = _row_ids(np.stack([plo, phi], axis=1)) if len(ve) else np.zeros(0, np.int64)
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)

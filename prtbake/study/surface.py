@@ -310,6 +310,17 @@ def summarise(rows, seconds):
     return "\n".join(lines) + "\n"
 
 
+def _check_trends(rows) -> None:
+    """The quick run's trends: finer uniform subdivision and every adaptive run beat the input mesh."""
+    err = {(r[1], r[2]): r[6] for r in rows}
+    base = err[("input", 0)]
+    uniform = [err[k] for k in sorted(k for k in err if k[0] == "uniform")]
+    adaptive = [e for k, e in err.items() if k[0] == "adaptive"]
+    if not (uniform[-1] < base and all(e < base for e in adaptive)):
+        raise PrtbakeError(f"study surface --quick: the per-pixel error did not fall (input {base:.4f}, uniform "
+                           f"{', '.join(f'{e:.4f}' for e in uniform)}, adaptive {', '.join(f'{e:.4f}' for e in adaptive)})")
+
+
 def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -345,6 +356,8 @@ def run(args) -> int:
         rows += r
         first = first or images
         _write_csv(out / "surface.csv", rows)  # after each scene: a long run keeps what it measured
+    if args.quick:
+        _check_trends(rows)
     plot(rows, out / "surface.png")
     _write_text(out / "surface.md", summarise(rows, time.perf_counter() - t0))
     if args.figure:
