@@ -399,7 +399,6 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         and output vertex counts, passes, why it stopped and the error
         reached.
     """
-    from .bake import bake
 
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0 < tol < math.inf):
         raise ValueError(f"tol must be a positive finite number, got {tol!r}")

@@ -156,7 +156,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
                   log=print):
     """Rows of :data:`HEADER` for one scene, and the images (input, best adaptive, truth)."""
     from ..bake import bake, ray_origin_dirs
-    from ..groundtruth import ground_truth_radiance
+    from ..groundtruth import LUMINANCE, ground_truth_radiance
     from ..pixeltruth import pixel_ground_truth, relative_rmse
     from ..raycast import RayScene
     from ..refine import refine_bake, subdivide
@@ -170,8 +170,6 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     truth = pixel_ground_truth(scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, light.image, cam,
                                up=mesh.up, samples=gt_samples, seed=1, workers=workers)
     m = truth.mask
-    from ..groundtruth import LUMINANCE
-
     yt = truth.image[m].astype(np.float64) @ LUMINANCE
     noise = float(np.sqrt(np.mean((truth.half_difference[m].astype(np.float64) @ LUMINANCE) ** 2)
                           / np.mean(yt ** 2)))
