@@ -37,7 +37,8 @@ from __future__ import annotations
 import numpy as np
 
 from .bake import tangent_frames
-from .render import latlong_pixel, world_to_sh
+from .frames import sh_frame_matrix
+from .lighting.geometry import latlong_cell_solid_angle, latlong_nearest_pixel, latlong_theta_edges
 from .parallel import one_blas_thread, thread_count, thread_map
 from .sampling import as_generator, square_to_cosine_hemisphere
 
@@ -70,9 +71,9 @@ class ProbeSampler:
             raise ValueError("probe image must be non-negative")
         H, W = img.shape[:2]
         self.image, self.H, self.W = img, H, W
-        t = np.pi * np.arange(H + 1) / H
-        self.cos_edges = np.cos(t)  # decreasing: row r spans cos_edges[r] .. cos_edges[r+1]
-        self.row_solid_angle = (2 * np.pi / W) * (self.cos_edges[:-1] - self.cos_edges[1:])
+        self.cos_edges = np.cos(latlong_theta_edges(H))  # decreasing: row r spans cos_edges[r] .. cos_edges[r+1]
+        # the cells' measure from the very edges sample() draws z between, so sample and pdf agree
+        self.row_solid_angle = latlong_cell_solid_angle(self.cos_edges[:-1], self.cos_edges[1:], W)
         w = (img @ LUMINANCE) * self.row_solid_angle[:, None]
         total = w.sum()
         self.empty = not total > 0
@@ -97,9 +98,7 @@ class ProbeSampler:
 
     def pixel_of(self, dirs):
         """Pixel index (n,) that contains each SH-frame direction (n, 3)."""
-        r, c = latlong_pixel(dirs, self.H, self.W)
-        ri = np.clip(np.floor(r + 0.5).astype(np.int64), 0, self.H - 1)
-        ci = np.mod(np.floor(c + 0.5).astype(np.int64), self.W)
+        ri, ci = latlong_nearest_pixel(dirs, self.H, self.W)
         return ri * self.W + ci
 
     def pdf_of_pixel(self, k):
@@ -197,7 +196,7 @@ def ground_truth_radiance(scene, points, normals, albedo, probe, *, up: str = "y
     R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
     if R.shape != (3, 3):
         raise ValueError(f"rotation must be a (3, 3) matrix, got {R.shape}")
-    M = R.T @ world_to_sh(up)
+    M = R.T @ sh_frame_matrix(up)
     sampler = ProbeSampler(probe)
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         seed = int(rng)

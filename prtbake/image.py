@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PrtbakeError
-from .io import atomic_output
+from .io import atomic_output, exr
 
 __all__ = [
     "TONEMAPS",
@@ -108,10 +107,9 @@ def write_exr(path, image, *, half: bool = False, header: dict | None = None) ->
 
     ``half=True`` stores float16 (values beyond ±65504 become ±Inf, so it
     refuses them); otherwise float32.  ``header`` adds string attributes.
-    Atomic: on failure the destination is untouched.
+    Atomic: on failure the destination is untouched.  The file is written by
+    :func:`prtbake.io.exr.write_exr`.
     """
-    import OpenEXR
-
     a = _check_image(image)
     if not np.isfinite(a).all():
         raise ValueError("image must be finite to write an EXR (found NaN or Inf)")
@@ -121,41 +119,18 @@ def write_exr(path, image, *, half: bool = False, header: dict | None = None) ->
         data = np.ascontiguousarray(a, dtype=np.float16)
     else:
         data = np.ascontiguousarray(a, dtype=np.float32)
-    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    for k, v in (header or {}).items():
-        hdr[str(k)] = str(v)
-    path = Path(path)
-    with atomic_output(path) as tmp:
-        OpenEXR.File(hdr, {"RGB": data}).write(str(tmp))
-    return path
+    return exr.write_exr(path, data, header={str(k): str(v) for k, v in (header or {}).items()})
 
 
 def read_exr(path) -> np.ndarray:
     """Read an RGB(A) EXR written by :func:`write_exr` (or any RGB EXR) as (H, W, 3) float32.
 
     The alpha channel, if present, is dropped.  This is the image reader of
-    the regression suite; light probes go through
-    :func:`prtbake.lighting.load_probe`, which also handles probe layouts.
+    the regression suite: the pixels of :func:`prtbake.io.exr.read_exr`
+    (which light probes go through too, :func:`prtbake.lighting.read_probe`,
+    adding their layouts).
     """
-    import OpenEXR
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such EXR file: {path}")
-    try:
-        f = OpenEXR.File(str(path))
-    except Exception as exc:  # OpenEXR raises RuntimeError on a bad file
-        raise PrtbakeError(f"cannot read EXR {path}: {exc}") from None
-    ch = f.channels()
-    if "RGB" in ch:
-        px = ch["RGB"].pixels
-    elif "RGBA" in ch:
-        px = ch["RGBA"].pixels[..., :3]
-    elif all(k in ch for k in "RGB"):
-        px = np.stack([ch[k].pixels for k in "RGB"], axis=-1)
-    else:
-        raise PrtbakeError(f"EXR {path} has no R, G, B channels (has {sorted(ch)})")
-    return np.asarray(px, dtype=np.float32)
+    return exr.read_exr(path).rgb
 
 
 def write_png(path, image, *, exposure: float = 0.0, method: str = "aces") -> Path:

@@ -6,11 +6,13 @@ same interpolation the baker's bounces use); a pixel whose ray escapes shows
 the lighting in that direction: with the lighting turned by R,
 L'(ω) = L(Rᵀω), looked up in the probe image in the SH frame
 (d_sh = P d_world, ``docs/conventions.md``), bilinearly with the azimuth
-wrapped — or, for an analytic light, its SH expansion.
+wrapped — or, for an analytic light, its SH expansion (the backgrounds of
+:mod:`prtbake.lighting.backgrounds`).
 
 The camera looks from ``eye`` at ``target``; ``fov`` is the *vertical* field
 of view in degrees; image row 0 is the top.  :func:`frame_mesh` places it so
-that the mesh's bounding sphere fills the view.
+that the mesh's bounding sphere fills the view, by default from
+:func:`default_camera_direction`.
 """
 
 from __future__ import annotations
@@ -20,9 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .frames import sh_frame_matrix
+from .lighting.backgrounds import constant_background, probe_background, sh_background
+from .lighting.geometry import latlong_lookup, latlong_pixel
 
+# The backgrounds and the lat-long lookups live in prtbake.lighting; they are
+# re-exported here, where the renderer's callers have always found them.
 __all__ = [
     "world_to_sh",
+    "default_camera_direction",
     "Camera",
     "frame_mesh",
     "latlong_lookup",
@@ -36,6 +43,11 @@ __all__ = [
 
 #: (3, 3) P with d_sh = P @ d_world (docs/conventions.md).
 world_to_sh = sh_frame_matrix
+
+
+def default_camera_direction(up: str) -> tuple[float, float, float]:
+    """World direction from the target towards the default eye: front, a little right and above."""
+    return (0.45, 0.5, 1.0) if up == "y" else (0.45, -1.0, 0.5)
 
 
 def _unit(v, name):
@@ -119,11 +131,8 @@ def frame_mesh(vertices, *, up: str = "y", direction=None, fov: float = 40.0, wi
     field of view.  ``eye``/``target`` override the computed ones.
 
     ``direction`` (world, from the target towards the eye) defaults to
-    :func:`prtbake.scenes.default_camera_direction`; the camera's up is the
-    world up axis.
+    :func:`default_camera_direction`; the camera's up is the world up axis.
     """
-    from .scenes import default_camera_direction
-
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
         raise ValueError(f"vertices must have shape (v, 3) with v >= 1, got {v.shape}")
@@ -141,108 +150,6 @@ def frame_mesh(vertices, *, up: str = "y", direction=None, fov: float = 40.0, wi
     if np.linalg.norm(fwd) > 0 and np.linalg.norm(np.cross(fwd / np.linalg.norm(fwd), upv)) < 1e-6:
         upv = np.array([0.0, 0.0, -1.0]) if up == "y" else np.array([0.0, 1.0, 0.0])
     return Camera(tuple(eye), tuple(centre), tuple(upv), fov, width, height)
-
-
-# ----------------------------------------------------------------------------
-# lat-long lookups (SH frame)
-# ----------------------------------------------------------------------------
-def latlong_pixel(dirs_sh, height: int, width: int):
-    """Continuous pixel coordinates (row, col) of SH-frame unit directions, (...,) each.
-
-    Inverse of the pixel-centre map θ = π(r+½)/H, φ = 2π(c+½)/W: the centre of
-    pixel (r, c) maps to exactly (r, c); col is in [−½, W−½).
-    """
-    d = np.asarray(dirs_sh, dtype=np.float64)
-    theta = np.arccos(np.clip(d[..., 2], -1.0, 1.0))
-    phi = np.mod(np.arctan2(d[..., 1], d[..., 0]), 2 * np.pi)
-    return theta * height / np.pi - 0.5, phi * width / (2 * np.pi) - 0.5
-
-
-def latlong_lookup(image, dirs_sh, *, interpolation: str = "bilinear") -> np.ndarray:
-    """Sample a lat-long probe at SH-frame directions: (..., 3) → (..., 3) float64.
-
-    ``bilinear`` wraps in azimuth and clamps at the poles; ``nearest`` returns
-    the pixel that contains the direction (the piecewise-constant probe the
-    projection and the ground-truth renderer integrate).
-    """
-    img = np.asarray(image)
-    H, W = img.shape[:2]
-    r, c = latlong_pixel(dirs_sh, H, W)
-    if interpolation == "nearest":
-        ri = np.clip(np.floor(r + 0.5).astype(np.int64), 0, H - 1)
-        ci = np.mod(np.floor(c + 0.5).astype(np.int64), W)
-        return img[ri, ci].astype(np.float64)
-    if interpolation != "bilinear":
-        raise ValueError(f"interpolation must be 'bilinear' or 'nearest', got {interpolation!r}")
-    r = np.clip(r, 0, H - 1)
-    r0 = np.minimum(np.floor(r).astype(np.int64), H - 1)
-    r1 = np.minimum(r0 + 1, H - 1)
-    fr = (r - r0)[..., None]
-    c0f = np.floor(c)
-    fc = (c - c0f)[..., None]
-    c0 = np.mod(c0f.astype(np.int64), W)
-    c1 = np.mod(c0 + 1, W)
-    top = img[r0, c0] * (1 - fc) + img[r0, c1] * fc
-    bot = img[r1, c0] * (1 - fc) + img[r1, c1] * fc
-    return (top * (1 - fr) + bot * fr).astype(np.float64)
-
-
-def _check_R(rotation):
-    if rotation is None:
-        return np.eye(3)
-    R = np.asarray(rotation, dtype=np.float64)
-    if R.shape != (3, 3):
-        raise ValueError(f"rotation must be a (3, 3) matrix, got {R.shape}")
-    return R
-
-
-def probe_background(image, *, up: str = "y", rotation=None, interpolation: str = "bilinear"):
-    """Background function world dirs (n, 3) → radiance (n, 3) of a lat-long probe turned by R.
-
-    L'(ω) = L(Rᵀ P ω_world): the probe pixel that, before the rotation, lay in
-    the direction the light now comes from.
-    """
-    P, R = world_to_sh(up), _check_R(rotation)
-    M = R.T @ P
-    img = np.asarray(image, dtype=np.float32)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"probe image must have shape (H, W, 3), got {img.shape}")
-
-    def bg(dirs_world):
-        return latlong_lookup(img, np.asarray(dirs_world) @ M.T, interpolation=interpolation)
-
-    return bg
-
-
-def sh_background(light_coeffs, *, up: str = "y", rotation=None):
-    """Background of an SH light (c, 3), turned by R (coefficients rotated with prtbake.rotation).
-
-    Negative values of the truncated expansion (ringing) are clamped to 0.
-    """
-    from .relight import rotate_light
-    from .sh import reconstruct
-
-    L = np.asarray(light_coeffs, dtype=np.float64)
-    if rotation is not None:
-        L = rotate_light(L, _check_R(rotation))
-    P = world_to_sh(up)
-
-    def bg(dirs_world):
-        d = np.asarray(dirs_world, dtype=np.float64) @ P.T
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        return np.maximum(reconstruct(L, d), 0.0)
-
-    return bg
-
-
-def constant_background(rgb=(0.0, 0.0, 0.0)):
-    """Background of one colour (n, 3)."""
-    c = np.asarray(rgb, dtype=np.float64).reshape(3)
-
-    def bg(dirs_world):
-        return np.broadcast_to(c, np.shape(dirs_world)).copy()
-
-    return bg
 
 
 def render(scene, faces, vertex_radiance, camera: Camera, background=None) -> np.ndarray:

@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
+from .lighting.resolve import ANALYTIC_LIGHTS, Lighting, analytic_light, parse_light_spec, resolve_probe
+from .render import default_camera_direction
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -68,11 +70,6 @@ DEFAULTS = {
 }
 
 _MODES = ("unshadowed", "shadowed", "interreflected")
-
-
-def default_camera_direction(up: str) -> tuple[float, float, float]:
-    """World direction from the target towards the default eye: front, a little right and above."""
-    return (0.45, 0.5, 1.0) if up == "y" else (0.45, -1.0, 0.5)
 
 
 @dataclass
@@ -279,223 +276,8 @@ def list_scenes(folder=None) -> list[Path]:
 
 
 # ----------------------------------------------------------------------------
-# lighting: probe files, procedural probes and analytic lights
+# the scene's lighting (the resolver itself is prtbake.lighting.resolve)
 # ----------------------------------------------------------------------------
-#: Analytic lights of ``--probe`` / ``probe.analytic`` and their keys (see :func:`parse_light_spec`).
-ANALYTIC_LIGHTS = {
-    "constant": ("rgb",),
-    "directional": ("dir", "elev", "az", "rgb"),
-    "cone": ("dir", "elev", "az", "angle", "rgb"),
-    "sun-sky": ("dir", "elev", "az", "sun_rgb", "sun_angle", "zenith_rgb", "horizon_rgb", "ground_rgb"),
-    "studio": (),
-}
-
-
-@dataclass
-class Lighting:
-    """Lighting in the SH frame: coefficients, and the probe image when there is one.
-
-    Attributes
-    ----------
-    coeffs : (c, 3) float64
-        SH-frame light coefficients.
-    image : (H, W, 3) float32 or None
-        The lat-long probe image (SH frame) the coefficients were projected
-        from; None for an analytic light.
-    up : {"y", "z"}
-        The world up axis the lighting was made for.
-    label : str
-        What it is (a file name or the spec).
-    convention : str or None
-        The convention a probe file was read in (:data:`prtbake.lighting.CONVENTIONS`);
-        ``"internal"`` for a procedural probe (drawn in the internal layout), None for an
-        analytic light.
-    convention_note : str
-        Why that convention (:meth:`prtbake.lighting.ProbeImage.summary`); empty when none.
-    """
-
-    coeffs: object
-    image: object
-    up: str
-    label: str
-    convention: str | None = None
-    convention_note: str = ""
-
-    def background(self, rotation=None):
-        """World dirs (n, 3) → radiance (n, 3) of this lighting turned by ``rotation``."""
-        from .render import probe_background, sh_background
-
-        if self.image is not None:
-            return probe_background(self.image, up=self.up, rotation=rotation)
-        return sh_background(self.coeffs, up=self.up, rotation=rotation)
-
-
-def _spec_vector(name, key, text, n=3):
-    try:
-        v = [float(x) for x in text.split(",")]
-    except ValueError:
-        v = []
-    if len(v) == 1 and n == 3 and key.endswith("rgb"):
-        v = v * 3
-    if len(v) != n or not all(math.isfinite(x) for x in v):
-        raise ValueError(f"analytic light {name!r}: {key} must be {n} comma-separated numbers, got {text!r}")
-    return v
-
-
-def parse_light_spec(spec: str) -> tuple[str, dict]:
-    """Split ``NAME[:key=value]...`` into the light's name and its keys.
-
-    Grammar: fields separated by ``:``; a vector value is comma-separated
-    (``dir=0,1,0``; a single number for an ``*rgb`` key is grey).  Keys:
-
-    ============  =====================================================
-    ``constant``  ``rgb`` (default 1)
-    ``directional`` ``dir`` (world frame, default the up axis) or ``elev``/``az``
-                  (degrees in the SH frame: elevation above the horizon,
-                  azimuth φ as the lat-long columns), ``rgb`` (default 1)
-    ``cone``      as directional, plus ``angle`` (half-angle, degrees, default 30)
-    ``sun-sky``   ``dir`` or ``elev``/``az`` of the sun (default
-                  :data:`prtbake.lighting.DEFAULT_SUN`), ``sun_angle`` (degrees),
-                  ``sun_rgb``, ``zenith_rgb``, ``horizon_rgb``, ``ground_rgb``
-    ``studio``    no keys (:data:`prtbake.lighting.STUDIO_SOFTBOXES`)
-    ============  =====================================================
-
-    >>> parse_light_spec("directional:dir=0,1,0:rgb=2")
-    ('directional', {'dir': [0.0, 1.0, 0.0], 'rgb': [2.0, 2.0, 2.0]})
-    """
-    parts = str(spec).split(":")
-    name = parts[0].strip().lower()
-    if name not in ANALYTIC_LIGHTS:
-        raise ValueError(f"unknown analytic light {name!r} (known: {', '.join(ANALYTIC_LIGHTS)})")
-    keys = {}
-    for field_ in parts[1:]:
-        if "=" not in field_:
-            raise ValueError(f"analytic light {name!r}: expected key=value, got {field_!r}")
-        k, v = (x.strip() for x in field_.split("=", 1))
-        if k not in ANALYTIC_LIGHTS[name]:
-            allowed = ", ".join(ANALYTIC_LIGHTS[name]) or "none"
-            raise ValueError(f"analytic light {name!r}: unknown key {k!r} (keys: {allowed})")
-        if k in keys:
-            raise ValueError(f"analytic light {name!r}: key {k!r} given twice")
-        keys[k] = _spec_vector(name, k, v, 3 if k in ("dir",) or k.endswith("rgb") else 1)
-        if len(keys[k]) == 1:
-            keys[k] = keys[k][0]
-    if "dir" in keys and ("elev" in keys or "az" in keys):
-        raise ValueError(f"analytic light {name!r}: give either dir or elev/az, not both")
-    return name, keys
-
-
-def analytic_light(spec: str, n_bands: int, up: str = "y"):
-    """(c, 3) SH-frame coefficients of an analytic light spec (:func:`parse_light_spec`)."""
-    from . import lighting as lt
-
-    name, k = parse_light_spec(spec)
-
-    def direction(default_sh):
-        if "dir" in k:
-            d = np.asarray(k["dir"], dtype=np.float64)
-            if not np.linalg.norm(d) > 0:
-                raise ValueError(f"analytic light {name!r}: dir must be non-zero")
-            return lt.to_sh_frame(d / np.linalg.norm(d), up)
-        if "elev" in k or "az" in k:
-            e, a = np.radians(k.get("elev", 90.0)), np.radians(k.get("az", 0.0))
-            return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        return np.asarray(default_sh, dtype=np.float64)
-
-    rgb = k.get("rgb", [1.0, 1.0, 1.0])
-    if name == "constant":
-        return lt.constant_light(rgb, n_bands)
-    if name == "directional":
-        return lt.directional_light(direction([0, 0, 1]), rgb, n_bands)
-    if name == "cone":
-        return lt.cone_light(direction([0, 0, 1]), np.radians(k.get("angle", 30.0)), rgb, n_bands)
-    if name == "sun-sky":
-        params = {p: k[p] for p in ("sun_rgb", "zenith_rgb", "horizon_rgb", "ground_rgb") if p in k}
-        if "sun_angle" in k:
-            params["sun_half_angle"] = np.radians(k["sun_angle"])
-        return lt.sun_and_sky(direction(lt.DEFAULT_SUN), n_bands, **params)
-    return lt.studio_light(n_bands)
-
-
-def resolve_probe(spec, *, n_bands: int, up: str = "y", flip: bool = False, window: str = "none",
-                  height: int = 128, clamp_negative: bool = False, convention: str | None = None) -> Lighting:
-    """Lighting from a ``--probe`` argument: a probe file, ``procedural:NAME`` or an analytic spec.
-
-    A string that names an existing file is a probe (lat-long or angular,
-    read in ``convention``, default the one the file declares, else ``"angular"`` for a
-    square image and ``"openexr"`` for a 2:1 one: :func:`prtbake.lighting.read_probe`);
-    ``procedural:sky`` / ``procedural:studio`` is a procedural probe image of
-    :mod:`prtbake.procedural` (``height`` rows); anything else is parsed as an
-    analytic light (:func:`parse_light_spec`).
-    """
-    from . import lighting as lt
-
-    text = str(spec)
-    p = Path(text)
-    if p.is_file():
-        probe = lt.read_probe(p, convention=convention, flip=flip,
-                              negative="clamp" if clamp_negative else "error")
-        img = probe.image
-        coeffs = lt.project_probe(img, n_bands, layout=probe.layout, up=up, window=window)
-        if probe.layout == "angular":
-            img = _angular_to_latlong(img, up)
-        return Lighting(coeffs, img, up, p.name, probe.convention, probe.summary())
-    if text.startswith("procedural:"):
-        from .procedural import PROBES
-
-        name = text.split(":", 1)[1]
-        if name not in PROBES:
-            raise ValueError(f"--probe procedural:NAME: unknown NAME {name!r} (known: {', '.join(PROBES)})")
-        img = PROBES[name](height)
-        if convention is not None:
-            raise ValueError(f"--probe-convention applies to probe files, not to {text}")
-        if flip:
-            img = np.ascontiguousarray(img[:, ::-1])
-        return Lighting(lt.project_probe(img, n_bands, up=up, window=window), img, up, text, "internal",
-                        "convention internal (procedural image)")
-    looks_like_path = any(s in text for s in ("/", "\\")) or text.lower().endswith((".exr", ".hdr"))
-    if looks_like_path:
-        raise FileNotFoundError(f"probe file not found: {text}")
-    if convention is not None:
-        raise ValueError(f"--probe-convention applies to probe files, not to the analytic light {text!r}")
-    try:
-        coeffs = analytic_light(text, n_bands, up)
-    except ValueError as exc:
-        if text.split(":")[0].lower() not in ANALYTIC_LIGHTS:
-            raise ValueError(f"--probe {text!r} is neither an existing file nor an analytic light "
-                             f"({', '.join(ANALYTIC_LIGHTS)}) nor procedural:NAME") from None
-        raise exc
-    if window not in (None, "none"):
-        from .sh import window as sh_window
-
-        coeffs = sh_window(coeffs, window)
-    return Lighting(coeffs, None, up, text)
-
-
-def _angular_to_latlong(img, up):
-    """Resample an angular-map probe onto a lat-long grid (H = W/2 = its side), nearest pixel.
-
-    Used only for the background and the ground-truth renderer; the SH
-    coefficients are projected from the angular map itself.
-    """
-    from . import lighting as lt
-
-    side = img.shape[0]
-    H, W = side, 2 * side
-    dirs, _ = lt.probe_directions(H, W, "latlong", up)
-    # invert the angular map: SH → probe frame (x, y = up, z) with P_Y_UP (d_sh = P d_probe)
-    d = dirs @ lt.P_Y_UP  # d_probe = Pᵀ d_sh, as rows
-    alpha = np.arccos(np.clip(-d[..., 2], -1, 1))
-    s = np.hypot(d[..., 0], d[..., 1])
-    rho = alpha / np.pi
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(s > 0, -d[..., 0] / s * rho, 0.0)
-        v = np.where(s > 0, d[..., 1] / s * rho, 0.0)
-    c = np.clip(np.floor((u + 1) / 2 * side).astype(int), 0, side - 1)
-    r = np.clip(np.floor((1 - v) / 2 * side).astype(int), 0, side - 1)
-    return np.ascontiguousarray(img[r, c], dtype=np.float32)
-
-
 def probe_spec(scene: Scene) -> str:
     """The scene's probe as a ``--probe`` argument (a file path, ``procedural:NAME`` or an analytic spec)."""
     p = scene.probe

@@ -20,6 +20,7 @@ from prtbake import lighting as L
 from prtbake import sh
 from prtbake.cli import main
 from prtbake.errors import PrtbakeError
+from prtbake.io.exr import rgb_from_channels
 
 DATA = Path(os.environ.get("PRTBAKE_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 PROBES = DATA / "probes"
@@ -112,8 +113,8 @@ def test_exr_mixed_pixel_types_and_luminance(tmp_path):
 def test_channel_dict_both_forms():
     """The parser takes the combined form (default read) and the separate one alike."""
     img = _rand_image(C=4).astype(np.float32)
-    a = L._rgb_from_channels({"RGBA": img})
-    b = L._rgb_from_channels({c: img[..., k] for k, c in enumerate("RGBA")})
+    a = rgb_from_channels({"RGBA": img})
+    b = rgb_from_channels({c: img[..., k] for k, c in enumerate("RGBA")})
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(a, img[..., :3])
 
@@ -510,7 +511,7 @@ def test_procedural_sun_energy_with_the_real_sun_size():
     """A 0.27° sun is smaller than a pixel: its coverage sub-sampling still keeps its energy."""
     img = L.procedural_sky(128, 256, zenith_rgb=0, horizon_rgb=0, ground_rgb=0)
     _, w = L.probe_directions(128, 256)
-    a = L._SKY_DEFAULTS["sun_half_angle"]
+    a = L.SKY_DEFAULTS["sun_half_angle"]
     expect = np.array([3.0, 2.8, 2.5]) / math.sin(a) ** 2 * 2 * math.pi * (1 - math.cos(a))
     np.testing.assert_allclose((img * w[..., None]).sum(axis=(0, 1)), expect, rtol=5e-3)
 

@@ -212,7 +212,7 @@ def test_failed_writes_leave_the_old_file(tmp_path):
         write_exr(target, np.full((2, 2, 3), 1e6, np.float32), half=True)
     assert target.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.exr"]
-    with pytest.raises(PrtbakeError, match="cannot read EXR"):
+    with pytest.raises(PrtbakeError, match="cannot read OpenEXR file"):
         read_exr(target)
 
 

@@ -1,0 +1,15 @@
+"""File input and output: atomic writes, and the one OpenEXR reader and writer.
+
+* :mod:`prtbake.io.atomic` — :func:`atomic_output`, through which every
+  writer in prtbake goes (no half-written file, nothing clobbered on failure);
+* :mod:`prtbake.io.exr` — :func:`read_exr` and :func:`write_exr`, the only
+  code that talks to the OpenEXR binding.  Images (:func:`prtbake.image.read_exr`,
+  :func:`prtbake.image.write_exr`) and light probes
+  (:func:`prtbake.lighting.read_probe`, :func:`prtbake.lighting.write_probe`)
+  both go through them.
+"""
+
+from .atomic import atomic_output, write_bytes_atomic
+from .exr import ExrImage, read_exr, rgb_from_channels, write_exr
+
+__all__ = ["atomic_output", "write_bytes_atomic", "ExrImage", "read_exr", "write_exr", "rgb_from_channels"]
