@@ -37,8 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..frames import check_up as _check_up
-from ..frames import from_sh_frame
+from ..frames import check_up, from_sh_frame
 from .geometry import angular_rows, check_layout, check_probe_size, latlong_directions, latlong_row_solid_angle
 
 __all__ = ["CONVENTIONS", "DEFAULT_CONVENTION", "check_convention", "convention_layout", "convention_up",
@@ -171,7 +170,7 @@ def probe_directions(H, W, layout: str | None = None, up: str = "y", *, frame: s
     ((4, 8, 3), (4, 8), True)
     """
     layout, convention = resolve_layout(layout, convention)
-    up = _check_up(up)
+    up = check_up(up)
     if frame not in ("sh", "world"):
         raise ValueError(f"frame must be 'sh' or 'world', got {frame!r}")
     H, W = check_probe_size(H, W, layout)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import sh
-from ..frames import check_up as _check_up
+from ..frames import check_up
 from ..validate import check_bands
 from .checks import check_probe_array
 from .conventions import column_permutation, probe_directions, resolve_layout
@@ -108,7 +108,7 @@ def project_probe(image, n_bands: int, layout: str | None = None, up: str = "y",
     a = check_probe_array(image)
     n = check_bands(n_bands)
     layout, convention = resolve_layout(layout, convention)
-    _check_up(up)
+    check_up(up)
     H, W = check_probe_size(a.shape[0], a.shape[1], layout)
     grey = a.ndim == 2
     if grey:
@@ -163,7 +163,7 @@ def reconstruct_probe(coeffs, H, W, layout: str = "latlong", up: str = "y") -> n
         raise ValueError("coeffs must be finite")
     n = sh.n_bands_of(f.shape[0])
     layout = check_layout(layout)
-    _check_up(up)
+    check_up(up)
     H, W = check_probe_size(H, W, layout)
     grey = f.ndim == 1
     if grey:
