@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
+# The light-spec resolver lives in prtbake.lighting and the camera default in
+# prtbake.render; both are re-exported here, where callers have found them.
 from .lighting.resolve import ANALYTIC_LIGHTS, Lighting, analytic_light, parse_light_spec, resolve_probe
 from .render import default_camera_direction
 
