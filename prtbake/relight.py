@@ -239,6 +239,8 @@ def relight_transfer(tf, light_coeffs, rotation=None, *, up: str | None = None,
     tf.validate()
     if up is not None:
         tf.check_up(up)
+    if hasattr(tf, "relight"):  # a compressed transfer file (prtbake.compress) relights from its own form
+        return tf.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
     return relight(tf.transfer, light_coeffs, rotation, on_mismatch=on_mismatch)
 
 

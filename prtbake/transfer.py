@@ -199,7 +199,9 @@ class TransferFile:
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise _fail(path, "faces index vertices out of range")
         if not np.isfinite(t).all():
-            raise _fail(path, "transfer holds NaN or Inf")
+            bad = np.flatnonzero(~np.isfinite(t.reshape(v, -1)).all(axis=1))
+            raise _fail(path, f"transfer of vertex {int(bad[0])}" + (f" (and {bad.size - 1} more)" if bad.size > 1
+                                                                     else "") + " holds NaN or Inf")
         return self
 
 
@@ -300,7 +302,9 @@ def load_transfer(path) -> TransferFile:
     :func:`validate_meta`), inconsistent shapes, or (``.npz``) stored
     vertices/faces whose hash is not the meta's ``mesh_hash``.  A ``.glb``
     stores positions in float32, so its ``vertices`` are the float32 values
-    and only the meta's hash (of the baked float64 mesh) is kept.
+    and only the meta's hash (of the baked float64 mesh) is kept.  A
+    compressed ``.npz`` (:mod:`prtbake.compress`) loads as a
+    :class:`prtbake.compress.CompressedTransferFile`, which relights itself.
     """
     path = Path(path)
     suffix = _suffix(path)
@@ -309,6 +313,10 @@ def load_transfer(path) -> TransferFile:
     if suffix == ".npz":
         try:
             with np.load(path, allow_pickle=False) as z:
+                if "transfer" not in z.files and "cpca_weights" in z.files:
+                    from .compress import load_compressed  # a CPCA file, relit from its compressed form
+
+                    return load_compressed(path, z)
                 missing = [k for k in _NPZ_KEYS if k not in z.files]
                 if missing:
                     raise _fail(path, f"not a prtbake transfer file (no {', '.join(missing)})")

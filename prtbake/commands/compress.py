@@ -1,0 +1,104 @@
+"""``prtbake compress T.npz -o T.cpca.npz``: clustered PCA of a transfer, relit straight from the compressed form.
+
+``--clusters K --pca P`` compresses to that size; ``--tol T`` picks the
+smallest stored size whose relit error (relative RMSE over vertices against
+the uncompressed relight, worst over the lights) is at most T.  The lights
+are ``--probe`` unturned and under three seeded random rotations, or, with
+no probe, prtbake's analytic sun-sky and studio lights turned the same way.
+See docs/compression.md.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import PrtbakeError
+
+
+def register(sub):
+    p = sub.add_parser("compress", help="compress a transfer by clustered PCA (relight, render read it directly)",
+                       description="Clustered PCA of a baked transfer (Sloan et al. 2003): per vertex a cluster "
+                                   "and P weights, per cluster a mean and P basis vectors; relight and render "
+                                   "read the result directly.  See docs/compression.md.")
+    p.add_argument("transfer", metavar="TRANSFER", help="transfer file from `prtbake bake` (.npz or .glb)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="compressed transfer (.npz)")
+    add_compress_arguments(p)
+    p.add_argument("--probe", default=None, metavar="FILE|SPEC",
+                   help="the light the transfer will be relit with (as for relight): the metric and --tol's "
+                        "error are measured under it (default: analytic sun-sky and studio lights)")
+    p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
+    p.set_defaults(func=run)
+
+
+def add_compress_arguments(p):
+    p.add_argument("--clusters", type=int, default=None, metavar="K", help="clusters (with --pca)")
+    p.add_argument("--pca", type=int, default=None, metavar="P", help="basis vectors per cluster (with --clusters)")
+    p.add_argument("--tol", type=float, default=None, metavar="T",
+                   help="relative relit error to meet with the smallest stored size (instead of --clusters/--pca)")
+    p.add_argument("--seed", type=int, default=0, help="k-means++ seed (default 0)")
+    p.add_argument("--refine", type=int, default=None, metavar="N",
+                   help="CPCA refinement iterations after k-means (default 8; 0: k-means clusters only)")
+
+
+def check_compress_arguments(clusters, pca, tol, seed, refine):
+    """Range checks of the compression options, with messages naming the flag."""
+    if (clusters is None) != (pca is None):
+        raise PrtbakeError("--clusters and --pca go together")
+    if tol is not None and clusters is not None:
+        raise PrtbakeError("give either --clusters K --pca P or --tol T, not both")
+    if tol is None and clusters is None:
+        raise PrtbakeError("give --clusters K --pca P, or --tol T")
+    if clusters is not None and clusters < 1:
+        raise PrtbakeError(f"--clusters must be >= 1, got {clusters}")
+    if pca is not None and pca < 0:
+        raise PrtbakeError(f"--pca must be >= 0, got {pca}")
+    if tol is not None and not 0 < tol < float("inf"):
+        raise PrtbakeError(f"--tol must be a positive number, got {tol}")
+    if seed < 0:
+        raise PrtbakeError(f"--seed must be >= 0, got {seed}")
+    if refine is not None and refine < 0:
+        raise PrtbakeError(f"--refine must be >= 0, got {refine}")
+
+
+def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False, log=print):
+    """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
+    from ..compress import REFINE, TURNS, compress_transfer_file, save_compressed, turned
+
+    lights, label = None, None
+    if probe is not None:
+        from ..scenes import resolve_probe
+
+        light = resolve_probe(probe, n_bands=tf.n_bands, up=tf.up, flip=probe_flip, window="none")
+        lights = turned(light.coeffs, TURNS, seed)
+        label = f"{light.label}, unturned and under {TURNS - 1} seeded rotations"
+    if pca is not None and pca > tf.transfer.size // max(1, tf.transfer.shape[0]):
+        raise PrtbakeError(f"--pca {pca} is more than the {tf.transfer.size // tf.transfer.shape[0]} values "
+                           "per vertex")
+    ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
+                                        seed=seed, refine=REFINE if refine is None else refine)
+    for n in notes:
+        print(f"prtbake: note: {n}", file=sys.stderr)
+    save_compressed(out, ctf)
+    c = ctf.meta["compression"]
+    log(f"compressed {ctf.transfer.n_vertices} vertices to {c['clusters']} clusters x {c['pca']} pca: "
+        f"{c['stored_bytes'] / 1e6:.3g} MB of {c['uncompressed_bytes'] / 1e6:.3g} MB "
+        f"({c['stored_bytes'] / c['uncompressed_bytes']:.1%}), relit error {c['relit_error']:.3g} "
+        f"(worst over {c['lights']})")
+    log(f"wrote {out}")
+    return ctf
+
+
+def run(args) -> int:
+    from ..transfer import load_transfer
+
+    check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine)
+    out = Path(args.output)
+    if out.suffix.lower() != ".npz":
+        raise PrtbakeError(f"-o must end in .npz, got {args.output!r}")
+    if not out.resolve().parent.is_dir():
+        raise FileNotFoundError(f"output folder does not exist: {out.parent}")
+    tf = load_transfer(args.transfer)
+    compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
+                      refine=args.refine, probe=args.probe, probe_flip=args.probe_flip)
+    return 0

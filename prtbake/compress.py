@@ -1,0 +1,875 @@
+"""Clustered PCA of a transfer (Sloan, Hall, Hart & Snyder 2003), relit straight from the compressed form.
+
+A transfer of v vertices with m values each (m = c for a grey (v, c)
+transfer; m = 3c for a coloured (v, 3, c) one, flattened channel-major: R's
+c coefficients, then G's, then B's) is stored as
+
+* K clusters, each with a mean μ_k (m,) and P orthonormal basis vectors
+  b_{k,1..P} (m,): the first P principal directions of the cluster's
+  centred transfer vectors;
+* per vertex, its cluster id k(v) and P weights w_{v,p} = (x_v − μ_k) · b_{k,p},
+
+so x_v ≈ μ_k + Σ_p w_{v,p} b_{k,p}.  Everything is stored in float32.
+
+Relighting is linear in the transfer, so the exit radiance of vertex v is
+
+    B(v) = (μ_k · L) + Σ_p w_{v,p} (b_{k,p} · L):
+
+the light is projected onto every cluster's mean and basis once (K·(P+1)
+double products of m values, per rotation), and each vertex then costs P
+multiply-adds per channel instead of m.  Those K·(P+1) projections are
+:func:`prtbake.relight.relight` of the means and basis vectors seen as
+transfer vectors, so band truncation, rotation and rotation batches behave
+exactly as for an uncompressed transfer.
+
+The algorithm (``docs/compression.md``):
+
+1. k-means++ seeding (``seed``) on a seeded subsample of at most
+   :data:`INIT_SAMPLE` rows, then Lloyd iterations over every row, in
+   blocks of :data:`BLOCK` rows, until no assignment changes (at most
+   :data:`MAX_ITER`).  An empty cluster is re-seeded at the row farthest
+   from its centre; clusters are dropped only when every row already sits on
+   a centre (fewer distinct rows than K).
+2. Per cluster: the mean, the covariance of the centred rows (float64,
+   accumulated block by block) and its eigenvectors, largest first, each
+   signed so that its largest-magnitude entry is positive.  A direction
+   whose variance is zero (at most :data:`ZERO_VARIANCE` of the cluster's
+   total) is stored as a zero vector with zero weights: a cluster whose
+   vertices are all identical is its mean alone.
+3. Weights: projections of the centred rows onto the float32 basis.
+
+Determinism: BLAS is held to one thread and every block has a fixed shape,
+so the same input gives the same bytes on the same machine whatever the
+thread count.  Across machines (AVX2 against AVX-512 BLAS kernels) only the
+relit error is comparable, not the bytes.
+
+Memory beyond the input: the v cluster ids, the v × P weights, a sort order
+of v indices and one block of :data:`BLOCK` rows at a time.
+
+>>> rng = np.random.default_rng(0)
+>>> t = rng.random((50, 9)).astype(np.float32)
+>>> ct = compress(t, clusters=4, pca=2)
+>>> ct.weights.shape, ct.means.shape, ct.basis.shape
+((50, 2), (4, 9), (4, 2, 9))
+>>> ct.relight(np.eye(9, 3)).shape
+(50, 3)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import PrtbakeError
+from .transfer import TransferFile, mesh_hash, validate_meta
+
+__all__ = [
+    "BLOCK",
+    "INIT_SAMPLE",
+    "MAX_ITER",
+    "REFINE",
+    "band_metric",
+    "ZERO_VARIANCE",
+    "CompressedTransfer",
+    "CompressedTransferFile",
+    "SizeChoice",
+    "compress",
+    "compress_to_tolerance",
+    "cluster_grid",
+    "stored_bytes",
+    "default_lights",
+    "turned",
+    "compress_transfer_file",
+    "relit_error",
+    "save_compressed",
+    "load_compressed",
+    "is_compressed",
+]
+
+#: rows per block of the k-means distances, the covariance and the weights
+#: (a float64 block of 48 values per row is 25 MB)
+BLOCK = 65536
+#: rows the k-means++ seeding draws from (a seeded subsample of larger transfers)
+INIT_SAMPLE = 20000
+#: Lloyd iterations at most (they usually stop earlier, when no row changes cluster)
+MAX_ITER = 15
+#: CPCA refinement iterations after k-means (they stop early when no vertex changes cluster)
+REFINE = 8
+#: --tol refines only the sizes whose k-means-only error is within this factor of the tolerance (the
+#: refinement lowered the bunny's relit error by at most 1.6× in docs/compression.md)
+REFINE_REACH = 2.0
+#: a principal direction carrying at most this fraction of its cluster's variance is noise: stored as zero
+ZERO_VARIANCE = 1e-12
+#: meta["compression"]["method"] of a CPCA file
+METHOD = "cpca"
+
+
+def _id_dtype(K: int):
+    return np.uint8 if K <= 2**8 else np.uint16 if K <= 2**16 else np.uint32
+
+
+# ----------------------------------------------------------------------------
+# the compressed form
+# ----------------------------------------------------------------------------
+@dataclass
+class CompressedTransfer:
+    """A CPCA-compressed transfer.
+
+    Attributes
+    ----------
+    cluster : (v,) uint8, uint16 or uint32
+        Each vertex's cluster (the narrowest type that holds K).
+    weights : (v, P) float32
+        Each vertex's weights on its cluster's basis.
+    means : (K, m) float32
+        Cluster means (m = c, or 3c channel-major for a coloured transfer).
+    basis : (K, P, m) float32
+        Orthonormal principal directions per cluster (zero rows where the
+        cluster has no variance left).
+    channels : int
+        1 for a grey transfer (v, c), 3 for a coloured one (v, 3, c).
+    """
+
+    cluster: np.ndarray
+    weights: np.ndarray
+    means: np.ndarray
+    basis: np.ndarray
+    channels: int = 1
+    _sorted: tuple | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.weights.shape[0])
+
+    @property
+    def n_clusters(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def n_pca(self) -> int:
+        return int(self.weights.shape[1])
+
+    @property
+    def n_coeffs(self) -> int:
+        """c, the SH coefficients per channel."""
+        return int(self.means.shape[1] // self.channels)
+
+    @property
+    def shape(self) -> tuple:
+        """Shape of the transfer it stands for: (v, c) or (v, 3, c)."""
+        v, c = self.n_vertices, self.n_coeffs
+        return (v, c) if self.channels == 1 else (v, 3, c)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stored arrays (ids, weights, means, basis)."""
+        return int(self.cluster.nbytes + self.weights.nbytes + self.means.nbytes + self.basis.nbytes)
+
+    def validate(self, name: str = "compressed transfer") -> "CompressedTransfer":
+        """Check shapes, dtypes, cluster ids and finiteness; return self."""
+        v = self.weights.shape[0] if self.weights.ndim == 2 else -1
+        if self.channels not in (1, 3):
+            raise PrtbakeError(f"{name}: channels must be 1 or 3, got {self.channels}")
+        if self.weights.ndim != 2 or self.weights.dtype != np.float32:
+            raise PrtbakeError(f"{name}: weights must be (v, P) float32, got {self.weights.dtype} "
+                               f"{self.weights.shape}")
+        K, P = self.means.shape[0], self.weights.shape[1]
+        if self.means.ndim != 2 or self.means.dtype != np.float32 or K < 1:
+            raise PrtbakeError(f"{name}: means must be (K, m) float32 with K >= 1, got {self.means.dtype} "
+                               f"{self.means.shape}")
+        m = self.means.shape[1]
+        if m % self.channels or math.isqrt(m // self.channels) ** 2 != m // self.channels or m == 0:
+            raise PrtbakeError(f"{name}: means have {m} values per cluster, not {self.channels} × n_bands²")
+        if self.basis.shape != (K, P, m) or self.basis.dtype != np.float32:
+            raise PrtbakeError(f"{name}: basis must be ({K}, {P}, {m}) float32, got {self.basis.dtype} "
+                               f"{self.basis.shape}")
+        if self.cluster.shape != (v,) or self.cluster.dtype.kind != "u":
+            raise PrtbakeError(f"{name}: cluster ids must be ({v},) unsigned integers, got {self.cluster.dtype} "
+                               f"{self.cluster.shape}")
+        if v and int(self.cluster.max()) >= K:
+            raise PrtbakeError(f"{name}: cluster id {int(self.cluster.max())} is out of range for {K} clusters")
+        for label, a in (("weights", self.weights), ("means", self.means), ("basis", self.basis)):
+            if not np.isfinite(a).all():
+                raise PrtbakeError(f"{name}: {label} hold NaN or Inf")
+        return self
+
+    # -- relighting ---------------------------------------------------------
+    def _order(self):
+        """(order, offsets, weights in cluster order): computed once, on first relight."""
+        if self._sorted is None:
+            order = np.argsort(self.cluster, kind="stable")
+            counts = np.bincount(self.cluster, minlength=self.n_clusters)
+            offsets = np.concatenate([[0], np.cumsum(counts)])
+            # one (P + 1)-column block per vertex, the leading 1 picking up the mean's projection
+            ws = np.ones((self.n_vertices, self.n_pca + 1), dtype=np.float32)
+            ws[:, 1:] = self.weights[order]
+            self._sorted = (order, offsets, ws)
+        return self._sorted
+
+    def project_light(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
+        """The light's double product with every cluster's mean and basis vectors.
+
+        Returns
+        -------
+        (K, P + 1, 3) float32, or (R, K, P + 1, 3) for R rotations: index 0
+        of the second-to-last axis is the mean's projection.
+        """
+        from .relight import relight
+
+        K, P, m = self.basis.shape
+        rows = np.concatenate([self.means[:, None, :], self.basis], axis=1).reshape(K * (P + 1), m)
+        if self.channels == 3:
+            rows = rows.reshape(K * (P + 1), 3, m // 3)
+        G = relight(rows.astype(np.float64), light_coeffs, rotation, on_mismatch=on_mismatch)
+        return G.reshape(G.shape[:-2] + (K, P + 1, 3)).astype(np.float32)
+
+    def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
+        """Exit radiance per vertex from the compressed form, as :func:`prtbake.relight.relight`.
+
+        Returns
+        -------
+        (v, 3) float32, or (R, v, 3) for R rotations.
+        """
+        G = self.project_light(light_coeffs, rotation, on_mismatch=on_mismatch)
+        if G.ndim == 4:
+            return np.stack([self._expand(g) for g in G])
+        return self._expand(G)
+
+    def _expand(self, G: np.ndarray) -> np.ndarray:
+        """Per vertex: [1, w] @ G[k(v)], cluster by cluster over the cluster-sorted weights."""
+        from .parallel import one_blas_thread, thread_map
+
+        order, offsets, ws = self._order()
+        v = self.n_vertices
+        sorted_out = np.zeros((v, 3), dtype=np.float32)
+
+        def work(k):
+            a, b = offsets[k], offsets[k + 1]
+            if b > a:
+                np.matmul(ws[a:b], G[k], out=sorted_out[a:b])
+
+        with one_blas_thread():
+            for _ in thread_map(work, range(self.n_clusters)):
+                pass
+        out = np.zeros((v, 3), dtype=np.float32)
+        out[order] = sorted_out
+        return out
+
+    def decompress(self, rows=None) -> np.ndarray:
+        """The transfer it stands for, (v, c) or (v, 3, c) float32 (``rows``: only those vertices)."""
+        idx = np.arange(self.n_vertices) if rows is None else np.asarray(rows)
+        k = self.cluster[idx].astype(np.intp)
+        x = self.means[k].astype(np.float64)
+        x += np.einsum("vp,vpm->vm", self.weights[idx].astype(np.float64), self.basis[k].astype(np.float64))
+        x = x.astype(np.float32)
+        return x if self.channels == 1 else x.reshape(len(idx), 3, -1)
+
+    def truncated(self, pca: int) -> "CompressedTransfer":
+        """The same clusters with only the first ``pca`` basis vectors (PCA is nested: the same bytes
+        as compressing with ``pca`` directly)."""
+        if not 0 <= pca <= self.n_pca:
+            raise ValueError(f"pca must be between 0 and {self.n_pca}, got {pca}")
+        return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]),
+                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None)
+
+
+def stored_bytes(v: int, K: int, P: int, m: int) -> int:
+    """Bytes of a CPCA form: ids + v·P weights + K·(P+1)·m float32 (mean and basis).
+
+    >>> stored_bytes(1000, 16, 4, 16)
+    22120
+    """
+    return int(v * np.dtype(_id_dtype(K)).itemsize + 4 * (v * P + K * (P + 1) * m))
+
+
+# ----------------------------------------------------------------------------
+# input
+# ----------------------------------------------------------------------------
+def _flat(transfer) -> tuple[np.ndarray, int]:
+    """(v, m) view of a (v, c) or (v, 3, c) transfer (no copy for float32) and its channel count."""
+    t = np.asarray(transfer)
+    if t.dtype.kind != "f":
+        raise TypeError(f"transfer must be a float array, got dtype {t.dtype}")
+    if t.ndim == 2:
+        ch = 1
+    elif t.ndim == 3 and t.shape[1] == 3:
+        ch = 3
+    else:
+        raise ValueError(f"transfer must have shape (v, c) or (v, 3, c), got {t.shape}")
+    c = t.shape[-1]
+    if c < 1 or math.isqrt(c) ** 2 != c:
+        raise ValueError(f"transfer: the coefficient axis has length {c}, not a square n_bands**2")
+    if t.shape[0] < 1:
+        raise PrtbakeError("transfer has no vertices: nothing to compress")
+    X = t.reshape(t.shape[0], -1)
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        more = f" (and {rows.size - 1} more)" if rows.size > 1 else ""
+        raise PrtbakeError(f"transfer of vertex {int(rows[0])}{more} holds NaN or Inf: refusing to compress it")
+    return X, ch
+
+
+def _blocks(n: int):
+    for s in range(0, n, BLOCK):
+        yield s, min(n, s + BLOCK)
+
+
+# ----------------------------------------------------------------------------
+# k-means and the CPCA refinement, in the metric's weighted space
+# ----------------------------------------------------------------------------
+def _rows(X: np.ndarray, sel, w: np.ndarray) -> np.ndarray:
+    """Rows ``sel`` of X in the weighted space, float64."""
+    return X[sel].astype(np.float64) * w
+
+
+def _kmeanspp(S: np.ndarray, K: int, rng) -> np.ndarray:
+    """k-means++ centres (≤ K of them, fewer when S has fewer distinct rows) of the rows of S."""
+    n = S.shape[0]
+    first = int(rng.integers(n))
+    centres = [S[first]]
+    d2 = ((S - S[first]) ** 2).sum(axis=1)
+    while len(centres) < K:
+        total = float(d2.sum())
+        if not total > 0:
+            break  # every row sits on a centre: there are no more distinct rows
+        cum = np.cumsum(d2)
+        j = min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), n - 1)
+        while j > 0 and d2[j] == 0:  # never pick a row already on a centre (rounding at the cumsum's end)
+            j -= 1
+        centres.append(S[j])
+        np.minimum(d2, ((S - S[j]) ** 2).sum(axis=1), out=d2)
+    return np.array(centres, dtype=np.float64)
+
+
+def _assign(X: np.ndarray, w: np.ndarray, C: np.ndarray):
+    """Nearest centre of every row, and the squared distance to it, block by block (float64)."""
+    v = X.shape[0]
+    ids = np.zeros(v, dtype=np.int64)
+    dist = np.zeros(v, dtype=np.float64)
+    cc = (C * C).sum(axis=1)
+    C2 = -2.0 * C.T
+    for a, b in _blocks(v):
+        x = _rows(X, slice(a, b), w)
+        d = x @ C2  # |x - c|² less the row's own |x|², which does not change the nearest centre
+        d += cc
+        ids[a:b] = np.argmin(d, axis=1)  # ties go to the lowest index
+        dist[a:b] = np.maximum(d[np.arange(b - a), ids[a:b]] + (x * x).sum(axis=1), 0.0)
+    return ids, dist
+
+
+def _means(X: np.ndarray, w: np.ndarray, ids: np.ndarray, K: int):
+    """(K, m) float64 means and (K,) counts, summed block by block in a fixed order."""
+    m = X.shape[1]
+    sums = np.zeros((K, m), dtype=np.float64)
+    counts = np.bincount(ids, minlength=K)
+    for a, b in _blocks(X.shape[0]):
+        x = _rows(X, slice(a, b), w)
+        i = ids[a:b]
+        for j in range(m):
+            sums[:, j] += np.bincount(i, weights=x[:, j], minlength=K)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return sums / counts[:, None], counts
+
+
+def _dense(ids: np.ndarray) -> np.ndarray:
+    """Renumber cluster ids to 0..K'-1, dropping empty clusters (order kept)."""
+    used = np.flatnonzero(np.bincount(ids))
+    remap = np.zeros(int(ids.max()) + 1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return remap[ids]
+
+
+def _kmeans(X: np.ndarray, w: np.ndarray, K: int, rng) -> np.ndarray:
+    """Cluster ids (v,) int64 in 0..K'-1, K' ≤ K (fewer only when X has fewer distinct rows)."""
+    v = X.shape[0]
+    sample = np.sort(rng.choice(v, INIT_SAMPLE, replace=False)) if v > INIT_SAMPLE else slice(None)
+    C = _kmeanspp(_rows(X, sample, w), K, rng)
+    ids, dist = _assign(X, w, C)
+    for _ in range(MAX_ITER):
+        C_new, counts = _means(X, w, ids, C.shape[0])
+        for k in np.flatnonzero(counts == 0):  # re-seed at the row farthest from its centre
+            j = int(np.argmax(dist))
+            if not dist[j] > 0:
+                break
+            C_new[k] = _rows(X, j, w)
+            dist[j] = 0.0
+        C_new = C_new[np.isfinite(C_new).all(axis=1)]
+        new_ids, dist = _assign(X, w, C_new)
+        changed = C_new.shape[0] != C.shape[0] or not np.array_equal(new_ids, ids)
+        ids, C = new_ids, C_new
+        if not changed:
+            break
+    return _dense(ids)
+
+
+def _fit(X: np.ndarray, w: np.ndarray, ids: np.ndarray, P: int):
+    """Per-cluster weighted-space means (K, m) and orthonormal principal directions (K, P, m), float64."""
+    K = int(ids.max()) + 1
+    m = X.shape[1]
+    mu, _ = _means(X, w, ids, K)
+    order = np.argsort(ids, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(ids, minlength=K))])
+    basis = np.zeros((K, P, m), dtype=np.float64)
+    if P:
+        for k in range(K):
+            members = order[offsets[k]:offsets[k + 1]]
+            cov = np.zeros((m, m), dtype=np.float64)
+            for a, b in _blocks(members.size):
+                d = _rows(X, members[a:b], w) - mu[k]
+                cov += d.T @ d
+            basis[k] = _principal(cov, P)
+    return mu, basis, order, offsets
+
+
+def _reassign(X: np.ndarray, w: np.ndarray, mu: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """Each row's cluster of least reconstruction error |x − μ_k|² − Σ_p ((x − μ_k)·b_kp)² (CPCA's distance)."""
+    K, P, m = basis.shape
+    v = X.shape[0]
+    Bf = basis.reshape(K * P, m)
+    muB = np.einsum("km,kpm->kp", mu, basis)
+    mm = (mu * mu).sum(axis=1)
+    rows = max(256, (1 << 22) // (K * (P + 1)))  # a block of n × K × P float64 stays at 32 MB
+    ids = np.zeros(v, dtype=np.int64)
+    for a in range(0, v, rows):
+        b = min(v, a + rows)
+        x = _rows(X, slice(a, b), w)
+        e = x @ (-2.0 * mu.T)  # the row's own |x|² is left out: it does not change the best cluster
+        e += mm
+        if P:
+            proj = (x @ Bf.T).reshape(b - a, K, P) - muB[None]
+            e -= (proj * proj).sum(axis=2)
+        ids[a:b] = np.argmin(e, axis=1)
+    return ids
+
+
+# ----------------------------------------------------------------------------
+# compression
+# ----------------------------------------------------------------------------
+def band_metric(lights, channels: int = 1) -> np.ndarray:
+    """(m,) weights of the coefficients: the square root of the lights' mean band power.
+
+    For a light turned by a uniformly random rotation, the expected squared
+    relit error of a transfer error ΔT is Σ_l A_l |ΔT_l|² (the rotation
+    averages the light's band l to A_l = Σ_m L_lm² / (2l + 1)), so PCA in
+    coordinates scaled by √A_l minimises the relit error expected under any
+    rotation of the lights, where plain PCA minimises the transfer's own
+    error.  A band with (next to) no power keeps a weight of 10⁻³ of the
+    strongest, so every coefficient stays invertible.
+    """
+    from .sh import band_of_each
+
+    Ls = [np.asarray(L, dtype=np.float64) for L in lights]
+    c = Ls[0].shape[0]
+    n = math.isqrt(c)
+    band = band_of_each(n)
+    A = np.zeros((n, 3))
+    for L in Ls:
+        L = np.repeat(L[:, None], 3, axis=1) if L.ndim == 1 else L
+        for ch in range(3):
+            A[:, ch] += np.bincount(band, weights=L[:c, ch] ** 2, minlength=n) / (2 * np.arange(n) + 1)
+    A = A / len(Ls)
+    if channels == 1:
+        A = A.mean(axis=1, keepdims=True)
+    r = np.sqrt(np.maximum(A, 1e-6 * A.max())) if A.max() > 0 else np.ones_like(A)
+    return np.concatenate([r[band, k] for k in range(r.shape[1])]) / r.max()
+
+
+def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, refine: int = REFINE,
+             notes: list | None = None) -> CompressedTransfer:
+    """CPCA of a transfer: ``clusters`` clusters of ``pca`` principal directions each.
+
+    Parameters
+    ----------
+    transfer : (v, c) or (v, 3, c) float
+        The transfer (as baked; any float dtype, compressed in float64 blocks).
+    clusters : int
+        K ≥ 1.  More clusters than distinct transfer vectors is allowed: each
+        distinct vector gets its own cluster (exact), and a note says so.
+    pca : int
+        P ≥ 0 basis vectors per cluster, at most m (c, or 3c coloured).
+    seed : int
+        The k-means++ seed.
+    metric : (m,) float, optional
+        Positive per-value weights of the distance (:func:`band_metric`);
+        default all ones (plain PCA of the transfer).
+    refine : int
+        CPCA iterations after k-means: reassign each vertex to the cluster
+        whose mean and basis reconstruct it best, refit (Sloan et al. 2003,
+        iterative CPCA); they stop early when no vertex moves.
+    notes : list, optional
+        Receives one-line notes about what was adjusted.
+
+    Returns
+    -------
+    CompressedTransfer
+        Its basis vectors are orthonormal in the metric's weighted space.
+
+    Raises
+    ------
+    PrtbakeError
+        For a transfer row holding NaN or Inf (naming the first such vertex).
+    """
+    from .parallel import one_blas_thread
+
+    X, ch = _flat(transfer)
+    v, m = X.shape
+    if isinstance(clusters, bool) or not isinstance(clusters, (int, np.integer)) or clusters < 1:
+        raise ValueError(f"clusters must be an integer >= 1, got {clusters!r}")
+    if isinstance(pca, bool) or not isinstance(pca, (int, np.integer)) or not 0 <= pca <= m:
+        raise ValueError(f"pca must be an integer between 0 and {m} (the values per vertex), got {pca!r}")
+    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
+        raise ValueError(f"refine must be an integer >= 0, got {refine!r}")
+    w = np.ones(m) if metric is None else np.asarray(metric, dtype=np.float64)
+    if w.shape != (m,) or not (np.isfinite(w).all() and (w > 0).all()):
+        raise ValueError(f"metric must be ({m},) positive finite weights, got shape {w.shape}")
+    K, P = int(clusters), int(pca)
+    with one_blas_thread():
+        ids = _kmeans(X, w, K, np.random.default_rng(seed))
+        K_eff = int(ids.max()) + 1
+        if K_eff < K and notes is not None:
+            # k-means drops a cluster only when every row already sits on a centre
+            notes.append(f"{K} clusters asked, but the {v} vertices have only {K_eff} distinct transfer "
+                         f"vector{'s' if K_eff > 1 else ''}: using {K_eff} clusters, each exact")
+        mu, basis, order, offsets = _fit(X, w, ids, P)
+        for _ in range(refine if K_eff > 1 else 0):
+            new = _dense(_reassign(X, w, mu, basis))
+            if np.array_equal(new, ids):
+                break
+            ids = new
+            mu, basis, order, offsets = _fit(X, w, ids, P)
+        K_eff = int(ids.max()) + 1
+        means = (mu / w).astype(np.float32)
+        stored = (basis / w).astype(np.float32)
+        weights = np.zeros((v, P), dtype=np.float32)
+        if P:
+            for k in range(K_eff):
+                members = order[offsets[k]:offsets[k + 1]]
+                Bw = stored[k].astype(np.float64) * w
+                for a, b in _blocks(members.size):
+                    rows = members[a:b]
+                    d = (X[rows].astype(np.float64) - means[k]) * w
+                    weights[rows] = (d @ Bw.T).astype(np.float32)
+    return CompressedTransfer(cluster=ids.astype(_id_dtype(K_eff)), weights=weights, means=means, basis=stored,
+                              channels=ch)
+
+
+def _principal(cov: np.ndarray, P: int) -> np.ndarray:
+    """(P, m) leading eigenvectors of a covariance, signed (largest |entry| positive); zero-variance ones zeroed."""
+    m = cov.shape[0]
+    out = np.zeros((P, m), dtype=np.float64)
+    evals, V = np.linalg.eigh(cov)
+    evals, V = evals[::-1][:P], V[:, ::-1][:, :P].T  # largest first
+    total = float(np.trace(cov))
+    for p in range(V.shape[0]):
+        if total > 0 and evals[p] > ZERO_VARIANCE * total:
+            j = int(np.argmax(np.abs(V[p])))
+            out[p] = V[p] if V[p, j] > 0 else -V[p]
+    return out
+
+
+# ----------------------------------------------------------------------------
+# error against lights, and the size picked for a tolerance
+# ----------------------------------------------------------------------------
+def turned(light, count: int, seed: int = 0) -> list:
+    """``light`` (c, 3) unturned and under ``count - 1`` seeded uniformly random rotations: ``count`` lights."""
+    from .relight import rotate_light
+    from .rotation import quat_to_matrix
+
+    L = np.asarray(light, dtype=np.float64)
+    out = [L]
+    if count > 1:
+        q = np.random.default_rng(seed).normal(size=(count - 1, 4))  # uniform rotations once normalised
+        out.extend(rotate_light(L, quat_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))))
+    return out
+
+
+#: rotations of each light that --tol and the metric are measured under (the light itself, then random turns)
+TURNS = 4
+
+
+def default_lights(n_bands: int, up: str = "y", *, count: int = TURNS, seed: int = 0) -> list:
+    """The lights ``--tol`` is measured under when no probe is given: (c, 3) SH-frame coefficients.
+
+    prtbake's analytic ``sun-sky`` and ``studio`` lights, each unturned and
+    under ``count - 1`` seeded uniformly random rotations (2·count lights).
+    """
+    from .scenes import analytic_light
+
+    return [L for spec in ("sun-sky", "studio") for L in turned(analytic_light(spec, n_bands, up), count, seed)]
+
+
+def relit_error(reference, approx) -> float:
+    """Relative RMSE of relit radiance over vertices: ‖approx − reference‖ / ‖reference‖ (Frobenius over
+    vertices and channels, float64)."""
+    ref = np.asarray(reference, dtype=np.float64)
+    den = float(np.sqrt((ref * ref).sum()))
+    num = float(np.sqrt(((np.asarray(approx, dtype=np.float64) - ref) ** 2).sum()))
+    return num / den if den > 0 else (0.0 if num == 0 else math.inf)
+
+
+def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list) -> np.ndarray:
+    """(P_max + 1,) worst relit error over the lights for every P = 0..P_max of one clustering."""
+    P = ct.n_pca
+    worst = np.zeros(P + 1)
+    ids = ct.cluster.astype(np.intp)
+    for ref, L in zip(refs, lights):
+        G = ct.project_light(L, on_mismatch="ignore").astype(np.float64)  # (K, P+1, 3)
+        B = G[ids, 0]
+        worst[0] = max(worst[0], relit_error(ref, B))
+        for p in range(P):
+            B += ct.weights[:, p:p + 1].astype(np.float64) * G[ids, p + 1]
+            worst[p + 1] = max(worst[p + 1], relit_error(ref, B))
+    return worst
+
+
+@dataclass(frozen=True)
+class SizeChoice:
+    """The (K, P) that :func:`compress_to_tolerance` picked, and the grid it measured.
+
+    ``met`` is False when no candidate reached the tolerance; then the most
+    accurate candidate is the choice and ``note`` says what was reached.
+    ``grid`` holds (K asked, K kept, P, bytes, error) for every candidate.
+    """
+
+    compressed: CompressedTransfer
+    clusters: int
+    pca: int
+    error: float
+    bytes: int
+    met: bool
+    note: str | None
+    grid: tuple
+
+
+def cluster_grid(v: int, max_clusters: int = 256) -> list:
+    """Cluster counts ``--tol`` tries: 1, 2, 4, … up to min(v, max_clusters).
+
+    >>> cluster_grid(20)
+    [1, 2, 4, 8, 16, 20]
+    """
+    top = max(1, min(v, max_clusters))
+    ks = [1 << i for i in range(top.bit_length()) if (1 << i) <= top]
+    return ks + ([top] if ks[-1] != top else [])
+
+
+def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, metric=None,
+                          refine: int = REFINE, clusters=None, max_clusters: int = 256) -> SizeChoice:
+    """The smallest stored CPCA form whose worst relit error over ``lights`` is at most ``tol``.
+
+    Two passes.  First every K of ``clusters`` (default :func:`cluster_grid`)
+    is clustered by k-means alone, and the nested PCA gives the error of
+    every P from that one clustering.  Then, from the smallest size up, the
+    sizes whose k-means-only error is within :data:`REFINE_REACH` of ``tol``
+    are compressed with the CPCA refinement (what :func:`compress` returns
+    for that K and P) until one meets ``tol``; the first that does is the
+    choice.  Candidates are the (K, P) whose bytes are below the
+    uncompressed float32 transfer's; the error is :func:`relit_error`
+    against the uncompressed relight, worst over the lights.
+
+    Parameters
+    ----------
+    transfer : (v, c) or (v, 3, c) float
+    tol : float
+        Relative RMSE target, > 0.
+    lights : list of (c', 3) or (c',) float
+        SH-frame light coefficients (already rotated).
+    metric, refine, seed
+        As :func:`compress`.
+    """
+    from .relight import relight
+
+    X, ch = _flat(transfer)
+    v, m = X.shape
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (tol > 0 and math.isfinite(tol)):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
+    if not lights:
+        raise ValueError("lights must hold at least one light")
+    T = X if ch == 1 else X.reshape(v, 3, m // 3)
+    refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
+    full = 4 * v * m
+    ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
+    grid = []  # (K asked, K kept, P, bytes, error, refined)
+    for K in ks:
+        P_max = 0  # the largest P whose size is still below the uncompressed transfer's
+        while P_max < m and stored_bytes(v, K, P_max + 1, m) < full:
+            P_max += 1
+        if stored_bytes(v, K, 0, m) >= full:
+            continue
+        ct = compress(T, K, P_max, seed=seed, metric=metric, refine=0)
+        errs = _errors_by_pca(ct, refs, lights)
+        grid.extend((K, ct.n_clusters, P, stored_bytes(v, ct.n_clusters, P, m), float(errs[P]), False)
+                    for P in range(P_max + 1))
+    if not grid:
+        raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
+    choice = None
+    for K, _, P, nb, e, _ in sorted(grid, key=lambda g: (g[3], g[4])):
+        if e > REFINE_REACH * tol and not e <= tol:
+            continue
+        ct = compress(T, K, P, seed=seed, metric=metric, refine=refine)
+        e_ref = float(_errors_by_pca(ct, refs, lights)[P])
+        grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
+        if e_ref <= tol:
+            choice = SizeChoice(ct, K, P, e_ref, ct.nbytes, True, None, tuple(grid))
+            break
+    if choice is not None:
+        return choice
+    K, _, P, nb, e, _ = min(grid, key=lambda g: (g[4], g[3]))
+    ct = compress(T, K, P, seed=seed, metric=metric, refine=refine)
+    e_ref = float(_errors_by_pca(ct, refs, lights)[P])
+    grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
+    note = (f"no clusters × pca smaller than the uncompressed transfer reaches --tol {tol:g}: the most accurate "
+            f"tried, {ct.n_clusters} clusters × {P} pca ({ct.nbytes / full:.1%} of the bytes), has relit error "
+            f"{e_ref:.3g}")
+    return SizeChoice(ct, K, P, e_ref, ct.nbytes, False, note, tuple(grid))
+
+
+# ----------------------------------------------------------------------------
+# files
+# ----------------------------------------------------------------------------
+_KEYS = ("cpca_cluster", "cpca_weights", "cpca_means", "cpca_basis")
+_MESH_KEYS = ("vertices", "faces", "normals", "albedo", "vertex_node", "vertex_index")
+
+
+def is_compressed(files) -> bool:
+    """True when an ``.npz``'s key list is a compressed transfer's."""
+    return all(k in files for k in _KEYS)
+
+
+@dataclass
+class CompressedTransferFile(TransferFile):
+    """A :class:`prtbake.transfer.TransferFile` whose ``transfer`` is a :class:`CompressedTransfer`.
+
+    It carries the mesh arrays and meta of a transfer file (the meta adds
+    ``compression``), validates the compressed arrays, and relights itself
+    from the compressed form: :func:`prtbake.relight.relight_transfer` calls
+    :meth:`relight`.
+    """
+
+    @property
+    def compressed(self) -> CompressedTransfer:
+        return self.transfer
+
+    def validate(self, path=None) -> "CompressedTransferFile":
+        validate_meta(self.meta, path)
+        where = str(path) if path else "compressed transfer"
+        self.transfer.validate(where)
+        v = self.vertices.shape[0]
+        c = self.n_bands ** 2
+        if self.transfer.n_vertices != v or self.transfer.n_coeffs != c:
+            raise PrtbakeError(f"{where}: the compressed transfer is {self.transfer.shape}, expected "
+                               f"{v} vertices of {c} coefficients (n_bands {self.n_bands})")
+        for name, shape in (("vertices", (v, 3)), ("normals", (v, 3)), ("albedo", (v, 3)),
+                            ("vertex_node", (v,)), ("vertex_index", (v,))):
+            if getattr(self, name).shape != shape:
+                raise PrtbakeError(f"{where}: {name} has shape {getattr(self, name).shape}, expected {shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
+            raise PrtbakeError(f"{where}: faces has shape {self.faces.shape}, expected (f, 3)")
+        if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
+            raise PrtbakeError(f"{where}: faces index vertices out of range")
+        return self
+
+    def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
+        """Exit radiance from the compressed form (:meth:`CompressedTransfer.relight`)."""
+        return self.transfer.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
+
+
+def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
+                           seed: int = 0, refine: int = REFINE):
+    """Compress a loaded :class:`prtbake.transfer.TransferFile`: explicit (clusters, pca) or the smallest
+    size meeting ``tol``.
+
+    ``lights`` (a list of (c, 3) SH-frame coefficients, default
+    :func:`default_lights`) give the metric (:func:`band_metric`) and the
+    relit error that is reported, and that ``tol`` must meet.
+
+    Returns
+    -------
+    (CompressedTransferFile, notes): notes are one-line messages (a size
+    adjusted, a tolerance not reached).
+    """
+    if isinstance(tf, CompressedTransferFile):
+        raise PrtbakeError("the transfer is already compressed")
+    if (tol is None) == (clusters is None or pca is None):
+        raise PrtbakeError("give either --clusters K and --pca P, or --tol T")
+    tf.validate()
+    if lights is None:
+        lights = default_lights(tf.n_bands, tf.up)
+        light_label = light_label or f"sun-sky and studio, each unturned and under {TURNS - 1} seeded rotations"
+    T = tf.transfer
+    ch = 3 if T.ndim == 3 else 1
+    metric = band_metric(lights, ch)
+    notes: list = []
+    if tol is None:
+        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, notes=notes)
+        from .relight import relight
+
+        err = max(relit_error(relight(T, L, on_mismatch="ignore"), ct.relight(L, on_mismatch="ignore"))
+                  for L in lights)
+        met = None
+    else:
+        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine)
+        ct, err, met = choice.compressed, choice.error, choice.met
+        if choice.note:
+            notes.append(choice.note)
+    meta = dict(tf.meta)
+    meta["compression"] = {"method": METHOD, "clusters": ct.n_clusters, "pca": ct.n_pca, "channels": ct.channels,
+                           "stored_bytes": ct.nbytes, "uncompressed_bytes": 4 * int(np.prod(ct.shape)),
+                           "seed": int(seed), "refine": int(refine), "metric": [float(x) for x in metric],
+                           "lights": light_label or f"{len(lights)} given lights", "relit_error": float(err),
+                           "tol": None if tol is None else float(tol), "tol_met": met}
+    ctf = CompressedTransferFile(transfer=ct, vertices=tf.vertices, faces=tf.faces, normals=tf.normals,
+                                 albedo=tf.albedo, vertex_node=tf.vertex_node, vertex_index=tf.vertex_index,
+                                 meta=meta).validate()
+    return ctf, notes
+
+
+def save_compressed(path, ctf) -> None:
+    """Write a CompressedTransferFile to ``path`` (``.npz``) atomically."""
+    from pathlib import Path
+
+    from .io import atomic_output
+
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        raise PrtbakeError(f"a compressed transfer is written as .npz, got {path}")
+    ctf.validate()
+    if ctf.meta.get("mesh_hash") != mesh_hash(ctf.vertices, ctf.faces):
+        raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
+    ct = ctf.transfer
+    meta = json.dumps(ctf.meta, sort_keys=True, allow_nan=False)
+    arrays = {"cpca_cluster": ct.cluster, "cpca_weights": ct.weights, "cpca_means": ct.means,
+              "cpca_basis": ct.basis,
+              "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
+              "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
+              "normals": np.ascontiguousarray(ctf.normals, dtype=np.float64),
+              "albedo": np.ascontiguousarray(ctf.albedo, dtype=np.float32),
+              "vertex_node": np.ascontiguousarray(ctf.vertex_node, dtype=np.int64),
+              "vertex_index": np.ascontiguousarray(ctf.vertex_index, dtype=np.int64)}
+    with atomic_output(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(meta), **arrays)
+
+
+def load_compressed(path, z):
+    """A CompressedTransferFile from an open ``.npz`` ``z`` (called by :func:`prtbake.transfer.load_transfer`)."""
+    missing = [k for k in (*_KEYS, *_MESH_KEYS, "meta") if k not in z.files]
+    if missing:
+        raise PrtbakeError(f"{path}: not a compressed prtbake transfer (no {', '.join(missing)})")
+    meta = validate_meta(str(z["meta"]), path)
+    info = meta.get("compression")
+    if not isinstance(info, dict) or info.get("method") != METHOD:
+        raise PrtbakeError(f"{path}: meta compression is not {METHOD!r}")
+    ct = CompressedTransfer(cluster=z["cpca_cluster"], weights=z["cpca_weights"], means=z["cpca_means"],
+                            basis=z["cpca_basis"], channels=int(info.get("channels", 1)))
+    ctf = CompressedTransferFile(transfer=ct, meta=meta, **{k: z[k] for k in _MESH_KEYS}).validate(path)
+    if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
+        raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")
+    return ctf

@@ -1,0 +1,326 @@
+"""Clustered PCA: exactness where the model fits, relighting from the compressed form, determinism,
+the size picked for a tolerance, the failure regimes, the file and the commands."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from prtbake.cli import main
+from prtbake.compress import (CompressedTransfer, CompressedTransferFile, band_metric, cluster_grid, compress,
+                              compress_to_tolerance, compress_transfer_file, default_lights, relit_error,
+                              save_compressed, stored_bytes)
+from prtbake.errors import PrtbakeError
+from prtbake.relight import BandMismatchWarning, relight, relight_transfer, rotation_matrix
+from prtbake.transfer import TransferFile, load_transfer, mesh_hash, save_transfer
+
+#: float32 has a 2⁻²⁴ relative rounding; a stored value is rounded once and a reconstruction sums P + 1
+#: rounded terms of at most the row's magnitude: (P + 2) · 2⁻²⁴ ≤ 10 · 6e-8 for P ≤ 8.  The float64
+#: k-means/eigenvector arithmetic before the rounding adds ~1e-13.  1e-6 of the largest magnitude holds.
+F32_RECON = 1e-6
+#: relighting sums m ≤ 48 float32 products (either route): ≤ 48 · 2⁻²⁴ ≈ 3e-6 of Σ|T_i L_i|; 1e-5 holds.
+F32_RELIGHT = 1e-5
+
+
+def _clustered(rng, K=3, P=2, per=40, m=16, spread=10.0):
+    """Rows that are exactly K affine P-planes, far apart: CPCA with (K, P) must reproduce them."""
+    rows = []
+    for k in range(K):
+        mu = rng.normal(size=m) * spread
+        B = np.linalg.qr(rng.normal(size=(m, P)))[0].T  # (P, m) orthonormal
+        rows.append(mu + rng.normal(size=(per, P)) @ B)
+    return np.concatenate(rows).astype(np.float32)
+
+
+def _file(T, rng=None):
+    """A TransferFile of a throwaway mesh of len(T) vertices around the transfer T."""
+    v = T.shape[0]
+    rng = np.random.default_rng(0) if rng is None else rng
+    verts = rng.normal(size=(v, 3))
+    faces = np.array([[i, (i + 1) % v, (i + 2) % v] for i in range(v - 2)], dtype=np.int64)
+    normals = verts / np.linalg.norm(verts, axis=1, keepdims=True)
+    nb = int(np.sqrt(T.shape[-1]))
+    meta = {"format": "prtbake-transfer", "format_version": 1, "n_bands": nb, "mode": "shadowed", "bounces": 0,
+            "samples": 1, "sampler": "sobol", "seed": 0, "up": "y", "sh_convention": "real-noCS-l(l+1)+m",
+            "prtbake_version": "test", "mesh_hash": mesh_hash(verts, faces), "source": "test"}
+    return TransferFile(transfer=T.astype(np.float32), vertices=verts, faces=faces, normals=normals,
+                        albedo=np.full((v, 3), 0.5, np.float32), vertex_node=np.zeros(v, np.int64),
+                        vertex_index=np.arange(v, dtype=np.int64), meta=meta)
+
+
+# ----------------------------------------------------------------------------
+# the model
+# ----------------------------------------------------------------------------
+def test_exact_when_the_transfer_is_k_planes():
+    X = _clustered(np.random.default_rng(1))
+    ct = compress(X, 3, 2)
+    assert ct.n_clusters == 3 and ct.weights.shape == (120, 2) and ct.cluster.dtype == np.uint8
+    assert np.abs(ct.decompress() - X).max() <= F32_RECON * np.abs(X).max()
+    # the three planes are the three clusters
+    assert sorted(np.bincount(ct.cluster).tolist()) == [40, 40, 40]
+
+
+def test_nested_pca_truncation_is_compressing_with_fewer_vectors():
+    X = np.random.default_rng(2).normal(size=(300, 9)).astype(np.float32)
+    full = compress(X, 4, 5, refine=0)
+    three = compress(X, 4, 3, refine=0)
+    t = full.truncated(3)
+    for a, b in ((t.cluster, three.cluster), (t.weights, three.weights), (t.means, three.means),
+                 (t.basis, three.basis)):
+        assert np.array_equal(a, b)
+
+
+def test_refinement_does_not_increase_the_reconstruction_error():
+    X = np.random.default_rng(3).normal(size=(2000, 16)).astype(np.float32)
+    e = [float(((compress(X, 8, 3, refine=r).decompress() - X) ** 2).sum()) for r in (0, 8)]
+    # each CPCA step (reassign to the best plane, refit) cannot raise the squared error; ≤ rounding
+    assert e[1] <= e[0] * (1 + 1e-6)
+
+
+def test_metric_weighted_basis_still_reconstructs_planes():
+    X = _clustered(np.random.default_rng(4), K=2, P=3)
+    w = np.linspace(1.0, 0.1, 16)
+    ct = compress(X, 2, 3, metric=w)
+    assert np.abs(ct.decompress() - X).max() <= F32_RECON * np.abs(X).max() / w.min()
+
+
+def test_band_metric_is_rotation_invariant_and_normalised():
+    L = np.random.default_rng(5).normal(size=(16, 3))
+    R = rotation_matrix(40, 25, -10)
+    from prtbake.relight import rotate_light
+
+    a, b = band_metric([L]), band_metric([rotate_light(L, R)])
+    # the band power is invariant under D(R), orthogonal per band: float64 rounding only
+    assert np.abs(a - b).max() < 1e-12 and a.max() == 1.0
+    assert band_metric([L], channels=3).shape == (48,)
+
+
+def test_stored_bytes_counts_ids_weights_means_and_basis():
+    ct = compress(np.random.default_rng(6).normal(size=(500, 16)).astype(np.float32), 20, 3)
+    assert ct.nbytes == stored_bytes(500, ct.n_clusters, 3, 16)
+    assert cluster_grid(1) == [1] and cluster_grid(300)[-1] == 256
+
+
+# ----------------------------------------------------------------------------
+# relighting from the compressed form
+# ----------------------------------------------------------------------------
+@pytest.mark.parametrize("coloured", [False, True])
+def test_relight_from_the_compressed_form_is_relighting_its_decompression(coloured):
+    rng = np.random.default_rng(7)
+    T = rng.normal(size=(400, 3, 16) if coloured else (400, 16)).astype(np.float32)
+    ct = compress(T, 6, 4)
+    D = ct.decompress()
+    L = rng.normal(size=(16, 3))
+    R = rotation_matrix(30, 20, 10)
+    Rs = np.stack([rotation_matrix(45 * k, 10, 0) for k in range(3)])
+    scale = np.abs(D).reshape(400, -1).sum(axis=1).max() * np.abs(L).max()
+    for args in ((L,), (L, R)):
+        got = ct.relight(*args)
+        assert got.shape == (400, 3) and got.dtype == np.float32
+        assert np.abs(got - relight(D, *args)).max() <= F32_RELIGHT * scale
+    got = ct.relight(L, Rs)
+    assert got.shape == (3, 400, 3)
+    assert np.abs(got - relight(D, L, Rs)).max() <= F32_RELIGHT * scale
+
+
+def test_band_mismatch_is_handled_like_an_uncompressed_transfer():
+    rng = np.random.default_rng(8)
+    T = rng.normal(size=(200, 9)).astype(np.float32)
+    ct = compress(T, 4, 3)
+    L = rng.normal(size=(16, 3))
+    with pytest.warns(BandMismatchWarning):
+        a = ct.relight(L)
+    with pytest.warns(BandMismatchWarning):
+        b = relight(ct.decompress(), L)
+    assert np.abs(a - b).max() <= F32_RELIGHT * np.abs(T).sum(axis=1).max() * np.abs(L).max()
+    with pytest.raises(PrtbakeError):
+        ct.relight(L, on_mismatch="raise")
+
+
+# ----------------------------------------------------------------------------
+# determinism
+# ----------------------------------------------------------------------------
+def test_same_bytes_for_any_blas_thread_count_and_repeat():
+    from threadpoolctl import threadpool_limits
+
+    X = np.random.default_rng(9).normal(size=(3000, 3, 16)).astype(np.float32)
+    outs = []
+    for n in (1, 2, 1):
+        with threadpool_limits(limits=n, user_api="blas"):
+            outs.append(compress(X, 12, 4, seed=3))
+    for o in outs[1:]:
+        for name in ("cluster", "weights", "means", "basis"):
+            assert getattr(o, name).tobytes() == getattr(outs[0], name).tobytes()
+
+
+def test_the_seed_changes_the_clustering():
+    X = np.random.default_rng(10).normal(size=(2000, 16)).astype(np.float32)
+    a, b = compress(X, 16, 2, seed=0), compress(X, 16, 2, seed=1)
+    assert not np.array_equal(a.cluster, b.cluster)
+
+
+# ----------------------------------------------------------------------------
+# failure regimes
+# ----------------------------------------------------------------------------
+def test_more_clusters_than_vertices_is_one_exact_cluster_per_distinct_vector():
+    X = np.random.default_rng(11).normal(size=(5, 16)).astype(np.float32)
+    notes = []
+    ct = compress(X, 10, 2, notes=notes)
+    assert ct.n_clusters == 5 and "only 5 distinct" in notes[0]
+    assert np.array_equal(ct.decompress(), X)  # each vertex is its own mean, stored exactly
+    assert not ct.basis.any() and not ct.weights.any()
+
+
+def test_a_cluster_of_identical_vertices_is_its_mean_alone():
+    rng = np.random.default_rng(12)
+    same = np.repeat(rng.normal(size=(1, 16)) + 50.0, 30, axis=0)
+    other = rng.normal(size=(30, 16))
+    X = np.concatenate([same, other]).astype(np.float32)
+    ct = compress(X, 2, 3)
+    k = int(ct.cluster[0])
+    assert (ct.cluster[:30] == k).all() and (ct.cluster[30:] != k).all()
+    assert not ct.basis[k].any() and not ct.weights[:30].any()  # no direction of zero variance is kept
+    assert np.array_equal(ct.decompress()[:30], X[:30])
+    assert np.isfinite(ct.basis).all()
+
+
+def test_nan_rows_are_refused_naming_the_vertex(tmp_path):
+    X = np.random.default_rng(13).normal(size=(20, 16)).astype(np.float32)
+    X[7, 3] = np.nan
+    X[12, 0] = np.inf
+    with pytest.raises(PrtbakeError, match=r"vertex 7 \(and 1 more\)"):
+        compress(X, 2, 2)
+    with pytest.raises(PrtbakeError, match="vertex 7"):
+        compress_to_tolerance(X, 0.1, [np.eye(16, 3)])
+    # a file holding one is refused on load, naming it too
+    tf = _file(np.nan_to_num(X))
+    p = tmp_path / "t.npz"
+    save_transfer(p, tf)
+    with np.load(p) as z:
+        d = dict(z)
+    d["transfer"][7, 3] = np.nan
+    np.savez(p, **d)
+    with pytest.raises(PrtbakeError, match="transfer of vertex 7 holds NaN"):
+        load_transfer(p)
+
+
+def test_an_unreachable_tolerance_says_what_was_reached():
+    X = np.random.default_rng(14).normal(size=(300, 16)).astype(np.float32)
+    lights = default_lights(4)
+    choice = compress_to_tolerance(X, 1e-9, lights)
+    assert not choice.met
+    assert "reaches --tol 1e-09" in choice.note and f"{choice.error:.3g}" in choice.note
+    assert choice.bytes < X.nbytes and choice.error == min(g[4] for g in choice.grid if g[5])
+
+
+def test_tolerance_picks_the_smallest_measured_size_that_meets_it():
+    X = _clustered(np.random.default_rng(15), K=4, P=2, per=200)
+    X += np.random.default_rng(16).normal(size=X.shape).astype(np.float32) * 1e-3
+    lights = default_lights(4)
+    choice = compress_to_tolerance(X, 0.01, lights)
+    assert choice.met and choice.error <= 0.01
+    refined = [g for g in choice.grid if g[5]]
+    assert choice.bytes == min(g[3] for g in refined if g[4] <= 0.01)
+    # every size below the choice measured above the tolerance, k-means-only or refined
+    assert all(g[4] > 0.01 for g in choice.grid if g[3] < choice.bytes)
+    # 4 planes with noise 1e-3: 4 clusters of 2 vectors suffice, and anything smaller does not
+    assert (choice.compressed.n_clusters, choice.pca) == (4, 2)
+
+
+# ----------------------------------------------------------------------------
+# the file, relight_transfer and the commands
+# ----------------------------------------------------------------------------
+def test_file_round_trip_and_relight_transfer(tmp_path):
+    rng = np.random.default_rng(17)
+    tf = _file(rng.normal(size=(60, 3, 16)))
+    ctf, notes = compress_transfer_file(tf, clusters=4, pca=3)
+    assert notes == [] and ctf.meta["compression"]["clusters"] == 4
+    p = tmp_path / "c.npz"
+    save_compressed(p, ctf)
+    back = load_transfer(p)
+    assert isinstance(back, CompressedTransferFile) and isinstance(back.transfer, CompressedTransfer)
+    assert back.coloured and back.transfer.shape == (60, 3, 16)
+    L = rng.normal(size=(16, 3))
+    assert np.array_equal(relight_transfer(back, L, up="y"), ctf.transfer.relight(L))
+    with pytest.raises(PrtbakeError, match="already compressed"):
+        compress_transfer_file(back, clusters=2, pca=1)
+
+
+def test_corrupt_compressed_file_is_refused(tmp_path):
+    tf = _file(np.random.default_rng(18).normal(size=(30, 9)))
+    ctf, _ = compress_transfer_file(tf, clusters=3, pca=2)
+    p = tmp_path / "c.npz"
+    save_compressed(p, ctf)
+    with np.load(p) as z:
+        d = dict(z)
+    d["cpca_cluster"] = d["cpca_cluster"].copy()
+    d["cpca_cluster"][0] = 9
+    np.savez(p, **d)
+    with pytest.raises(PrtbakeError, match="cluster id 9 is out of range"):
+        load_transfer(p)
+
+
+def test_compress_command_and_relight_render_read_the_result(tmp_path, capsys):
+    rng = np.random.default_rng(19)
+    T = _clustered(rng, K=2, P=2, per=50, m=16, spread=1.0)
+    src, out = tmp_path / "t.npz", tmp_path / "t.cpca.npz"
+    save_transfer(src, _file(T))
+    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2"]) == 0
+    said = capsys.readouterr().out
+    assert "2 clusters x 2 pca" in said and "relit error" in said
+    meta = json.loads(str(np.load(out)["meta"]))
+    assert meta["compression"]["tol"] is None and meta["compression"]["relit_error"] < 1e-5
+    r1, r2 = tmp_path / "r1.npz", tmp_path / "r2.npz"
+    assert main(["relight", str(src), "--probe", "sun-sky", "-o", str(r1), "--rotate", "30"]) == 0
+    assert main(["relight", str(out), "--probe", "sun-sky", "-o", str(r2), "--rotate", "30"]) == 0
+    a, b = np.load(r1)["radiance"], np.load(r2)["radiance"]
+    assert relit_error(a, b) < 1e-5  # the planes are exact: float32 rounding only
+    img = tmp_path / "c.png"
+    assert main(["render", str(out), "--probe", "sun-sky", "-o", str(img), "--size", "32x24"]) == 0
+    assert img.is_file()
+    # --tol with the note when it cannot be met
+    out2 = tmp_path / "tol.npz"
+    assert main(["compress", str(src), "-o", str(out2), "--tol", "1e-12"]) == 0
+    err = capsys.readouterr().err
+    assert "prtbake: note: no clusters × pca smaller than the uncompressed transfer reaches --tol 1e-12" in err
+    assert json.loads(str(np.load(out2)["meta"]))["compression"]["tol_met"] is False
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--clusters", "2"], "--clusters and --pca go together"),
+    (["--tol", "0.1", "--clusters", "2", "--pca", "1"], "not both"),
+    ([], "give --clusters K --pca P, or --tol T"),
+    (["--tol", "-1"], "--tol must be a positive number"),
+    (["--clusters", "0", "--pca", "1"], "--clusters must be >= 1"),
+    (["--clusters", "2", "--pca", "17"], "--pca 17 is more than the 16 values"),
+])
+def test_compress_command_errors_are_one_line(tmp_path, capsys, argv, message):
+    src, out = tmp_path / "t.npz", tmp_path / "o.npz"
+    save_transfer(src, _file(np.random.default_rng(20).normal(size=(20, 16))))
+    assert main(["compress", str(src), "-o", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("prtbake: error: ") and message in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_path, capsys):
+    src = tmp_path / "t.npz"
+    save_transfer(src, _file(np.random.default_rng(21).normal(size=(20, 16))))
+    assert main(["compress", str(src), "-o", str(tmp_path / "o.glb"), "--clusters", "2", "--pca", "1"]) == 2
+    assert "-o must end in .npz" in capsys.readouterr().err
+    keep = tmp_path / "keep.npz"
+    keep.write_bytes(b"old")
+    assert main(["compress", str(keep.with_name("missing.npz")), "-o", str(keep), "--clusters", "2",
+                 "--pca", "1"]) == 2
+    assert keep.read_bytes() == b"old"
+
+
+def test_view_refuses_a_compressed_transfer_with_one_line(tmp_path, capsys):
+    src, out = tmp_path / "t.npz", tmp_path / "c.npz"
+    save_transfer(src, _file(np.random.default_rng(22).normal(size=(20, 16))))
+    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "1"]) == 0
+    capsys.readouterr()
+    # refused after loading, before anything is served
+    assert main(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"]) == 2
+    assert "the viewer does not read a compressed transfer yet" in capsys.readouterr().err
