@@ -324,3 +324,20 @@ def test_view_refuses_a_compressed_transfer_with_one_line(tmp_path, capsys):
     # refused after loading, before anything is served
     assert main(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"]) == 2
     assert "the viewer does not read a compressed transfer yet" in capsys.readouterr().err
+
+
+def test_bake_compress_writes_both_forms(tmp_path, capsys):
+    from pathlib import Path
+
+    mesh = Path(__file__).resolve().parent.parent / "scenes" / "meshes" / "sphere_on_plane.ply"
+    out = tmp_path / "b.npz"
+    assert main(["bake", str(mesh), "-o", str(out), "--samples", "16", "--quiet", "--compress", "8,2"]) == 0
+    tf, ctf = load_transfer(out), load_transfer(tmp_path / "b.cpca.npz")
+    assert isinstance(ctf, CompressedTransferFile) and ctf.meta["compression"]["clusters"] == 8
+    assert ctf.meta["mesh_hash"] == tf.meta["mesh_hash"]
+    L = default_lights(tf.n_bands)[0]
+    # the meta's error is the worst over the default lights, computed by these same float32 routes
+    assert 0 < relit_error(relight(tf.transfer, L), ctf.relight(L)) <= ctf.meta["compression"]["relit_error"]
+    assert main(["bake", str(mesh), "-o", str(tmp_path / "c.npz"), "--compress", "8"]) == 2
+    assert "--compress must be K,P" in capsys.readouterr().err
+    assert not (tmp_path / "c.npz").exists()

@@ -66,6 +66,10 @@ def register(sub):
                         "is at most --tol (relative radiance)")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
+    p.add_argument("--compress", default=None, metavar="K,P|tol=T",
+                   help="also write the clustered-PCA form beside OUT as OUT's stem + .cpca.npz: K clusters of P "
+                        "basis vectors, or the smallest size whose relit error under --probe (default: analytic "
+                        "lights) is at most T (as `prtbake compress`; see docs/compression.md)")
     g = p.add_argument_group("distributed bakes (needs the 'distributed' extra: dask.distributed)")
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT|local",
                    help="run the chunks on the Dask cluster at this scheduler address, or on a LocalCluster of "
@@ -93,6 +97,25 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
     return v
 
 
+def _compress_spec(text):
+    """``"K,P"`` or ``"tol=T"`` → keyword arguments of the compression (checked as `prtbake compress`)."""
+    if text is None:
+        return None
+    from .compress import check_compress_arguments
+
+    kw = {"clusters": None, "pca": None, "tol": None}
+    try:
+        if text.startswith("tol="):
+            kw["tol"] = float(text[4:])
+        else:
+            k, p = text.split(",")
+            kw["clusters"], kw["pca"] = int(k), int(p)
+    except ValueError:
+        raise PrtbakeError(f"--compress must be K,P (clusters, basis vectors) or tol=T, got {text!r}") from None
+    check_compress_arguments(kw["clusters"], kw["pca"], kw["tol"], 0, None)
+    return kw
+
+
 def run(args) -> int:
     from ..bake import MAX_BANDS, MAX_SAMPLES, bake, checkpoint_folder, remove_checkpoint
     from ..mesh import load_mesh
@@ -118,6 +141,7 @@ def run(args) -> int:
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise PrtbakeError(f"output folder does not exist: {out.parent}")
     dask_workers = _int("--dask-workers", args.dask_workers, 1, 4096)
+    compress = _compress_spec(args.compress)
     scheduler = args.scheduler
     if scheduler is not None and not scheduler.strip():
         raise PrtbakeError("--scheduler must be 'local' or a Dask scheduler address (tcp://HOST:PORT), got ''")
@@ -146,7 +170,8 @@ def run(args) -> int:
     light = None
     if args.probe is not None:
         if bands != "auto":
-            log(f"--probe only informs --bands auto; baking {bands} bands as asked")
+            if compress is None:
+                log(f"--probe only informs --bands auto and --compress; baking {bands} bands as asked")
         else:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
@@ -167,6 +192,11 @@ def run(args) -> int:
     save_transfer(out, result)
     if folder is not None:
         remove_checkpoint(folder)
+    if compress is not None:
+        from .compress import compress_and_save
+
+        compress_and_save(result, out.with_name(out.stem + ".cpca.npz"), **compress, seed=0, refine=None,
+                          probe=args.probe, probe_flip=args.probe_flip, log=log)
     m = result.meta
     extra = f", {m['bounces']} bounces" if m["bounces"] else ""
     samples_txt = (f"auto ~{m['samples_auto']['mean']:.0f}" if m.get("samples_auto") else str(m["samples"]))
