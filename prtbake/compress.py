@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -103,6 +104,9 @@ REFINE = 8
 REFINE_REACH = 2.0
 #: a principal direction carrying at most this fraction of its cluster's variance is noise: stored as zero
 ZERO_VARIANCE = 1e-12
+#: thread tasks of the per-cluster products, and rows per task of the gather into vertex order
+_GROUPS = 16
+_ROWS = 131072
 #: meta["compression"]["method"] of a CPCA file
 METHOD = "cpca"
 
@@ -139,6 +143,8 @@ class CompressedTransfer:
     basis: np.ndarray
     channels: int = 1
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
+    _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -202,15 +208,27 @@ class CompressedTransfer:
 
     # -- relighting ---------------------------------------------------------
     def _order(self):
-        """(order, offsets, weights in cluster order): computed once, on first relight."""
+        """(inverse order, cluster groups, offsets, weights in cluster order): made once, on first relight.
+
+        Relighting works on the weights sorted by cluster, where each cluster
+        is one contiguous (n_k, P + 1) @ (P + 1, 3) product, and then gathers
+        the rows back into vertex order through the inverse permutation (a
+        gather, which numpy does several times faster than the equivalent
+        scatter through the order itself).
+        """
         if self._sorted is None:
             order = np.argsort(self.cluster, kind="stable")
+            inverse = np.zeros(self.n_vertices, dtype=np.intp)
+            inverse[order] = np.arange(self.n_vertices)
             counts = np.bincount(self.cluster, minlength=self.n_clusters)
             offsets = np.concatenate([[0], np.cumsum(counts)])
             # one (P + 1)-column block per vertex, the leading 1 picking up the mean's projection
             ws = np.ones((self.n_vertices, self.n_pca + 1), dtype=np.float32)
             ws[:, 1:] = self.weights[order]
-            self._sorted = (order, offsets, ws)
+            # clusters grouped into about _GROUPS runs of similar row counts, one thread task each
+            bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
+            groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
+            self._sorted = (inverse, groups, offsets, ws)
         return self._sorted
 
     def project_light(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
@@ -243,24 +261,47 @@ class CompressedTransfer:
         return self._expand(G)
 
     def _expand(self, G: np.ndarray) -> np.ndarray:
-        """Per vertex: [1, w] @ G[k(v)], cluster by cluster over the cluster-sorted weights."""
+        """Per vertex: [1, w] @ G[k(v)], cluster by cluster over the cluster-sorted weights.
+
+        Each output row is written by exactly one product, so the result does
+        not depend on the thread count.
+        """
+        inverse, groups, offsets, ws = self._order()
+        v = self.n_vertices
+        # the cluster-order scratch is kept between relights: faulting in 12 bytes a vertex of fresh pages
+        # doubled the time of a relight of 10⁶ vertices (``prtbake bench relight``); a concurrent relight of
+        # the same object finds it taken and uses its own
+        owned = self._scratch_lock.acquire(blocking=False)
+        try:
+            if owned and self._scratch is None:
+                self._scratch = np.zeros((v, 3), dtype=np.float32)
+            sorted_out = self._scratch if owned else np.zeros((v, 3), dtype=np.float32)
+            out = np.zeros((v, 3), dtype=np.float32)
+            self._products_and_gather(G, sorted_out, out)
+        finally:
+            if owned:
+                self._scratch_lock.release()
+        return out
+
+    def _products_and_gather(self, G, sorted_out, out):
         from .parallel import one_blas_thread, thread_map
 
-        order, offsets, ws = self._order()
+        inverse, groups, offsets, ws = self._order()
         v = self.n_vertices
-        sorted_out = np.zeros((v, 3), dtype=np.float32)
 
-        def work(k):
-            a, b = offsets[k], offsets[k + 1]
-            if b > a:
+        def products(ks):
+            for k in ks:
+                a, b = offsets[k], offsets[k + 1]
                 np.matmul(ws[a:b], G[k], out=sorted_out[a:b])
 
+        def gather(a):
+            np.take(sorted_out, inverse[a:a + _ROWS], axis=0, out=out[a:a + _ROWS], mode="clip")
+
         with one_blas_thread():
-            for _ in thread_map(work, range(self.n_clusters)):
+            for _ in thread_map(products, groups):
                 pass
-        out = np.zeros((v, 3), dtype=np.float32)
-        out[order] = sorted_out
-        return out
+        for _ in thread_map(gather, range(0, v, _ROWS)):
+            pass
 
     def decompress(self, rows=None) -> np.ndarray:
         """The transfer it stands for, (v, c) or (v, 3, c) float32 (``rows``: only those vertices)."""
@@ -277,7 +318,8 @@ class CompressedTransfer:
         if not 0 <= pca <= self.n_pca:
             raise ValueError(f"pca must be between 0 and {self.n_pca}, got {pca}")
         return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]),
-                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None)
+                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _scratch=None,
+                       _scratch_lock=threading.Lock())
 
 
 def stored_bytes(v: int, K: int, P: int, m: int) -> int:

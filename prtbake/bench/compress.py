@@ -1,0 +1,87 @@
+"""``prtbake bench compress``: relighting 10⁶ vertices from the clustered-PCA form against the uncompressed relight.
+
+Both relights run in the same process, interleaved pair by pair, so each
+ratio compares two runs that saw the same load from the machine's other
+processes.  The compressed form is random (the time does not depend on the
+values, only on v, K, P and how the cluster ids are laid out over the
+vertices): ids drawn at random are the worst case for the gather back into
+vertex order, ids in runs of consecutive vertices the best.  Target: one
+rotation from the compressed form is at least 3× faster than from the
+uncompressed transfer.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+NAME = "compress"
+HELP = "relight 10^6 vertices from the CPCA form against the uncompressed relight (n_bands 4, RGB), ratios"
+
+
+def add_arguments(p):
+    p.add_argument("--vertices", type=int, default=1_000_000, help="vertices (default 10^6)")
+    p.add_argument("--bands", type=int, default=4, help="n_bands (default 4)")
+    p.add_argument("--clusters", type=int, default=256, help="clusters K (default 256)")
+    p.add_argument("--pca", type=int, nargs="+", default=[4, 8], help="basis vectors P (default 4 8)")
+    p.add_argument("--repeats", type=int, default=15, help="timed pairs; medians are reported (default 15)")
+    p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8)")
+
+
+def _pairs(base, fn, repeats):
+    """Median times of ``base`` and ``fn`` and the median of their per-pair ratios, interleaved."""
+    base(), fn()  # warm-up: page faults, the compressed form's sort order
+    tb, tf = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        base()
+        tb.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        fn()
+        tf.append(time.perf_counter() - t)
+    tb, tf = np.array(tb), np.array(tf)
+    return float(np.median(tb)), float(np.median(tf)), float(np.median(tb / tf))
+
+
+def run(args) -> int:
+    from ..compress import CompressedTransfer
+    from ..errors import PrtbakeError
+    from ..relight import relight, rotation_matrix
+
+    if min(args.vertices, args.bands, args.clusters, args.repeats, args.batch) < 1 or min(args.pca) < 0:
+        raise PrtbakeError("--vertices, --bands, --clusters, --repeats and --batch must be >= 1, --pca >= 0")
+    if args.clusters > 2**16:
+        raise PrtbakeError(f"--clusters must be at most {2**16}, got {args.clusters}")
+    rng = np.random.default_rng(0)
+    v, c, K = args.vertices, args.bands**2, args.clusters
+    L = rng.normal(size=(c, 3))
+    R = rotation_matrix(30.0, 20.0, 10.0)
+    Rs = np.stack([rotation_matrix(360.0 * k / args.batch, 15.0, 0.0) for k in range(args.batch)])
+    ids_dtype = np.uint8 if K <= 256 else np.uint16
+    layouts = {"random ids": rng.integers(0, K, v).astype(ids_dtype),
+               "ids in runs": (np.arange(v) * K // v).astype(ids_dtype)}
+    print(f"compress: {v} vertices, n_bands {args.bands} ({c} coefficients), RGB light, {K} clusters; "
+          f"median of {args.repeats} interleaved pairs")
+    print(f"{'case':44s} {'bytes':>15s} {'full ms':>8s} {'cpca ms':>8s} {'speed-up':>8s}")
+    worst = np.inf
+    for label, shape in (("grey (v, c)", (v, c)), ("coloured (v, 3, c)", (v, 3, c))):
+        T = rng.random(shape, dtype=np.float32)
+        m = int(np.prod(shape[1:]))
+        for P in args.pca:
+            for layout, ids in layouts.items():
+                ct = CompressedTransfer(cluster=ids, weights=rng.random((v, P), dtype=np.float32),
+                                        means=rng.random((K, m), dtype=np.float32),
+                                        basis=rng.random((K, P, m), dtype=np.float32),
+                                        channels=1 if len(shape) == 2 else 3)
+                for sub, rot, k in (("", R, 1), (f", batch of {args.batch}", Rs, args.batch)):
+                    tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), lambda rot=rot: ct.relight(L, rot),
+                                           args.repeats)
+                    if k == 1:
+                        worst = min(worst, ratio)
+                    print(f"{label + f', P={P}, ' + layout + sub:44s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB "
+                          f"{tb * 1e3:8.2f} {tc * 1e3:8.2f} {ratio:7.2f}x")
+                del ct
+    print("speed-up = uncompressed relight time / compressed relight time, one rotation (or a batch), per pair")
+    print(f"smallest single-rotation speed-up: {worst:.2f}x ({'meets' if worst >= 3 else 'misses'} the >= 3x target)")
+    return 0
