@@ -73,6 +73,7 @@ __all__ = [
     "MAX_ITER",
     "REFINE",
     "band_metric",
+    "albedo_scale",
     "ZERO_VARIANCE",
     "CompressedTransfer",
     "CompressedTransferFile",
@@ -135,6 +136,10 @@ class CompressedTransfer:
         cluster has no variance left).
     channels : int
         1 for a grey transfer (v, c), 3 for a coloured one (v, 3, c).
+    scale : (v, 3) float16, optional
+        Per-vertex, per-channel factor of a coloured transfer (its albedo):
+        the clusters hold the transfer divided by it, and relighting
+        multiplies it back (see :func:`compress`'s ``albedo``).
     """
 
     cluster: np.ndarray
@@ -142,6 +147,7 @@ class CompressedTransfer:
     means: np.ndarray
     basis: np.ndarray
     channels: int = 1
+    scale: np.ndarray | None = None
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
     _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
@@ -176,7 +182,8 @@ class CompressedTransfer:
     @property
     def nbytes(self) -> int:
         """Bytes of the stored arrays (ids, weights, means, basis)."""
-        return int(self.cluster.nbytes + self.weights.nbytes + self.means.nbytes + self.basis.nbytes)
+        extra = 0 if self.scale is None else self.scale.nbytes
+        return int(self.cluster.nbytes + self.weights.nbytes + self.means.nbytes + self.basis.nbytes + extra)
 
     def validate(self, name: str = "compressed transfer") -> "CompressedTransfer":
         """Check shapes, dtypes, cluster ids and finiteness; return self."""
@@ -201,6 +208,12 @@ class CompressedTransfer:
                                f"{self.cluster.shape}")
         if v and int(self.cluster.max()) >= K:
             raise PrtbakeError(f"{name}: cluster id {int(self.cluster.max())} is out of range for {K} clusters")
+        if self.scale is not None:
+            if self.channels != 3 or self.scale.shape != (v, 3) or self.scale.dtype != np.float16:
+                raise PrtbakeError(f"{name}: scale must be ({v}, 3) float16 of a coloured transfer, got "
+                                   f"{self.scale.dtype} {self.scale.shape}")
+            if not (np.isfinite(self.scale).all() and (self.scale >= 0).all()):
+                raise PrtbakeError(f"{name}: scale must be finite and >= 0")
         for label, a in (("weights", self.weights), ("means", self.means), ("basis", self.basis)):
             if not np.isfinite(a).all():
                 raise PrtbakeError(f"{name}: {label} hold NaN or Inf")
@@ -257,8 +270,13 @@ class CompressedTransfer:
         """
         G = self.project_light(light_coeffs, rotation, on_mismatch=on_mismatch)
         if G.ndim == 4:
-            return np.stack([self._expand(g) for g in G])
-        return self._expand(G)
+            return np.stack([self._scaled(self._expand(g)) for g in G])
+        return self._scaled(self._expand(G))
+
+    def _scaled(self, out: np.ndarray) -> np.ndarray:
+        if self.scale is not None:
+            out *= self.scale
+        return out
 
     def _expand(self, G: np.ndarray) -> np.ndarray:
         """Per vertex: [1, w] @ G[k(v)], cluster by cluster over the cluster-sorted weights.
@@ -310,7 +328,10 @@ class CompressedTransfer:
         x = self.means[k].astype(np.float64)
         x += np.einsum("vp,vpm->vm", self.weights[idx].astype(np.float64), self.basis[k].astype(np.float64))
         x = x.astype(np.float32)
-        return x if self.channels == 1 else x.reshape(len(idx), 3, -1)
+        if self.channels == 1:
+            return x
+        x = x.reshape(len(idx), 3, -1)
+        return x if self.scale is None else (x * self.scale[idx].astype(np.float32)[:, :, None])
 
     def truncated(self, pca: int) -> "CompressedTransfer":
         """The same clusters with only the first ``pca`` basis vectors (PCA is nested: the same bytes
@@ -486,8 +507,12 @@ def _reassign(X: np.ndarray, w: np.ndarray, mu: np.ndarray, basis: np.ndarray) -
         e = x @ (-2.0 * mu.T)  # the row's own |x|² is left out: it does not change the best cluster
         e += mm
         if P:
-            proj = (x @ Bf.T).reshape(b - a, K, P) - muB[None]
-            e -= (proj * proj).sum(axis=2)
+            proj = x @ Bf.T
+            proj -= muB.reshape(1, K * P)
+            np.square(proj, out=proj)
+            # the sum over each cluster's P projections as a matrix-vector product (numpy's reduction
+            # over a short last axis is several times slower)
+            e -= (proj.reshape(-1, P) @ np.ones(P)).reshape(b - a, K)
         ids[a:b] = np.argmin(e, axis=1)
     return ids
 
@@ -525,7 +550,7 @@ def band_metric(lights, channels: int = 1) -> np.ndarray:
 
 
 def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, refine: int = REFINE,
-             notes: list | None = None) -> CompressedTransfer:
+             albedo=None, notes: list | None = None) -> CompressedTransfer:
     """CPCA of a transfer: ``clusters`` clusters of ``pca`` principal directions each.
 
     Parameters
@@ -546,6 +571,11 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
         CPCA iterations after k-means: reassign each vertex to the cluster
         whose mean and basis reconstruct it best, refit (Sloan et al. 2003,
         iterative CPCA); they stop early when no vertex moves.
+    albedo : (v, 3) float, optional
+        A coloured transfer's per-vertex albedo (ρ/π is folded into diffuse
+        transfer): the clusters then hold T_k / ρ_k, which for a diffuse
+        bake differs between channels only through interreflection, and
+        the (float16, at least 2⁻¹⁴) albedo is stored to multiply back.
     notes : list, optional
         Receives one-line notes about what was adjusted.
 
@@ -563,6 +593,12 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
 
     X, ch = _flat(transfer)
     v, m = X.shape
+    scale = None
+    if albedo is not None:
+        if ch != 3:
+            raise ValueError("albedo factors a coloured (v, 3, c) transfer only")
+        scale = albedo_scale(albedo, v)
+        X = _divide_albedo(X.reshape(v, 3, -1), scale).reshape(v, m)
     if isinstance(clusters, bool) or not isinstance(clusters, (int, np.integer)) or clusters < 1:
         raise ValueError(f"clusters must be an integer >= 1, got {clusters!r}")
     if isinstance(pca, bool) or not isinstance(pca, (int, np.integer)) or not 0 <= pca <= m:
@@ -600,7 +636,32 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
                     d = (X[rows].astype(np.float64) - means[k]) * w
                     weights[rows] = (d @ Bw.T).astype(np.float32)
     return CompressedTransfer(cluster=ids.astype(_id_dtype(K_eff)), weights=weights, means=means, basis=stored,
-                              channels=ch)
+                              channels=ch, scale=scale)
+
+
+#: an albedo below this (float16's smallest normal number) is stored as 0: the channel's transfer,
+#: at most this fraction of a white one, is then reproduced as 0
+MIN_SCALE = 2.0**-14
+
+
+def albedo_scale(albedo, v: int) -> np.ndarray:
+    """(v, 3) float16 factor from an albedo: the albedo rounded to float16, 0 below :data:`MIN_SCALE`."""
+    a = np.asarray(albedo, dtype=np.float64)
+    if a.shape != (v, 3) or not np.isfinite(a).all() or (a < 0).any():
+        raise ValueError(f"albedo must be ({v}, 3) finite values >= 0, got shape {a.shape}")
+    return np.where(a < MIN_SCALE, 0.0, a).astype(np.float16)
+
+
+def _divide_albedo(T3: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(v, 3, c) T_k / ρ_k; a channel of zero albedo takes the mean of the vertex's other channels, so
+    that the row stays as simple as its neighbours' (whatever it holds is multiplied back by 0)."""
+    s = scale.astype(np.float32)
+    ok = s > 0
+    X = np.where(ok[:, :, None], T3 / np.where(ok, s, 1.0)[:, :, None], 0.0).astype(np.float32)
+    if not ok.all():
+        fill = X.sum(axis=1) / np.maximum(ok.sum(axis=1), 1)[:, None]
+        X = np.where(ok[:, :, None], X, fill[:, None, :])
+    return X
 
 
 def _principal(cov: np.ndarray, P: int) -> np.ndarray:
@@ -664,11 +725,12 @@ def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list) -> np.ndarr
     ids = ct.cluster.astype(np.intp)
     for ref, L in zip(refs, lights):
         G = ct.project_light(L, on_mismatch="ignore").astype(np.float64)  # (K, P+1, 3)
+        s = 1.0 if ct.scale is None else ct.scale.astype(np.float64)
         B = G[ids, 0]
-        worst[0] = max(worst[0], relit_error(ref, B))
+        worst[0] = max(worst[0], relit_error(ref, B * s))
         for p in range(P):
             B += ct.weights[:, p:p + 1].astype(np.float64) * G[ids, p + 1]
-            worst[p + 1] = max(worst[p + 1], relit_error(ref, B))
+            worst[p + 1] = max(worst[p + 1], relit_error(ref, B * s))
     return worst
 
 
@@ -703,7 +765,7 @@ def cluster_grid(v: int, max_clusters: int = 256) -> list:
 
 
 def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, metric=None,
-                          refine: int = REFINE, clusters=None, max_clusters: int = 256) -> SizeChoice:
+                          refine: int = REFINE, albedo=None, clusters=None, max_clusters: int = 256) -> SizeChoice:
     """The smallest stored CPCA form whose worst relit error over ``lights`` is at most ``tol``.
 
     Two passes.  First every K of ``clusters`` (default :func:`cluster_grid`)
@@ -723,7 +785,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         Relative RMSE target, > 0.
     lights : list of (c', 3) or (c',) float
         SH-frame light coefficients (already rotated).
-    metric, refine, seed
+    metric, refine, seed, albedo
         As :func:`compress`.
     """
     from .relight import relight
@@ -738,16 +800,17 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
     refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
     full = 4 * v * m
     ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
+    extra = 0 if albedo is None else 6 * v  # the float16 albedo factor
     grid = []  # (K asked, K kept, P, bytes, error, refined)
     for K in ks:
         P_max = 0  # the largest P whose size is still below the uncompressed transfer's
-        while P_max < m and stored_bytes(v, K, P_max + 1, m) < full:
+        while P_max < m and stored_bytes(v, K, P_max + 1, m) + extra < full:
             P_max += 1
-        if stored_bytes(v, K, 0, m) >= full:
+        if stored_bytes(v, K, 0, m) + extra >= full:
             continue
-        ct = compress(T, K, P_max, seed=seed, metric=metric, refine=0)
+        ct = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo)
         errs = _errors_by_pca(ct, refs, lights)
-        grid.extend((K, ct.n_clusters, P, stored_bytes(v, ct.n_clusters, P, m), float(errs[P]), False)
+        grid.extend((K, ct.n_clusters, P, stored_bytes(v, ct.n_clusters, P, m) + extra, float(errs[P]), False)
                     for P in range(P_max + 1))
     if not grid:
         raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
@@ -755,7 +818,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
     for K, _, P, nb, e, _ in sorted(grid, key=lambda g: (g[3], g[4])):
         if e > REFINE_REACH * tol and not e <= tol:
             continue
-        ct = compress(T, K, P, seed=seed, metric=metric, refine=refine)
+        ct = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
         e_ref = float(_errors_by_pca(ct, refs, lights)[P])
         grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
         if e_ref <= tol:
@@ -764,7 +827,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
     if choice is not None:
         return choice
     K, _, P, nb, e, _ = min(grid, key=lambda g: (g[4], g[3]))
-    ct = compress(T, K, P, seed=seed, metric=metric, refine=refine)
+    ct = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
     e_ref = float(_errors_by_pca(ct, refs, lights)[P])
     grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
     note = (f"no clusters × pca smaller than the uncompressed transfer reaches --tol {tol:g}: the most accurate "
@@ -824,13 +887,15 @@ class CompressedTransferFile(TransferFile):
 
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
-                           seed: int = 0, refine: int = REFINE):
+                           seed: int = 0, refine: int = REFINE, factor_albedo: bool = True):
     """Compress a loaded :class:`prtbake.transfer.TransferFile`: explicit (clusters, pca) or the smallest
     size meeting ``tol``.
 
     ``lights`` (a list of (c, 3) SH-frame coefficients, default
     :func:`default_lights`) give the metric (:func:`band_metric`) and the
-    relit error that is reported, and that ``tol`` must meet.
+    relit error that is reported, and that ``tol`` must meet.  A coloured
+    transfer is divided by the file's albedo before clustering
+    (``factor_albedo``; :func:`compress`'s ``albedo``).
 
     Returns
     -------
@@ -848,22 +913,23 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     T = tf.transfer
     ch = 3 if T.ndim == 3 else 1
     metric = band_metric(lights, ch)
+    albedo = tf.albedo if ch == 3 and factor_albedo else None
     notes: list = []
     if tol is None:
-        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, notes=notes)
+        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, albedo=albedo, notes=notes)
         from .relight import relight
 
         err = max(relit_error(relight(T, L, on_mismatch="ignore"), ct.relight(L, on_mismatch="ignore"))
                   for L in lights)
         met = None
     else:
-        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine)
+        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine, albedo=albedo)
         ct, err, met = choice.compressed, choice.error, choice.met
         if choice.note:
             notes.append(choice.note)
     meta = dict(tf.meta)
     meta["compression"] = {"method": METHOD, "clusters": ct.n_clusters, "pca": ct.n_pca, "channels": ct.channels,
-                           "stored_bytes": ct.nbytes, "uncompressed_bytes": 4 * int(np.prod(ct.shape)),
+                           "albedo_factored": ct.scale is not None, "stored_bytes": ct.nbytes, "uncompressed_bytes": 4 * int(np.prod(ct.shape)),
                            "seed": int(seed), "refine": int(refine), "metric": [float(x) for x in metric],
                            "lights": light_label or f"{len(lights)} given lights", "relit_error": float(err),
                            "tol": None if tol is None else float(tol), "tol_met": met}
@@ -889,6 +955,7 @@ def save_compressed(path, ctf) -> None:
     meta = json.dumps(ctf.meta, sort_keys=True, allow_nan=False)
     arrays = {"cpca_cluster": ct.cluster, "cpca_weights": ct.weights, "cpca_means": ct.means,
               "cpca_basis": ct.basis,
+              **({} if ct.scale is None else {"cpca_scale": ct.scale}),
               "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
               "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
               "normals": np.ascontiguousarray(ctf.normals, dtype=np.float64),
@@ -910,7 +977,8 @@ def load_compressed(path, z):
     if not isinstance(info, dict) or info.get("method") != METHOD:
         raise PrtbakeError(f"{path}: meta compression is not {METHOD!r}")
     ct = CompressedTransfer(cluster=z["cpca_cluster"], weights=z["cpca_weights"], means=z["cpca_means"],
-                            basis=z["cpca_basis"], channels=int(info.get("channels", 1)))
+                            basis=z["cpca_basis"], channels=int(info.get("channels", 1)),
+                            scale=z["cpca_scale"] if "cpca_scale" in z.files else None)
     ctf = CompressedTransferFile(transfer=ct, meta=meta, **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")

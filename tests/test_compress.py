@@ -341,3 +341,41 @@ def test_bake_compress_writes_both_forms(tmp_path, capsys):
     assert main(["bake", str(mesh), "-o", str(tmp_path / "c.npz"), "--compress", "8"]) == 2
     assert "--compress must be K,P" in capsys.readouterr().err
     assert not (tmp_path / "c.npz").exists()
+
+
+def test_albedo_factoring_makes_a_textured_coloured_transfer_as_simple_as_its_grey_one():
+    rng = np.random.default_rng(23)
+    grey = _clustered(rng, K=3, P=2, per=40, m=16)
+    albedo = rng.uniform(0.05, 0.9, size=(120, 3))
+    albedo[5, 1] = 0.0  # a channel of zero albedo has zero transfer
+    T = (albedo.astype(np.float16).astype(np.float32)[:, :, None] * grey[:, None, :]).astype(np.float32)
+    plain = compress(T, 3, 2)
+    ct = compress(T, 3, 2, albedo=albedo)
+    assert ct.scale.dtype == np.float16 and ct.nbytes == plain.nbytes + 6 * 120
+    # divided by the (float16) albedo the rows are K planes again: exact up to the float32 rounding of
+    # the division and the product (2 more roundings than F32_RECON's count)
+    assert np.abs(ct.decompress() - T).max() <= F32_RECON * np.abs(T).max()
+    assert np.abs(plain.decompress() - T).max() > 100 * F32_RECON * np.abs(T).max()
+    L = rng.normal(size=(16, 3))
+    ref = relight(T, L)
+    assert relit_error(ref, ct.relight(L)) < F32_RELIGHT
+    with pytest.raises(ValueError, match="coloured"):
+        compress(grey, 3, 2, albedo=albedo)
+    with pytest.raises(ValueError, match="albedo must be"):
+        compress(T, 3, 2, albedo=-albedo)
+
+
+def test_albedo_factored_file_round_trip(tmp_path):
+    rng = np.random.default_rng(24)
+    tf = _file(rng.normal(size=(40, 3, 9)))
+    tf.albedo = rng.uniform(0.1, 0.9, size=(40, 3)).astype(np.float32)
+    ctf, _ = compress_transfer_file(tf, clusters=3, pca=2)
+    assert ctf.meta["compression"]["albedo_factored"] and ctf.transfer.scale is not None
+    p = tmp_path / "c.npz"
+    save_compressed(p, ctf)
+    back = load_transfer(p)
+    assert np.array_equal(back.transfer.scale, ctf.transfer.scale)
+    L = rng.normal(size=(9, 3))
+    assert np.array_equal(back.relight(L), ctf.relight(L))
+    off, _ = compress_transfer_file(tf, clusters=3, pca=2, factor_albedo=False)
+    assert off.transfer.scale is None and not off.meta["compression"]["albedo_factored"]
