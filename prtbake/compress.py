@@ -221,7 +221,7 @@ class CompressedTransfer:
 
     # -- relighting ---------------------------------------------------------
     def _order(self):
-        """(inverse order, cluster groups, offsets, weights in cluster order): made once, on first relight.
+        """(inverse order, cluster groups, offsets, weights in cluster order, float32 scale): made once.
 
         Relighting works on the weights sorted by cluster, where each cluster
         is one contiguous (n_k, P + 1) @ (P + 1, 3) product, and then gathers
@@ -241,7 +241,9 @@ class CompressedTransfer:
             # clusters grouped into about _GROUPS runs of similar row counts, one thread task each
             bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
             groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
-            self._sorted = (inverse, groups, offsets, ws)
+            # the albedo factor widened once: converting float16 on every relight cost a pass of its own
+            scale = None if self.scale is None else self.scale.astype(np.float32)
+            self._sorted = (inverse, groups, offsets, ws, scale)
         return self._sorted
 
     def project_light(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
@@ -275,7 +277,7 @@ class CompressedTransfer:
 
     def _scaled(self, out: np.ndarray) -> np.ndarray:
         if self.scale is not None:
-            out *= self.scale
+            out *= self._order()[4]
         return out
 
     def _expand(self, G: np.ndarray) -> np.ndarray:
@@ -284,7 +286,6 @@ class CompressedTransfer:
         Each output row is written by exactly one product, so the result does
         not depend on the thread count.
         """
-        inverse, groups, offsets, ws = self._order()
         v = self.n_vertices
         # the cluster-order scratch is kept between relights: faulting in 12 bytes a vertex of fresh pages
         # doubled the time of a relight of 10⁶ vertices (``prtbake bench relight``); a concurrent relight of
@@ -304,7 +305,7 @@ class CompressedTransfer:
     def _products_and_gather(self, G, sorted_out, out):
         from .parallel import one_blas_thread, thread_map
 
-        inverse, groups, offsets, ws = self._order()
+        inverse, groups, offsets, ws, _ = self._order()
         v = self.n_vertices
 
         def products(ks):

@@ -5,7 +5,8 @@ ratio compares two runs that saw the same load from the machine's other
 processes.  The compressed form is random (the time does not depend on the
 values, only on v, K, P and how the cluster ids are laid out over the
 vertices): ids drawn at random are the worst case for the gather back into
-vertex order, ids in runs of consecutive vertices the best.  Target: one
+vertex order, ids in runs of consecutive vertices the best.  A coloured
+form carries its float16 albedo factor, as ``prtbake compress`` writes it.  Target: one
 rotation from the compressed form is at least 3× faster than from the
 uncompressed transfer.
 """
@@ -73,7 +74,9 @@ def run(args) -> int:
                 ct = CompressedTransfer(cluster=ids, weights=rng.random((v, P), dtype=np.float32),
                                         means=rng.random((K, m), dtype=np.float32),
                                         basis=rng.random((K, P, m), dtype=np.float32),
-                                        channels=1 if len(shape) == 2 else 3)
+                                        channels=1 if len(shape) == 2 else 3,
+                                        scale=None if len(shape) == 2 else  # the albedo factor
+                                        rng.uniform(0.1, 1.0, (v, 3)).astype(np.float16))
                 for sub, rot, k in (("", R, 1), (f", batch of {args.batch}", Rs, args.batch)):
                     tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), lambda rot=rot: ct.relight(L, rot),
                                            args.repeats)

@@ -8,7 +8,8 @@ analytic studio light), the methods are
 
 * **cpca** — :func:`prtbake.compress.compress` at K × P on a grid, with the
   metric ``prtbake compress`` uses without ``--probe`` (the analytic
-  lights', not the test probes');
+  lights', not the test probes'), a coloured transfer divided by its albedo
+  as ``prtbake compress`` does (the float16 factor counted in the bytes);
 * **pca** — the same with K = 1 (plain PCA);
 * **float16** — every value rounded to half precision;
 * **uint8** — 8-bit codes per value with a per-cluster, per-coefficient
@@ -67,7 +68,7 @@ def _repo() -> Path:
 
 
 def _transfers(quick: bool, samples: int):
-    """[(label, transfer (v, c) or (v, 3, c) float32, up)]: the bakes the study compresses."""
+    """[(label, transfer (v, c) or (v, 3, c) float32, up, albedo (v, 3))]: the bakes the study compresses."""
     from ..bake import bake
     from ..mesh import Mesh, load_mesh
     from ..scenes import load_scene
@@ -77,17 +78,20 @@ def _transfers(quick: bool, samples: int):
     mesh = load_mesh(scene.mesh, up=scene.up)
     if scene.albedo is not None:
         mesh = Mesh.from_arrays(mesh.vertices, mesh.faces, mesh.normals, np.asarray(scene.albedo), up=scene.up)
-    out.append(("demo sphere_on_plane", bake(mesh, 4, samples=16 if quick else samples).transfer, mesh.up))
+    r = bake(mesh, 4, samples=16 if quick else samples)
+    out.append(("demo sphere_on_plane", r.transfer, mesh.up, r.albedo))
     bunny = _data_dir() / "meshes" / "stanford-bunny.obj"
     if not quick and bunny.is_file():
         m = load_mesh(bunny)
-        out.append(("bunny grey", bake(m, 4, samples=samples).transfer, m.up))
+        r = bake(m, 4, samples=samples)
+        out.append(("bunny grey", r.transfer, m.up, r.albedo))
         # a smooth coloured albedo field, baked with two bounces, so that the channels differ per vertex
         p = (m.vertices - m.vertices.min(axis=0)) / np.ptp(m.vertices, axis=0).max()
         albedo = 0.5 + 0.3 * np.sin(2 * np.pi * np.stack([2 * p[:, 0] + p[:, 1], 3 * p[:, 1],
                                                           2 * p[:, 2] + p[:, 0]], axis=1))
         mc = Mesh.from_arrays(m.vertices, m.faces, m.normals, albedo, up=m.up)
-        out.append(("bunny RGB interreflected", bake(mc, 4, mode="interreflected", samples=samples).transfer, m.up))
+        r = bake(mc, 4, mode="interreflected", samples=samples)
+        out.append(("bunny RGB interreflected", r.transfer, m.up, r.albedo))
     return out
 
 
@@ -150,7 +154,7 @@ def _sizes(quick: bool, v: int, m: int):
     return pca + [(K, P) for K in (16, 32, 64, 128, 256) for P in range(1, 9) if K < v]
 
 
-def _measure(label, T, up, probes, quick, rows):
+def _measure(label, T, up, albedo, probes, quick, rows):
     from ..compress import band_metric, compress, default_lights, relit_error
     from ..relight import relight
 
@@ -169,9 +173,10 @@ def _measure(label, T, up, probes, quick, rows):
                              full_relight_ms=t_full))
 
     metric = band_metric(default_lights(4, up), 1 if T.ndim == 2 else 3)
+    albedo = albedo if T.ndim == 3 else None  # as prtbake compress: a coloured transfer is divided by it
     for K, P in _sizes(quick, v, m):
         t0 = time.perf_counter()
-        ct = compress(T, K, P, metric=metric)
+        ct = compress(T, K, P, metric=metric, albedo=albedo)
         dt = time.perf_counter() - t0
         t_ms = _time_ms(lambda: ct.relight(lights[probes[0][0]][1]))
         record("pca" if K == 1 else "cpca", f"K={ct.n_clusters} P={P}", ct.nbytes,
@@ -230,6 +235,7 @@ def _chart(path, rows, labels):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from ..io import atomic_output
 
@@ -257,6 +263,10 @@ def _chart(path, rows, labels):
         ax.axvline(TARGET_BYTES, color="grey", ls=":", lw=1)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ticks = [t for t in (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
+                 if min(r["bytes_ratio"] for r in mine) / 1.5 <= t <= max(r["bytes_ratio"] for r in mine) * 1.5]
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("stored bytes / float32 transfer bytes")
         ax.set_ylabel("relit error (relative RMSE, worst probe x rotation)")
         ax.set_title(f"{label} ({mine[0]['vertices']} vertices, {mine[0]['values']} values)", fontsize=9)
@@ -332,11 +342,11 @@ def run(args) -> int:
     if args.samples < 1:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     rows, tol_rows, labels = [], [], []
-    for label, T, up in _transfers(args.quick, args.samples):
+    for label, T, up, albedo in _transfers(args.quick, args.samples):
         probes = _probes(args.quick, up)
         print(f"{label}: {T.shape}, probes {', '.join(n for n, _ in probes)}", flush=True)
         labels.append(label)
-        _measure(label, T, up, probes, args.quick, rows)
+        _measure(label, T, up, albedo, probes, args.quick, rows)
         if label != "bunny RGB interreflected":  # the coloured bunny's --tol search is the slowest: left out
             _tol_check(label, T, up, probes, args.quick, rows, tol_rows)
     _write_csv(out / "compress.csv", rows)
