@@ -4,12 +4,16 @@ A transfer of v vertices with m values each (m = c for a grey (v, c)
 transfer; m = 3c for a coloured (v, 3, c) one, flattened channel-major: R's
 c coefficients, then G's, then B's) is stored as
 
-* K clusters, each with a mean μ_k (m,) and P orthonormal basis vectors
-  b_{k,1..P} (m,): the first P principal directions of the cluster's
-  centred transfer vectors;
-* per vertex, its cluster id k(v) and P weights w_{v,p} = (x_v − μ_k) · b_{k,p},
+* K clusters, each with a mean μ_k (m,) and P basis vectors b_{k,1..P}
+  (m,): the first P principal directions of the cluster's centred transfer
+  vectors (orthonormal in the metric's weighted coordinates, see 1.);
+* per vertex, its cluster id k(v) and P weights w_{v,p},
 
-so x_v ≈ μ_k + Σ_p w_{v,p} b_{k,p}.  Everything is stored in float32.
+so x_v ≈ μ_k + Σ_p w_{v,p} b_{k,p}, everything in float32.  A coloured
+transfer may first be divided by its per-vertex albedo (``albedo``): for a
+diffuse bake its three channels then differ only through interreflection,
+and the albedo is stored as a float16 factor that relighting multiplies
+back.
 
 Relighting is linear in the transfer, so the exit radiance of vertex v is
 
@@ -24,19 +28,25 @@ exactly as for an uncompressed transfer.
 
 The algorithm (``docs/compression.md``):
 
-1. k-means++ seeding (``seed``) on a seeded subsample of at most
+1. A metric (``metric``, :func:`band_metric`): coefficients weighted by the
+   square root of the lights' band power, so that PCA minimises the relit
+   error expected under any rotation of those lights.
+2. k-means++ seeding (``seed``) on a seeded subsample of at most
    :data:`INIT_SAMPLE` rows, then Lloyd iterations over every row, in
    blocks of :data:`BLOCK` rows, until no assignment changes (at most
    :data:`MAX_ITER`).  An empty cluster is re-seeded at the row farthest
    from its centre; clusters are dropped only when every row already sits on
    a centre (fewer distinct rows than K).
-2. Per cluster: the mean, the covariance of the centred rows (float64,
+3. CPCA refinement (``refine``, Sloan et al.'s iterative CPCA): each row
+   moves to the cluster whose mean and basis reconstruct it best, and the
+   clusters are refitted, until no row moves.
+4. Per cluster: the mean, the covariance of the centred rows (float64,
    accumulated block by block) and its eigenvectors, largest first, each
    signed so that its largest-magnitude entry is positive.  A direction
    whose variance is zero (at most :data:`ZERO_VARIANCE` of the cluster's
    total) is stored as a zero vector with zero weights: a cluster whose
    vertices are all identical is its mean alone.
-3. Weights: projections of the centred rows onto the float32 basis.
+5. Weights: projections of the centred rows onto the float32 basis.
 
 Determinism: BLAS is held to one thread and every block has a fixed shape,
 so the same input gives the same bytes on the same machine whatever the
@@ -44,7 +54,8 @@ thread count.  Across machines (AVX2 against AVX-512 BLAS kernels) only the
 relit error is comparable, not the bytes.
 
 Memory beyond the input: the v cluster ids, the v × P weights, a sort order
-of v indices and one block of :data:`BLOCK` rows at a time.
+of v indices, one block of rows at a time, and for an albedo-divided
+coloured transfer one float32 copy of it.
 
 >>> rng = np.random.default_rng(0)
 >>> t = rng.random((50, 9)).astype(np.float32)
@@ -88,7 +99,6 @@ __all__ = [
     "relit_error",
     "save_compressed",
     "load_compressed",
-    "is_compressed",
 ]
 
 #: rows per block of the k-means distances, the covariance and the weights
@@ -101,7 +111,7 @@ MAX_ITER = 15
 #: CPCA refinement iterations after k-means (they stop early when no vertex changes cluster)
 REFINE = 8
 #: --tol refines only the sizes whose k-means-only error is within this factor of the tolerance (the
-#: refinement lowered the bunny's relit error by at most 1.6× in docs/compression.md)
+#: refinement lowers the relit error by up to about 1.7×: docs/compression.md)
 REFINE_REACH = 2.0
 #: a principal direction carrying at most this fraction of its cluster's variance is noise: stored as zero
 ZERO_VARIANCE = 1e-12
@@ -817,7 +827,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
     choice = None
     for K, _, P, nb, e, _ in sorted(grid, key=lambda g: (g[3], g[4])):
-        if e > REFINE_REACH * tol and not e <= tol:
+        if e > REFINE_REACH * tol:
             continue
         ct = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
         e_ref = float(_errors_by_pca(ct, refs, lights)[P])
@@ -842,11 +852,6 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
 # ----------------------------------------------------------------------------
 _KEYS = ("cpca_cluster", "cpca_weights", "cpca_means", "cpca_basis")
 _MESH_KEYS = ("vertices", "faces", "normals", "albedo", "vertex_node", "vertex_index")
-
-
-def is_compressed(files) -> bool:
-    """True when an ``.npz``'s key list is a compressed transfer's."""
-    return all(k in files for k in _KEYS)
 
 
 @dataclass
