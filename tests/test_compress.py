@@ -309,6 +309,10 @@ def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_pa
     save_transfer(src, _file(np.random.default_rng(21).normal(size=(20, 16))))
     assert main(["compress", str(src), "-o", str(tmp_path / "o.glb"), "--clusters", "2", "--pca", "1"]) == 2
     assert "-o must end in .npz" in capsys.readouterr().err
+    once = tmp_path / "once.npz"
+    assert main(["compress", str(src), "-o", str(once), "--clusters", "2", "--pca", "1"]) == 0
+    assert main(["compress", str(once), "-o", str(tmp_path / "twice.npz"), "--clusters", "2", "--pca", "1"]) == 2
+    assert "the transfer is already compressed" in capsys.readouterr().err
     keep = tmp_path / "keep.npz"
     keep.write_bytes(b"old")
     assert main(["compress", str(keep.with_name("missing.npz")), "-o", str(keep), "--clusters", "2",

@@ -13,6 +13,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import PrtbakeError
 
 
@@ -63,8 +65,10 @@ def check_compress_arguments(clusters, pca, tol, seed, refine):
 
 def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False, log=print):
     """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
-    from ..compress import REFINE, TURNS, compress_transfer_file, save_compressed, turned
+    from ..compress import REFINE, TURNS, CompressedTransferFile, compress_transfer_file, save_compressed, turned
 
+    if isinstance(tf, CompressedTransferFile):
+        raise PrtbakeError("the transfer is already compressed")
     lights, label = None, None
     if probe is not None:
         from ..scenes import resolve_probe
@@ -72,9 +76,9 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
         light = resolve_probe(probe, n_bands=tf.n_bands, up=tf.up, flip=probe_flip, window="none")
         lights = turned(light.coeffs, TURNS, seed)
         label = f"{light.label}, unturned and under {TURNS - 1} seeded rotations"
-    if pca is not None and pca > tf.transfer.size // max(1, tf.transfer.shape[0]):
-        raise PrtbakeError(f"--pca {pca} is more than the {tf.transfer.size // tf.transfer.shape[0]} values "
-                           "per vertex")
+    values = int(np.prod(tf.transfer.shape[1:]))
+    if pca is not None and pca > values:
+        raise PrtbakeError(f"--pca {pca} is more than the {values} values per vertex")
     ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
                                         seed=seed, refine=REFINE if refine is None else refine)
     for n in notes:
