@@ -149,8 +149,8 @@ def _sizes(quick: bool, v: int, m: int):
         return [(1, 1), (1, 2), (8, 1), (8, 2)]
     pca = [(1, P) for P in (1, 2, 3, 4, 6, 8, 12) if P < m]
     if m > 16:  # coloured: the slowest to cluster, so a coarser grid reaching further in P
-        return pca + [(K, P) for K in (16, 64, 256) for P in (2, 4, 6, 8, 12) if K < v]
-    # every K and P that --tol tries below a quarter of the bytes, so its pick can be held to the curve
+        return pca + [(K, P) for K in (16, 64, 256) for P in (2, 4, 5, 6, 8, 12) if K < v]
+    # the K from 16 up and the P up to 8 that --tol tries, so that its pick can be held to the curve
     return pca + [(K, P) for K in (16, 32, 64, 128, 256) for P in range(1, 9) if K < v]
 
 
@@ -198,7 +198,7 @@ def _measure(label, T, up, albedo, probes, quick, rows):
                lambda L, Tb=Tb, c=c: relight(Tb, L[:c]), math.nan)
 
 
-def _tol_check(label, T, up, probes, quick, rows, tol_rows):
+def _tol_check(label, T, up, albedo, probes, quick, rows, tol_rows):
     """--tol's pick (the probe as --probe) against the smallest measured CPCA size meeting it."""
     from ..compress import TURNS, band_metric, compress_to_tolerance, relit_error, turned
     from ..relight import relight
@@ -211,7 +211,8 @@ def _tol_check(label, T, up, probes, quick, rows, tol_rows):
     for tol in ((0.05,) if quick else (0.01, 0.02, 0.05)):
         t0 = time.perf_counter()
         tl = turned(L, TURNS, 0)
-        choice = compress_to_tolerance(T, tol, tl, metric=band_metric(tl, ch), clusters=[1, 4, 8] if quick else None)
+        choice = compress_to_tolerance(T, tol, tl, metric=band_metric(tl, ch), albedo=albedo if ch == 3 else None,
+                                       clusters=[1, 4, 8] if quick else None)
         dt = time.perf_counter() - t0
         err = max(relit_error(r, choice.compressed.relight(Li)) for r, Li in zip(refs, study_lights))
         # the measured curve: every CPCA/PCA size of the study grid, under the study's rotations
@@ -347,8 +348,7 @@ def run(args) -> int:
         print(f"{label}: {T.shape}, probes {', '.join(n for n, _ in probes)}", flush=True)
         labels.append(label)
         _measure(label, T, up, albedo, probes, args.quick, rows)
-        if label != "bunny RGB interreflected":  # the coloured bunny's --tol search is the slowest: left out
-            _tol_check(label, T, up, probes, args.quick, rows, tol_rows)
+        _tol_check(label, T, up, albedo, probes, args.quick, rows, tol_rows)
     _write_csv(out / "compress.csv", rows)
     _write_csv(out / "compress-tol.csv", tol_rows)
     _chart(out / "compress.png", rows, labels)
