@@ -73,6 +73,10 @@ def register(sub):
                         "radiance) misses the baked transfer at edge midpoints by more than --tol, and bake the "
                         "new vertices, until none does (default off; see docs/baking.md)")
     p.add_argument("--max-vertices", default=None, metavar="N", help="vertex budget of --refine auto")
+    p.add_argument("--compress", default=None, metavar="K,P|tol=T",
+                   help="also write the clustered-PCA form beside OUT as OUT's stem + .cpca.npz: K clusters of P "
+                        "basis vectors, or the smallest size whose relit error under --probe (default: analytic "
+                        "lights) is at most T (as `prtbake compress`; see docs/compression.md)")
     g = p.add_argument_group("distributed bakes (needs the 'distributed' extra: dask.distributed)")
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT|local",
                    help="run the chunks on the Dask cluster at this scheduler address, or on a LocalCluster of "
@@ -100,6 +104,25 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
     return v
 
 
+def _compress_spec(text):
+    """``"K,P"`` or ``"tol=T"`` → keyword arguments of the compression (checked as `prtbake compress`)."""
+    if text is None:
+        return None
+    from .compress import check_compress_arguments
+
+    kw = {"clusters": None, "pca": None, "tol": None}
+    try:
+        if text.startswith("tol="):
+            kw["tol"] = float(text[4:])
+        else:
+            k, p = text.split(",")
+            kw["clusters"], kw["pca"] = int(k), int(p)
+    except ValueError:
+        raise PrtbakeError(f"--compress must be K,P (clusters, basis vectors) or tol=T, got {text!r}") from None
+    check_compress_arguments(kw["clusters"], kw["pca"], kw["tol"], 0, None)
+    return kw
+
+
 def run(args) -> int:
     from ..bake import MAX_BANDS, MAX_SAMPLES, bake, checkpoint_folder, remove_checkpoint
     from ..mesh import load_mesh
@@ -125,6 +148,7 @@ def run(args) -> int:
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise PrtbakeError(f"output folder does not exist: {out.parent}")
     dask_workers = _int("--dask-workers", args.dask_workers, 1, 4096)
+    compress = _compress_spec(args.compress)
     scheduler = args.scheduler
     if scheduler is not None and not scheduler.strip():
         raise PrtbakeError("--scheduler must be 'local' or a Dask scheduler address (tcp://HOST:PORT), got ''")
@@ -164,7 +188,8 @@ def run(args) -> int:
     probe_meta = None
     if args.probe is not None:
         if bands != "auto" and args.refine == "off":
-            log(f"--probe only informs --bands auto and --refine auto; baking {bands} bands as asked")
+            if compress is None:
+                log(f"--probe only informs --bands auto, --refine auto and --compress; baking {bands} bands as asked")
         else:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
@@ -196,6 +221,12 @@ def run(args) -> int:
     save_transfer(out, result)
     if folder is not None:
         remove_checkpoint(folder)
+    if compress is not None:
+        from .compress import compress_and_save
+
+        compress_and_save(result, out.with_name(out.stem + ".cpca.npz"), **compress, seed=0, refine=None,
+                          probe=args.probe, probe_flip=args.probe_flip,
+                          probe_convention=args.probe_convention, log=log)
     m = result.meta
     extra = f", {m['bounces']} bounces" if m["bounces"] else ""
     samples_txt = (f"auto ~{m['samples_auto']['mean']:.0f}" if m.get("samples_auto") else str(m["samples"]))
