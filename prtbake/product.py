@@ -41,7 +41,7 @@ import numpy as np
 from . import sh
 from .validate import check_bands
 
-__all__ = ["Gaunt", "gaunt", "product_project", "transfer_matrix"]
+__all__ = ["Gaunt", "gaunt", "product_project", "three_j_vanishes", "transfer_matrix"]
 
 #: A quadrature value T below this (relative to the entry's natural scale
 #: 1/√(4π)) is re-examined with exact integer arithmetic.  Measured: the
@@ -181,7 +181,7 @@ def _theta_table(n: int, n_nodes: int):
     return (y[:, cols] * scale).T.copy(), w
 
 
-def _three_j_vanishes(j1: int, j2: int, j3: int, m1: int, m2: int, m3: int) -> bool:
+def three_j_vanishes(j1: int, j2: int, j3: int, m1: int, m2: int, m3: int) -> bool:
     """Exactly whether the Wigner 3j symbol (j1 j2 j3; m1 m2 m3) is zero (Racah's sum).
 
     The square-root prefactor is non-zero inside the selection rules, so the
@@ -216,7 +216,7 @@ def _theta_integral_vanishes(l1, a, l2, b, l3, c) -> bool:
         for s2 in (1, -1):
             mu1, mu2 = s1 * a, s2 * b
             if abs(mu1 + mu2) == c:
-                return _three_j_vanishes(l1, l2, l3, mu1, mu2, -(mu1 + mu2))
+                return three_j_vanishes(l1, l2, l3, mu1, mu2, -(mu1 + mu2))
     raise AssertionError("azimuthal numbers do not couple")  # pragma: no cover
 
 

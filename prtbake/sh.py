@@ -34,7 +34,7 @@ Conventions (stated once; ``docs/conventions.md`` repeats them for users)
 The evaluation uses the *normalised* three-term recurrence (Holmes &
 Featherstone 2002) on ``K_l^m P_l^m`` multiplied by ``Re/Im (x + iy)^m``; no
 factorial of B.4 is ever formed, so it stays accurate up to l = 2000 and
-beyond.  Above ``_SCALED_ABOVE`` bands the sectoral seeds carry a separate
+beyond.  Above ``SCALED_ABOVE`` bands the sectoral seeds carry a separate
 binary exponent so that ``sin^m θ`` cannot underflow before the recurrence
 in l has grown it back.
 """
@@ -55,6 +55,8 @@ __all__ = [
     "n_bands_of",
     "band_of_each",
     "eval_sh",
+    "eval_plain_recurrence",
+    "SCALED_ABOVE",
     "project",
     "reconstruct",
     "sphere_quadrature",
@@ -82,7 +84,7 @@ UNIT_TOL = {np.dtype(np.float32): 1e-5, np.dtype(np.float64): 1e-9}
 #: l-recurrence grows them back (m ln(l/m) > 708 needs l > 708 e).  Up to it
 #: (l ≤ 23) the float64 fast path stays within 1e-13 of 50-digit mpmath; at
 #: l = 31 it reached 1.4e-13 (40 000 random points), hence 24, not 32.
-_SCALED_ABOVE = 24
+SCALED_ABOVE = 24
 
 #: A block (one thread's unit of work in eval_sh) costs ~10·n_bands numpy
 #: calls (≈ 1 µs of interpreter time each, under the GIL) and one thread-pool
@@ -499,7 +501,7 @@ def eval_sh(dirs, n_bands: int, *, n_threads: int | None = None) -> np.ndarray:
     out = np.zeros((npts, n * n), dtype=dtype)
     if npts == 0:
         return out.reshape(lead + (n * n,))
-    scaled = n > _SCALED_ABOVE
+    scaled = n > SCALED_ABOVE
     block = _block_size(n) if not scaled else 64
     starts = range(0, npts, block)
 
@@ -517,6 +519,16 @@ def eval_sh(dirs, n_bands: int, *, n_threads: int | None = None) -> np.ndarray:
     if bads:
         _raise_unit("dirs", flat, min(bads))
     return out.reshape(lead + (n * n,))
+
+
+def eval_plain_recurrence(dirs, n_bands: int) -> np.ndarray:
+    """(k, n_bands²) float64 basis values by the fast path's normalised recurrence in plain float64, at any
+    band count — without the exponent-carrying seeds :func:`eval_sh` switches to above
+    :data:`SCALED_ABOVE` bands.  For studying where plain float64 fails (``prtbake study normalisation``);
+    ``dirs`` (k, 3) unit vectors.
+    """
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    return np.ascontiguousarray(_eval_block(d, _check_bands(n_bands), np.dtype(np.float64)).T)
 
 
 def _block_size(n: int) -> int:

@@ -285,4 +285,4 @@ def test_exact_zero_test_agrees_with_reference_3j():
             for m2 in range(-j2, j2 + 1):
                 m3 = -m1 - m2
                 want = wigner3j(j1, j2, j3, m1, m2, m3) == 0.0
-                assert product._three_j_vanishes(j1, j2, j3, m1, m2, m3) == want
+                assert product.three_j_vanishes(j1, j2, j3, m1, m2, m3) == want

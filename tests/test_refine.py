@@ -182,7 +182,7 @@ def test_per_pixel_error_falls(refined_box):
     from prtbake.raycast import RayScene
     from prtbake.render import frame_mesh
     from prtbake.scenes import resolve_probe
-    from prtbake.study.surface import _render
+    from prtbake.study.surface import render_transfer
     from prtbake.bake import bake
 
     m, tf = refined_box
@@ -190,8 +190,8 @@ def test_per_pixel_error_falls(refined_box):
     cam = frame_mesh(m.vertices, width=64, height=48)
     truth = pixel_ground_truth(RayScene(m.vertices, m.faces), m.vertices, m.faces, m.normals, m.albedo, light.image,
                                cam, samples=64, seed=4)
-    e_in = relative_rmse(_render(bake(m, **BAKE), light, cam), truth)
-    e_ref = relative_rmse(_render(tf, light, cam), truth)
+    e_in = relative_rmse(render_transfer(bake(m, **BAKE), light, cam), truth)
+    e_ref = relative_rmse(render_transfer(tf, light, cam), truth)
     # measured 0.25 -> 0.12 (the contact shadow the floor's two triangles cannot show); a seeded run, so the
     # margin covers only other machines' float kernels, which move these figures by ~1e-6
     assert e_ref < 0.75 * e_in, (e_in, e_ref)

@@ -405,10 +405,10 @@ def test_nonnegative_window_is_mildest_nonnegative():
 
 
 def test_fast_path_matches_exact_reference(rng):
-    """The float64 fast path (n_bands <= _SCALED_ABOVE) at its top bands."""
+    """The float64 fast path (n_bands <= SCALED_ABOVE) at its top bands."""
     mp = pytest.importorskip("mpmath")
     mp.mp.dps = 50
-    n = sh._SCALED_ABOVE
+    n = sh.SCALED_ABOVE
     d = np.vstack([random_dirs(rng, 40), near_pole_dirs()])
     y_ = sh.eval_sh(d, n)
     for l in (n - 3, n - 1):
@@ -421,8 +421,8 @@ def test_fast_path_matches_exact_reference(rng):
 def test_values_stable_under_input_scaling_within_unit_tolerance(rng):
     """Inputs inside UNIT_TOL give the values of the unit vector (renormalised)."""
     d = random_dirs(rng, 500)
-    a = sh.eval_sh(d, sh._SCALED_ABOVE)
-    b = sh.eval_sh(d * (1 + 1e-10), sh._SCALED_ABOVE)
+    a = sh.eval_sh(d, sh.SCALED_ABOVE)
+    b = sh.eval_sh(d * (1 + 1e-10), sh.SCALED_ABOVE)
     assert np.abs(a - b).max() <= 2e-13
 
 

@@ -104,7 +104,7 @@ def measure(ls, n_points: int, seed: int, digits: int = 40):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     n = max(ls) + 1
     ours = sh.eval_sh(d, n)
-    f64 = sh._eval_block(d, n, np.dtype(np.float64)).T  # the normalised recurrence in plain float64
+    f64 = sh.eval_plain_recurrence(d, n)  # the normalised recurrence in plain float64
     rows = []
     for l in ls:
         e_tb = e_64 = e_ours = 0.0
@@ -149,7 +149,7 @@ def run(args) -> int:
         f"- textbook route first exceeds 1e-6 absolute error (or fails) at l = {first_1e6}",
         f"- the normalised recurrence in plain float64: worst {max(r[3] for r in rows):.2e} "
         f"(it drifts ~l ulp; why eval_sh switches to extended precision above "
-        f"{sh._SCALED_ABOVE} bands)",
+        f"{sh.SCALED_ABOVE} bands)",
         f"- eval_sh's worst absolute error over l ≤ {l_max}: {max(r[4] for r in rows):.2e}",
     ]
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)

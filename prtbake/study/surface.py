@@ -143,7 +143,8 @@ def _load(name: str, spec: dict):
 # ----------------------------------------------------------------------------
 # measuring
 # ----------------------------------------------------------------------------
-def _render(tf, light, cam):
+def render_transfer(tf, light, cam):
+    """(H, W, 3) image of transfer file ``tf`` relit by SH coefficients ``light`` through camera ``cam``."""
     from ..raycast import RayScene
     from ..relight import relight
     from ..render import render
@@ -179,7 +180,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     rows, images = [], {}
 
     def add(variant, level, tf, seconds, stopped="", passes=""):
-        img = _render(tf, light, cam)
+        img = render_transfer(tf, light, cam)
         e = relative_rmse(img, truth)
         rows.append([name, variant, level, int(len(tf.vertices)), int(len(tf.faces)), seconds, e, band_limit,
                      noise, stopped, passes])
@@ -195,7 +196,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
                                  origin_dirs=ray_origin_dirs(mesh))
     img_vt = render(scene, mesh.faces, gt_v, cam)
     yv = img_vt[m] @ LUMINANCE
-    yp = _render(tf_in, light, cam)[m] @ LUMINANCE
+    yp = render_transfer(tf_in, light, cam)[m] @ LUMINANCE
     band_limit = float(np.sqrt(np.mean((yp - yv) ** 2) / np.mean(yv ** 2)))
     images["input"] = add("input", 0, tf_in, t_in)
     for level in range(1, max_level + 1):
