@@ -120,14 +120,30 @@ def command_prefix() -> list[str]:
     return [python, "-m", "prtbake"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_names() -> list[str]:
+    """The subcommands: the public modules of :mod:`prtbake.commands`, each named as its command."""
+    import prtbake.commands as pkg
+
+    return sorted(i.name for i in pkgutil.iter_modules(pkg.__path__) if not i.name.startswith("_"))
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The command-line parser: every subcommand, or, when ``argv`` names one, that one alone.
+
+    A command module imports what its options need (the bench and study
+    suites import all their modules), so building only the command asked for
+    keeps ``prtbake bake --help`` from loading the others.
+    """
     parser = argparse.ArgumentParser(
         prog="prtbake",
         description="Precomputed radiance transfer: bake per-vertex SH transfer, relight under HDR probes.",
     )
     parser.add_argument("--version", action="version", version=f"prtbake {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for mod in discover("prtbake.commands"):
+    first = next((a for a in (argv or []) if not a.startswith("-")), None)
+    names = command_names()
+    for name in ([first] if first in names else names):
+        mod = importlib.import_module(f"prtbake.commands.{name}")
         if hasattr(mod, "register"):
             mod.register(sub)
     return parser
@@ -185,8 +201,8 @@ def join_negative_values(argv: list[str], options: set[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(join_negative_values(argv, value_options(parser)))
     if not getattr(args, "func", None):
         parser.print_help()

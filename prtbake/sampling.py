@@ -45,6 +45,8 @@ import math
 
 import numpy as np
 
+from .validate import check_int
+
 __all__ = [
     "SAMPLERS",
     "HEMISPHERE_SAMPLERS",
@@ -91,11 +93,7 @@ def as_generator(rng) -> np.random.Generator:
 
 
 def _count(n, name="n") -> int:
-    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(n).__name__}")
-    if n < 0:
-        raise ValueError(f"{name} must be >= 0, got {n}")
-    return int(n)
+    return check_int(n, name, at_least=0)
 
 
 # ----------------------------------------------------------------------------

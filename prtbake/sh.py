@@ -47,6 +47,7 @@ import threading
 import numpy as np
 
 from .parallel import thread_map
+from .validate import check_bands
 
 __all__ = [
     "sh_index",
@@ -155,12 +156,7 @@ def band_of_each(n_bands: int) -> np.ndarray:
     return np.repeat(np.arange(n), 2 * np.arange(n) + 1)
 
 
-def _check_bands(n_bands, name="n_bands") -> int:
-    if isinstance(n_bands, (bool, np.bool_)) or not isinstance(n_bands, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(n_bands).__name__}")
-    if n_bands < 1:
-        raise ValueError(f"{name} must be >= 1, got {n_bands}")
-    return int(n_bands)
+_check_bands = check_bands  # the module's many callers keep their short local name
 
 
 def _as_dirs(dirs, name="dirs", *, check_unit=True):
