@@ -13,9 +13,9 @@ uncompressed transfer.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
+
+from . import interleaved
 
 NAME = "compress"
 HELP = "relight 10^6 vertices from the CPCA form against the uncompressed relight (n_bands 4, RGB), ratios"
@@ -32,16 +32,7 @@ def add_arguments(p):
 
 def _pairs(base, fn, repeats):
     """Median times of ``base`` and ``fn`` and the median of their per-pair ratios, interleaved."""
-    base(), fn()  # warm-up: page faults, the compressed form's sort order
-    tb, tf = [], []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        base()
-        tb.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        fn()
-        tf.append(time.perf_counter() - t)
-    tb, tf = np.array(tb), np.array(tf)
+    tb, tf = interleaved(base, fn, repeats)
     return float(np.median(tb)), float(np.median(tf)), float(np.median(tb / tf))
 
 

@@ -9,9 +9,9 @@ relight takes at most 2× the copy.  Both grey (v, c) and coloured
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
+
+from . import interleaved
 
 NAME = "relight"
 HELP = "relight 10^6 vertices (n_bands 4, RGB) against a numpy copy of the same bytes"
@@ -25,21 +25,8 @@ def add_arguments(p):
 
 
 def _paired(copy, fn, repeats):
-    """Median copy time, median fn time and median of the per-pair ratios, copy and fn interleaved.
-
-    Interleaving makes each ratio compare two runs that saw the same load from
-    other processes on the machine (the cores are shared).
-    """
-    copy(), fn()  # warm-up (page faults, BLAS threads)
-    tc, tf = [], []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        copy()
-        tc.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        fn()
-        tf.append(time.perf_counter() - t)
-    tc, tf = np.array(tc), np.array(tf)
+    """Median copy time, median fn time and the sorted per-pair ratios fn/copy, interleaved."""
+    tc, tf = interleaved(copy, fn, repeats)
     return float(np.median(tc)), float(np.median(tf)), np.sort(tf / tc)
 
 

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from . import interleaved
 from ..validate import check_flag
 
 NAME = "sh"
@@ -51,15 +52,7 @@ def _omp_threads() -> int:
 
 def _paired(peer, ours, repeats):
     """Median times of both and the median of per-pair ratios; the order alternates."""
-    peer(), ours()  # warm-up: allocator, OpenMP pool, cached constants
-    tp, to = [], []
-    for r in range(repeats):
-        for which in ((0, 1) if r % 2 == 0 else (1, 0)):
-            fn, acc = (peer, tp) if which == 0 else (ours, to)
-            t = time.perf_counter()
-            fn()
-            acc.append(time.perf_counter() - t)
-    tp, to = np.array(tp), np.array(to)
+    tp, to = interleaved(peer, ours, repeats, alternate=True)
     return float(np.median(tp)), float(np.median(to)), float(np.median(to / tp))
 
 
