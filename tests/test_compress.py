@@ -2,7 +2,6 @@
 the size picked for a tolerance, the failure regimes, the file and the commands."""
 
 import json
-import warnings
 
 import numpy as np
 import pytest
