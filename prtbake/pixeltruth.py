@@ -82,6 +82,15 @@ class PixelTruth:
         """(H, W, 3) standard error of ``image`` per pixel, ``|A − B| / 2``."""
         return np.abs(self.half_difference)
 
+    @property
+    def relative_noise(self) -> float:
+        """The truth's RMS standard error of luminance over its mesh pixels, relative to their RMS luminance
+        (what :func:`relative_rmse` takes out); 0 without mesh pixels or light."""
+        m = self.mask
+        yt = self.image[m].astype(np.float64) @ LUMINANCE
+        se = self.half_difference[m].astype(np.float64) @ LUMINANCE
+        return float(np.sqrt(np.mean(se**2) / np.mean(yt**2))) if m.any() and np.any(yt) else 0.0
+
 
 def surface_at_hits(hits, vertices, faces, normals, albedo, face_normals):
     """(points, shading normals, albedo, offset directions) at the hit rows of ``hits``.

@@ -160,7 +160,6 @@ def ground_truth_check(sr: SceneRender, *, rng: int = 0) -> GroundTruthCheck:
     it catches a baker that is wrong from the start (a lost shadow term, a
     wrong normalisation, a bounce too many) even right after ``--update``.
     """
-    from .groundtruth import LUMINANCE
     from .pipeline import pixel_truth
     from .pixeltruth import relative_rmse
 
@@ -172,12 +171,8 @@ def ground_truth_check(sr: SceneRender, *, rng: int = 0) -> GroundTruthCheck:
     # the scene's own light transport, not the bake's: a bake that lost its bounces must fail
     bounces = (DEFAULT_BOUNCES if b["bounces"] is None else int(b["bounces"])) if b["mode"] == "interreflected" else 0
     pt = pixel_truth(sr, samples=r["gt_samples"], seed=rng, bounces=bounces)
-    m = pt.mask
-    yt = pt.image[m].astype(np.float64) @ LUMINANCE
-    se = pt.half_difference[m].astype(np.float64) @ LUMINANCE
-    noise = float(np.sqrt(np.mean(se**2) / np.mean(yt**2))) if m.any() and np.any(yt) else 0.0
     return GroundTruthCheck(f"{scene.name}__{sr.views[0]}", relative_rmse(sr.images[0], pt), float(r["gt_rel_rmse"]),
-                            int(r["gt_samples"]), noise, pt.bounces)
+                            int(r["gt_samples"]), pt.relative_noise, pt.bounces)
 
 
 @dataclass

@@ -154,12 +154,7 @@ def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):
     truth = pixel_ground_truth(scene, tf.vertices, tf.faces, tf.normals, tf.albedo, lighting.image, cam,
                                up=args.up or tf.up, rotation=R, samples=samples, bounces=bounces, seed=args.seed,
                                background=bg, workers=None)
-    m = truth.mask
-    if m.any():
-        from ..groundtruth import LUMINANCE
-
-        y = float(np.mean(truth.image[m].astype(np.float64) @ LUMINANCE))
-        se = float(np.sqrt(np.mean((truth.half_difference[m].astype(np.float64) @ LUMINANCE) ** 2)))
+    if truth.mask.any():
         print(f"ground truth: {samples} samples, {bounces} bounces ({truth.paths} paths) per pixel; "
-              f"noise (RMS standard error) {se / y if y > 0 else 0.0:.2%} of the mean luminance")
+              f"noise (RMS standard error) {truth.relative_noise:.2%} of the RMS luminance")
     return truth.image, (noise_out, truth.noise) if noise_out is not None else None

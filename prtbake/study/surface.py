@@ -171,9 +171,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     truth = pixel_ground_truth(scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, light.image, cam,
                                up=mesh.up, samples=gt_samples, seed=1, workers=workers)
     m = truth.mask
-    yt = truth.image[m].astype(np.float64) @ LUMINANCE
-    noise = float(np.sqrt(np.mean((truth.half_difference[m].astype(np.float64) @ LUMINANCE) ** 2)
-                          / np.mean(yt ** 2)))
+    noise = truth.relative_noise
     log(f"[{name}] truth {w}x{h} at {gt_samples} samples in {time.perf_counter() - t0:.1f} s "
         f"(noise {noise:.3f} of RMS)")
     kw = dict(n_bands=bands, samples=samples, workers=workers, seed=0)
