@@ -39,14 +39,30 @@ Normals
 Albedo (linear RGB, per vertex)
     * glTF: ``baseColorFactor`` (read exactly from the file's JSON; default
       1 as the specification says) × ``baseColorTexture`` sampled bilinearly
-      at the vertex UV (wrap = repeat) after decoding sRGB to linear, ×
-      ``COLOR_0`` (linear) when present.
-    * OBJ: the material's ``Kd`` (× ``map_Kd`` at the UV, decoded from sRGB).
+      at the vertex UV after decoding sRGB to linear (the UV set the
+      material's ``texCoord`` names, its ``KHR_texture_transform``, its
+      sampler's wrap modes: :mod:`prtbake.materials`, :mod:`prtbake.texture`),
+      × ``COLOR_0`` (linear) when present.
+    * OBJ: the material's ``Kd`` (× ``map_Kd`` at the UV, decoded from sRGB,
+      wrap = repeat); ``load_mesh(texture=...)`` supplies the image of an OBJ
+      or PLY whose file names none (Spot's OBJ has UVs and no MTL).
     * PLY/OFF/OBJ vertex colours (8-bit, taken as sRGB-encoded display
       colours and decoded).
     * otherwise :data:`DEFAULT_ALBEDO` grey.
     Values outside [0, 1] are clamped (counted in ``repairs``): an albedo
     above 1 would make interreflection create energy.
+
+Texture per point
+    A mesh with a base-colour texture also keeps it as ``texturing``
+    (:class:`prtbake.texture.Texturing`): per-vertex texture coordinates,
+    texture and multiplier, so that the albedo can be sampled at any point
+    (``bake(albedo="texture")``, the per-pixel render and truth).
+
+Materials the baker cannot model
+    Emission, transmission, clearcoat, other ``KHR_materials_*`` extensions,
+    alpha modes, normal maps; MTL ``Ke``, ``d``/``Tr``, bump maps: one line
+    each in ``notes`` (:mod:`prtbake.materials`), which the bake prints and
+    records.
 
 Bad input
     Missing file (FileNotFoundError), unknown suffix, a file trimesh cannot
@@ -69,6 +85,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
+from .materials import (gltf_accessor, gltf_material_notes, gltf_texture_bindings, gltf_triangle_primitives,
+                        mtl_material_notes)
+from .texture import REPEAT, Texture, Texturing, apply_texture_transform
 
 __all__ = ["DEFAULT_ALBEDO", "CREASE_ANGLE_DEG", "MESH_SUFFIXES", "Mesh", "load_mesh", "srgb_to_linear",
            "fix_obj_text", "area_weighted_normals"]
@@ -107,6 +126,8 @@ class Mesh:
     source : str, where it came from
     repairs : dict, what was repaired (counts), see :func:`load_mesh`
     normals_source : str, "file", "computed" or "file+computed"
+    texturing : prtbake.texture.Texturing or None, the base-colour texture per point
+    notes : list of str, material properties the baker does not model (one line each)
     """
 
     vertices: np.ndarray
@@ -121,6 +142,8 @@ class Mesh:
     source: str = ""
     repairs: dict = field(default_factory=dict)
     normals_source: str = "computed"
+    texturing: Texturing | None = None
+    notes: list = field(default_factory=list)
 
     def __post_init__(self):
         if self.orphan is None:
@@ -210,32 +233,6 @@ def srgb_to_linear(c):
     """
     c = np.asarray(c, dtype=np.float64)
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _sample_texture(image, uv) -> np.ndarray:
-    """(v, 3) linear RGB of an sRGB-encoded PIL image at trimesh UVs (origin
-    bottom-left), bilinear, wrap = repeat; each texel is decoded before it is
-    filtered (only the four texels around each UV are decoded)."""
-    img = np.asarray(image.convert("RGB"))
-    h, w = img.shape[:2]
-    uv = np.asarray(uv, dtype=np.float64)
-    x = uv[:, 0] * w - 0.5
-    y = (1.0 - uv[:, 1]) * h - 0.5
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
-    xs = (x0 % w, (x0 + 1) % w)
-    ys = (y0 % h, (y0 + 1) % h)
-
-    def texel(yy, xx):
-        return srgb_to_linear(img[yy, xx].astype(np.float64) / 255.0)
-
-    top = texel(ys[0], xs[0]) * (1 - fx) + texel(ys[0], xs[1]) * fx
-    bot = texel(ys[1], xs[0]) * (1 - fx) + texel(ys[1], xs[1]) * fx
-    return top * (1 - fy) + bot * fy
 
 
 # ----------------------------------------------------------------------------
@@ -433,17 +430,71 @@ class _Part:
     albedo: np.ndarray
     vertex_index: np.ndarray
     name: str
+    texturing: Texturing | None = None
 
 
-def _albedo(geom, kind: str, factors: dict, repairs: dict) -> np.ndarray:
-    """(v, 3) linear albedo of one trimesh geometry (see the module docstring)."""
+class _Context:
+    """What the albedo of every geometry of one file needs besides the geometry itself."""
+
+    def __init__(self, kind: str, factors: dict, repairs: dict, texture=None, tree=None, path=None):
+        self.kind, self.factors, self.repairs = kind, factors, repairs
+        self.texture = texture  # a PIL image for OBJ/PLY parts whose file names none
+        self.tree, self.path = tree, path
+        self.bindings = gltf_texture_bindings(tree) if tree else []
+        self.buffers: dict = {}
+        self.images: dict = {}  # id(PIL image) → (H, W, 3) uint8, so parts sharing an image share it
+        self.notes: list = []
+
+    def image(self, pil) -> np.ndarray:
+        key = id(pil)
+        if key not in self.images:
+            self.images[key] = (np.asarray(pil.convert("RGB")), pil)  # the PIL object kept alive with its id
+        return self.images[key][0]
+
+    def note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+
+
+def _trimesh_st(uv) -> np.ndarray:
+    """trimesh UVs (origin bottom-left) → image-frame (s, t) (t down), as glTF and the sampler use."""
+    uv = np.asarray(uv, dtype=np.float64)
+    return np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)
+
+
+def _gltf_st(ctx: _Context, prim, uv, nv: int, binding):
+    """(v, 2) image-frame coordinates of a glTF primitive for its material's texture binding, or None."""
+    texcoord = binding["texcoord"] if binding else 0
+    st = None
+    if texcoord == 0:
+        if uv is not None and len(uv) == nv:
+            st = _trimesh_st(uv)
+    elif prim is not None:
+        acc = (prim.get("attributes") or {}).get(f"TEXCOORD_{texcoord}")
+        if acc is not None:
+            try:
+                st = gltf_accessor(ctx.tree, ctx.path, int(acc), ctx.buffers)[:, :2]
+            except (ValueError, KeyError, IndexError, OSError, struct.error) as exc:
+                ctx.note(f"TEXCOORD_{texcoord} could not be read ({exc}); the texture is left out there")
+                st = None
+        if st is not None and len(st) != nv:
+            st = None
+    if st is not None and binding and binding["matrix"] is not None:
+        st = apply_texture_transform(st, binding["matrix"])
+    return st
+
+
+def _albedo(geom, ctx: _Context, prim=None):
+    """(v, 3) linear albedo of one trimesh geometry (see the module docstring) and its
+    :class:`Texturing` (None when untextured)."""
+    kind, factors, repairs = ctx.kind, ctx.factors, ctx.repairs
     nv = len(geom.vertices)
     visual = geom.visual
     vk = getattr(visual, "kind", None)
     # glTF's COLOR_0 is linear; 8-bit colours of the other formats are sRGB-encoded
     decode = (lambda x: x) if kind == "gltf" else srgb_to_linear
     if vk == "vertex":
-        return decode(np.asarray(visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0)
+        return decode(np.asarray(visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0), None
     if vk == "face":
         fc = decode(np.asarray(visual.face_colors, dtype=np.float64)[:, :3] / 255.0)
         acc = np.zeros((nv, 3))
@@ -451,11 +502,11 @@ def _albedo(geom, kind: str, factors: dict, repairs: dict) -> np.ndarray:
         for k in range(3):
             np.add.at(acc, geom.faces[:, k], fc)
             np.add.at(cnt, geom.faces[:, k], 1)
-        return np.where(cnt[:, None] > 0, acc / np.maximum(cnt, 1)[:, None], DEFAULT_ALBEDO)
+        return np.where(cnt[:, None] > 0, acc / np.maximum(cnt, 1)[:, None], DEFAULT_ALBEDO), None
     mat = getattr(visual, "material", None)
     uv = getattr(visual, "uv", None)
     if mat is None:
-        return np.full((nv, 3), DEFAULT_ALBEDO)
+        return np.full((nv, 3), DEFAULT_ALBEDO), None
     name = type(mat).__name__
     if name == "PBRMaterial":
         fac = factors.get(getattr(mat, "name", None))
@@ -464,22 +515,38 @@ def _albedo(geom, kind: str, factors: dict, repairs: dict) -> np.ndarray:
                    if mat.baseColorFactor is not None else np.ones(4))
         out = np.tile(fac[:3], (nv, 1))
         tex = mat.baseColorTexture
-        if tex is not None and uv is not None and len(uv) == nv:
-            out = out * _sample_texture(tex, uv)
+        binding = None
+        if prim is not None and prim.get("material") is not None and prim["material"] < len(ctx.bindings):
+            binding = ctx.bindings[prim["material"]]
+        st = _gltf_st(ctx, prim, uv, nv, binding) if tex is not None else None
+        texture = None
+        if st is not None:
+            wrap = binding["wrap"] if binding else (REPEAT, REPEAT)
+            texture = Texture(ctx.image(tex), wrap[0], wrap[1], f"{ctx.path.name if ctx.path else ''} base colour")
+            out = out * texture.sample(st)
         elif tex is not None:
             repairs["texture_without_uv"] = repairs.get("texture_without_uv", 0) + 1
+        base = np.tile(fac[:3], (nv, 1))
         va = getattr(visual, "vertex_attributes", {}) or {}
         if "color" in va and len(va["color"]) == nv:
-            out = out * np.asarray(va["color"], dtype=np.float64)[:, :3] / 255.0
-        return out
+            colour = np.asarray(va["color"], dtype=np.float64)[:, :3] / 255.0
+            out = out * colour
+            base = base * colour
+        if texture is None:
+            return out, None
+        return out, Texturing(st, np.zeros(nv, np.int64), base, [texture])
     if name == "SimpleMaterial":
         # trimesh invents a SimpleMaterial with a 2×2 grey image for any mesh
         # with UVs; only what an MTL file said counts: its Kd, and a map_Kd
         # image (which trimesh tags with the file it came from).
         kw = getattr(mat, "kwargs", {}) or {}
+        for n in mtl_material_notes(str(getattr(mat, "name", "") or "(unnamed)"), kw):
+            ctx.note(n)
         img = getattr(mat, "image", None)
         if img is not None and not getattr(img, "info", {}).get("file_path"):
             img = None
+        if ctx.texture is not None:
+            img = ctx.texture
         kd = kw.get("kd")
         if kd is not None:
             try:
@@ -491,9 +558,12 @@ def _albedo(geom, kind: str, factors: dict, repairs: dict) -> np.ndarray:
             base = np.full(3, 1.0 if img is not None else DEFAULT_ALBEDO)
         out = np.tile(base, (nv, 1))
         if img is not None and uv is not None and len(uv) == nv:
-            out = out * _sample_texture(img, uv)
-        return out
-    return np.full((nv, 3), DEFAULT_ALBEDO)
+            st = _trimesh_st(uv)
+            texture = Texture(ctx.image(img), REPEAT, REPEAT, str(getattr(img, "info", {}).get("file_path", "map_Kd")))
+            out = out * texture.sample(st)
+            return out, Texturing(st, np.zeros(nv, np.int64), np.tile(base, (nv, 1)), [texture])
+        return out, None
+    return np.full((nv, 3), DEFAULT_ALBEDO), None
 
 
 def _file_normals(geom):
@@ -505,10 +575,22 @@ def _file_normals(geom):
     return None
 
 
-def _parts_from(loaded, path: Path, kind: str, v_records, repairs) -> list:
+def _parts_from(loaded, path: Path, kind: str, v_records, repairs, texture=None, notes=None) -> list:
     import trimesh
 
-    factors = _gltf_factors(_gltf_json(path)) if kind == "gltf" else {}
+    tree = _gltf_json(path) if kind == "gltf" else {}
+    factors = _gltf_factors(tree) if kind == "gltf" else {}
+    ctx = _Context(kind, factors, repairs, texture=texture, tree=tree, path=path)
+    if tree:
+        for n in gltf_material_notes(tree):
+            ctx.note(n)
+    # trimesh makes one geometry per triangle primitive, in file order; the counts check the pairing
+    prims = {}
+    if tree and isinstance(loaded, trimesh.Scene):
+        tri = gltf_triangle_primitives(tree)
+        names = list(loaded.geometry.keys())
+        if len(tri) == len(names):
+            prims = {g: p for g, (_, _, p) in zip(names, tri)}
     parts = []
     if isinstance(loaded, trimesh.Trimesh):
         items = [(path.stem, np.eye(4), loaded)]
@@ -519,14 +601,16 @@ def _parts_from(loaded, path: Path, kind: str, v_records, repairs) -> list:
             geom = loaded.geometry[gname]
             if isinstance(geom, trimesh.Trimesh):
                 label = str(node) if str(node) == str(gname) else f"{node}/{gname}"
-                items.append((label, np.asarray(T, dtype=np.float64), geom))
+                items.append((label, np.asarray(T, dtype=np.float64), geom, prims.get(gname)))
     else:
         items = []
-    for label, T, geom in items:
+    if isinstance(loaded, trimesh.Trimesh):
+        items = [(lab, T, g, None) for lab, T, g in items]
+    for label, T, geom, prim in items:
         v = np.asarray(geom.vertices, dtype=np.float64)
         f = np.asarray(geom.faces, dtype=np.int64).reshape(-1, 3)
         n = _file_normals(geom)
-        alb = _albedo(geom, kind, factors, repairs)
+        alb, texturing = _albedo(geom, ctx, prim)
         if kind == "obj":
             vidx = _index_by_position(v_records, v)
         else:
@@ -539,11 +623,14 @@ def _parts_from(loaded, path: Path, kind: str, v_records, repairs) -> list:
                     n = n @ np.linalg.inv(M)  # (M⁻ᵀ n)ᵀ = nᵀ M⁻¹
             if np.linalg.det(M) < 0:
                 f = f[:, ::-1].copy()  # a mirroring node flips the winding back
-        parts.append(_Part(vertices=v, faces=f, normals=n, albedo=alb, vertex_index=vidx, name=label))
+        parts.append(_Part(vertices=v, faces=f, normals=n, albedo=alb, vertex_index=vidx, name=label,
+                           texturing=texturing))
+    if notes is not None:
+        notes.extend(ctx.notes)
     return parts
 
 
-def _assemble(parts: list, *, up: str, source: str, repairs: dict) -> Mesh:
+def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -> Mesh:
     if up not in UP_AXES:
         raise ValueError(f"up must be 'y' or 'z', got {up!r}")
     parts = [p for p in parts if len(p.faces)]
@@ -599,12 +686,14 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict) -> Mesh:
         repairs["orphan_vertices"] = int(orphan.sum())
         normals[orphan & ~from_file] = UP_AXES[up]
     src = ("file" if from_file[used].all() else "file+computed") if from_file.any() else "computed"
+    # an untextured part of a textured mesh keeps its vertex albedo, interpolated, at every point
+    texturing = Texturing.concatenate([p.texturing for p in parts], [p.albedo for p in parts])
     return Mesh(vertices=v, faces=f, normals=normals, albedo=alb, vertex_node=node, vertex_index=vidx,
                 node_names=[p.name for p in parts], up=up, orphan=orphan, source=source, repairs=repairs,
-                normals_source=src)
+                normals_source=src, texturing=texturing, notes=list(notes or []))
 
 
-def load_mesh(path, up: str = "y") -> Mesh:
+def load_mesh(path, up: str = "y", texture=None) -> Mesh:
     """Load a triangle mesh file for baking (see the module docstring for every rule).
 
     Parameters
@@ -614,6 +703,10 @@ def load_mesh(path, up: str = "y") -> Mesh:
     up : {"y", "z"}
         The world axis that is the SH pole (recorded on the mesh; see
         docs/conventions.md).
+    texture : str or Path, optional
+        A base-colour image (PNG, JPEG, sRGB-encoded) for an OBJ or PLY
+        with UVs, as if its material's ``map_Kd`` named it (replacing one
+        that does); glTF files name their own textures.
 
     Returns
     -------
@@ -640,6 +733,9 @@ def load_mesh(path, up: str = "y") -> Mesh:
         raise PrtbakeError(f"unknown mesh format {path.suffix or '(no suffix)'!r} for {path}: "
                            f"use one of {', '.join(MESH_SUFFIXES)}")
     kind = {".glb": "gltf", ".gltf": "gltf", ".obj": "obj"}.get(suffix, suffix[1:])
+    image = None
+    if texture is not None:
+        image = _load_texture_image(texture, kind)
     repairs: dict = {}
     v_records = None
     try:
@@ -659,7 +755,29 @@ def load_mesh(path, up: str = "y") -> Mesh:
     except Exception as exc:  # trimesh raises many exception types for a bad file
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise PrtbakeError(f"cannot read mesh {path}: {msg}") from None
-    parts = _parts_from(loaded, path, kind, v_records, repairs)
+    notes: list = []
+    parts = _parts_from(loaded, path, kind, v_records, repairs, texture=image, notes=notes)
     if not parts:
         raise PrtbakeError(f"{path}: mesh has no triangles")
-    return _assemble(parts, up=up, source=str(path), repairs=repairs)
+    if image is not None and not any(p.texturing is not None for p in parts):
+        raise PrtbakeError(f"{path}: --texture needs a mesh with texture coordinates, and this one has none")
+    return _assemble(parts, up=up, source=str(path), repairs=repairs, notes=notes)
+
+
+def _load_texture_image(texture, kind: str):
+    """The PIL image of ``load_mesh(texture=...)``, checked."""
+    from PIL import Image, UnidentifiedImageError
+
+    if kind == "gltf":
+        raise PrtbakeError("--texture is for OBJ and PLY meshes; a glTF file names its own textures")
+    tpath = Path(texture)
+    if not tpath.is_file():
+        raise FileNotFoundError(f"texture file not found: {tpath}")
+    try:
+        img = Image.open(tpath)
+        img.load()
+    except (UnidentifiedImageError, OSError) as exc:
+        raise PrtbakeError(f"cannot read texture {tpath}: {str(exc).splitlines()[0] if str(exc) else 'unreadable'}") \
+            from None
+    img.info["file_path"] = str(tpath)
+    return img
