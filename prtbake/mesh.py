@@ -161,7 +161,7 @@ class Mesh:
 
     @classmethod
     def from_arrays(cls, vertices, faces, normals=None, albedo=None, *, up: str = "y",
-                    source: str = "arrays") -> "Mesh":
+                    source: str = "arrays", texturing: Texturing | None = None) -> "Mesh":
         """A mesh from arrays (validated like a loaded file).
 
         Parameters
@@ -172,7 +172,10 @@ class Mesh:
             Re-normalised; zero/NaN rows are replaced by area-weighted ones.
             Default: area-weighted smooth normals.
         albedo : float, (3,) or (v, 3) float in [0, 1], optional
-            Linear RGB; default :data:`DEFAULT_ALBEDO`.
+            Linear RGB; default :data:`DEFAULT_ALBEDO`, or with ``texturing``
+            its albedo at the vertices (clamped to [0, 1]).
+        texturing : prtbake.texture.Texturing, optional
+            A base-colour texture per point (v vertices).
 
         >>> m = Mesh.from_arrays([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
         >>> m.normals.tolist(), m.grey
@@ -192,7 +195,11 @@ class Mesh:
         if f.ndim != 2 or f.shape[1] != 3:
             raise ValueError(f"faces must have shape (f, 3), got {f.shape}")
         nv = v.shape[0]
-        if albedo is None:
+        if texturing is not None and texturing.n_vertices != nv:
+            raise ValueError(f"texturing has {texturing.n_vertices} vertices, the mesh {nv}")
+        if albedo is None and texturing is not None:
+            alb = np.clip(texturing.albedo_at_vertices(), 0.0, 1.0)
+        elif albedo is None:
             alb = np.full((nv, 3), DEFAULT_ALBEDO)
         else:
             a = np.asarray(albedo, dtype=np.float64)
@@ -212,7 +219,7 @@ class Mesh:
             if n.shape != (nv, 3):
                 raise ValueError(f"normals must have shape ({nv}, 3), got {n.shape}")
         part = _Part(vertices=v, faces=f.astype(np.int64), normals=n, albedo=alb,
-                     vertex_index=np.arange(nv), name=str(source))
+                     vertex_index=np.arange(nv), name=str(source), texturing=texturing)
         return _assemble([part], up=up, source=str(source), repairs={})
 
     def hash(self) -> str:

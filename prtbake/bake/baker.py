@@ -44,7 +44,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
          sampler: str = DEFAULT_SAMPLER, seed: int = 0, tol: float = DEFAULT_TOL, workers=None,
          progress=False, *, up: str | None = None, robust: bool = False,
          log=None, light=None, scheduler=None, dask_workers=None, checkpoint=None,
-         resume: bool = False, control_variate: bool = True) -> TransferFile:
+         resume: bool = False, control_variate: bool = True, albedo: str = "vertex") -> TransferFile:
     """Bake per-vertex SH transfer (the method: :mod:`prtbake.bake` and docs/baking.md).
 
     Parameters
@@ -96,17 +96,31 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     control_variate : bool
         Subtract the direction set's known error on an open vertex (default);
         False: the plain Monte-Carlo estimator, for comparisons.
+    albedo : {"vertex", "texture"}
+        "vertex" (default): the vertex's own albedo is folded into its
+        transfer (exit radiance = T · L).  "texture" (a mesh with a
+        base-colour texture, ``mesh.texturing``): it is left out, so that
+        exit radiance = ρ(x) · (T · L) with ρ sampled wherever the surface is
+        seen; the bounces still carry the albedo (at the vertices) of the
+        surfaces the light bounced off.  ``meta["albedo"]`` is "texture".
 
     Returns
     -------
     TransferFile
-        transfer (v, c) or (v, 3, c) float32 with ρ/π folded in; the meta
-        records every setting, the mesh hash and the timings.
+        transfer (v, c) or (v, 3, c) float32 with ρ/π folded in (1/π only
+        for ``albedo="texture"``); the meta records every setting, the mesh
+        hash and the timings.
     """
     t_wall = time.perf_counter()
     if not isinstance(mesh, Mesh):
         mesh = load_mesh(mesh, up=up or "y")
     st = make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up or mesh.up, control_variate)
+    if albedo not in ("vertex", "texture"):
+        raise ValueError(f"albedo (--albedo) must be 'vertex' or 'texture', got {albedo!r}")
+    textured = albedo == "texture"
+    if textured and getattr(mesh, "texturing", None) is None:
+        raise PrtbakeError(f"{mesh.source or 'the mesh'} has no base-colour texture with texture coordinates: "
+                           "bake it with --albedo vertex")
     L_auto = light_arg(light, st.n_bands) if (light is not None and st.bands_auto) else None
     grey = mesh.grey
     rho = mesh.albedo[:, 0] if grey else mesh.albedo  # (v,) or (v, 3)
@@ -123,15 +137,21 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     else:
         passes = _trace_passes(mesh, st, rep, inverse, rho, grey, robust=robust, scheduler=scheduler,
                                dask_workers=dask_workers, log=log, progress=progress, checkpoint=checkpoint,
-                               resume=resume)
+                               resume=resume, receiver_albedo=not textured)
     T_total = passes.T_total
-    if T_total is None:  # no bounces: the albedo folded into the direct transfer
+    if T_total is None and textured:  # no bounces: the unit-albedo direct transfer, ρ(x) applied where seen
+        T_total = passes.T_unit
+    elif T_total is None:  # no bounces: the albedo folded into the direct transfer
         T_total = passes.T_unit * rho[:, None] if grey else passes.T_unit[:, None, :] * rho[:, :, None]
+    rho_out, grey_out = rho, grey  # the albedo T_total holds at its own vertex
+    if textured:
+        grey_out = T_total.ndim == 2
+        rho_out = np.ones(mesh.n_vertices) if grey_out else np.ones((mesh.n_vertices, 3))
 
     meta_bands = None
     n_out = st.n_bands
     if st.bands_auto:
-        choice = decide_bands(T_total, st, L_auto, rho, grey, live, rep, passes.probe, passes.noise_v)
+        choice = decide_bands(T_total, st, L_auto, rho_out, grey_out, live, rep, passes.probe, passes.noise_v)
         n_out, meta_bands = choice.n_bands, choice.meta
         T_total = T_total[..., : n_out * n_out]
         if log is not None:
@@ -144,11 +164,18 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                      n_orphans=int((~live).sum()), meta_bands=meta_bands, samples_used=passes.samples_used,
                      calibration=passes.calibration, stats=passes.stats, wall=wall, pass_times=passes.pass_times,
                      workers_used=passes.workers_used, route=passes.route, counts=passes.counts)
+    if textured:
+        meta["albedo"] = "texture"
+        meta["transfer_layout"] = "(v, c)" if grey_out else "(v, 3, c) channels R, G, B"
+        meta["radiometry"] = ("transfer includes 1/pi and the albedo of bounced-off surfaces, not the receiver's: "
+                              "exit radiance = rho(x) * (transfer . L), rho the base-colour texture at x")
+    if getattr(mesh, "notes", None):
+        meta["material_notes"] = list(mesh.notes)
     return TransferFile(
         transfer=np.ascontiguousarray(T_total, dtype=np.float32),
         vertices=mesh.vertices, faces=mesh.faces, normals=mesh.normals,
         albedo=mesh.albedo.astype(np.float32), vertex_node=mesh.vertex_node, vertex_index=mesh.vertex_index,
-        meta=meta)
+        meta=meta, texturing=mesh.texturing if textured else None)
 
 
 @dataclass
@@ -180,7 +207,8 @@ def _unshadowed(mesh: Mesh, st: Settings, live: np.ndarray) -> np.ndarray:
 
 
 def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray, rho: np.ndarray, grey: bool, *,
-                  robust, scheduler, dask_workers, log, progress, checkpoint, resume) -> _Passes:
+                  robust, scheduler, dask_workers, log, progress, checkpoint, resume,
+                  receiver_albedo: bool = True) -> _Passes:
     """The traced passes: [the pilot,] the direct pass[, the band probe], the bounces, on a runner."""
     V, c = mesh.n_vertices, st.n_bands ** 2
     live = inverse >= 0
@@ -235,7 +263,8 @@ def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray
                 out.noise_v = np.zeros((V, noise_u.shape[1]))
                 out.noise_v[live] = noise_u[inverse[live]]
             if st.bounces:
-                out.T_total, s = interreflect(plan, out.T_unit, rho, grey, inverse, nb_of, a_pass, out.pass_times)
+                out.T_total, s = interreflect(plan, out.T_unit, rho, grey, inverse, nb_of, a_pass, out.pass_times,
+                                              receiver_albedo=receiver_albedo)
                 out.stats.add(s)
     finally:
         prog.close()

@@ -78,10 +78,12 @@ def bounce_chunk(plan: Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, faces:
     return BounceResult(ids, out, stats)
 
 
-def interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times):
+def interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times, receiver_albedo: bool = True):
     """Direct + ``bounces`` indirect bounces; returns (T_total (v, c) or (v, 3, c), stats).
 
     ``run_pass(name, kind, per_chunk, shared)`` yields (k, result) for every chunk of a pass.
+    ``receiver_albedo`` False leaves each vertex's own albedo out of its total (a texture
+    supplies it per point), while what the next bounce gathers still carries it.
     """
     st = plan.st
     V, c = T_unit.shape
@@ -89,7 +91,7 @@ def interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times):
     rho2 = rho.reshape(V, C)  # (v, C)
     live = inverse >= 0
     direct = T_unit[:, None, :] * rho2[:, :, None]  # (v, C, c) albedo folded in
-    total = direct.copy()
+    total = direct.copy() if receiver_albedo else np.repeat(T_unit[:, None, :], C, axis=1)
     prev = direct.reshape(V, C * c).astype(np.float32)
     stats = Stats()
     for b in range(st.bounces):
@@ -99,8 +101,12 @@ def interreflect(plan, T_unit, rho, grey, inverse, nb_of, run_pass, pass_times):
             gathered[r.ids] = r.out
             stats.add(r.stats)
         nxt = np.zeros((V, C, c))
-        nxt[live] = gathered[inverse[live]].reshape(-1, C, c) * rho2[live][:, :, None]
-        total += nxt
+        got = gathered[inverse[live]].reshape(-1, C, c)
+        nxt[live] = got * rho2[live][:, :, None]
+        if receiver_albedo:
+            total += nxt
+        else:
+            total[live] += got
         prev = nxt.reshape(V, C * c).astype(np.float32)
         pass_times.append(time.perf_counter() - t0)
     return (total[:, 0, :] if grey else total), stats
