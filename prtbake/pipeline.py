@@ -101,8 +101,11 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
     t3 = time.perf_counter()
     rs = RayScene(mesh.vertices, mesh.faces)
     cam = scene_camera(scene, mesh.vertices)
-    images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None)
+    tex = result.texturing if result.textured else None  # a texture bake: ρ(x) applied per pixel
+    images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None, tex)
               for k in tqdm(range(len(Rs)), desc="views", unit="view", disable=not progress, file=sys.stderr)]
+    if tex is not None:  # the vertices' exit radiance, as an untextured bake's relight gives it
+        rad = rad * result.receiver_albedo()[None]
     t4 = time.perf_counter()
     return SceneRender(scene=scene, mesh=mesh, transfer=result, lighting=lighting, views=scene.view_names(),
                        rotations=Rs, radiance=rad, images=images, camera=cam, ray_scene=rs,
@@ -159,6 +162,8 @@ def pixel_truth(sr: SceneRender, *, samples: int, seed: int = 0, view: int = 0, 
         bounces = int(meta.get("bounces") or 0) if meta["mode"] == "interreflected" else 0
     bg = sr.lighting.background(sr.rotations[view]) if background else None
     with tqdm(desc="ground truth", unit="pixel", disable=not progress, file=sys.stderr) as bar:
+        tex = sr.transfer.texturing if sr.transfer.textured else None
         return pixel_ground_truth(sr.ray_scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo,
                                   sr.lighting.image, sr.camera, up=sr.scene.up, rotation=sr.rotations[view],
-                                  samples=samples, bounces=bounces, seed=seed, background=bg, progress=bar.update)
+                                  samples=samples, bounces=bounces, seed=seed, background=bg, progress=bar.update,
+                                  texturing=tex)

@@ -8,7 +8,11 @@ estimated from scratch:
 
 * the shading normal n is the barycentric interpolation of the vertex
   normals (normalised), and the albedo ρ the interpolation of the vertex
-  albedo — the surface as the bake sees it;
+  albedo — the surface as the bake sees it — or, given a ``texturing``
+  (:class:`prtbake.texture.Texturing`), the base-colour texture at p's
+  interpolated texture coordinates, at the primary hit and at every bounce's
+  hit alike (the truth of a texture bake, whose bounces carry the vertex
+  albedo: the difference is part of the error it measures);
 * direct light, (ρ/π) ∫ L(ω) V(p, ω) max(0, n·ω) dω, by
   :func:`prtbake.groundtruth.ground_truth_radiance` (probe × cosine
   sampling, balance heuristic) at p;
@@ -92,12 +96,13 @@ class PixelTruth:
         return float(np.sqrt(np.mean(se**2) / np.mean(yt**2))) if m.any() and np.any(yt) else 0.0
 
 
-def surface_at_hits(hits, vertices, faces, normals, albedo, face_normals):
+def surface_at_hits(hits, vertices, faces, normals, albedo, face_normals, texturing=None):
     """(points, shading normals, albedo, offset directions) at the hit rows of ``hits``.
 
     ``hits`` a :class:`prtbake.raycast.Hits`; every input row must have hit.
     The offset direction is the unit face normal turned to the side of the
-    shading normal.
+    shading normal.  The albedo is the vertex albedo interpolated, or with
+    ``texturing`` the texture's at the hit.
     """
     f = faces[hits.prim]
     u = hits.u[:, None]
@@ -115,7 +120,8 @@ def surface_at_hits(hits, vertices, faces, normals, albedo, face_normals):
     # where the corner normals cancel (a fold), the face's own normal
     n = np.where(ln > 1e-12, n / np.maximum(ln, 1e-300), fn)
     od = fn * np.where(np.einsum("ij,ij->i", fn, n) < 0, -1.0, 1.0)[:, None]
-    return p, n, interp(albedo), od
+    rho = interp(albedo) if texturing is None else texturing.albedo_at(faces, hits.prim, hits.u, hits.v)
+    return p, n, rho, od
 
 
 def _seed(*key: int) -> int:
@@ -131,7 +137,7 @@ def _cosine_dirs(normals, rng):
 
 def _estimate(scene, surf, arrays, probe, kw, samples, bounces, paths, key):
     """One half's radiance (m, 3) at the tile's points ``surf`` (see the module docstring)."""
-    vertices, faces, normals, albedo = arrays
+    vertices, faces, normals, albedo, texturing = arrays
     p, n, rho, od = surf
     out = ground_truth_radiance(scene, p, n, rho, probe, samples=samples, rng=_seed(*key, 0), origin_dirs=od, **kw)
     if bounces == 0 or paths == 0:
@@ -150,7 +156,7 @@ def _estimate(scene, surf, arrays, probe, kw, samples, bounces, paths, key):
         go = np.flatnonzero(hits.front)  # escaped: the sky is the direct term; a back face: occluded
         if len(go) == 0:
             break
-        cur = surface_at_hits(_take(hits, go), vertices, faces, normals, albedo, scene.face_normals)
+        cur = surface_at_hits(_take(hits, go), vertices, faces, normals, albedo, scene.face_normals, texturing)
         direct = ground_truth_radiance(scene, cur[0], cur[1], cur[2], probe, samples=2, rng=_seed(*key, 2, k),
                                        origin_dirs=cur[3], **kw)
         path_id = path_id[go]
@@ -167,7 +173,7 @@ def _take(hits, rows):
 
 def pixel_ground_truth(scene, vertices, faces, normals, albedo, probe, camera, *, up: str = "y", rotation=None,
                        samples: int = 256, bounces: int = 0, paths: int | None = None, seed: int = 0,
-                       background=None, workers: int | None = None, progress=None) -> PixelTruth:
+                       background=None, workers: int | None = None, progress=None, texturing=None) -> PixelTruth:
     """Per-pixel ground truth of the mesh under a probe, through ``camera`` (see the module docstring).
 
     Parameters
@@ -200,6 +206,8 @@ def pixel_ground_truth(scene, vertices, faces, normals, albedo, probe, camera, *
         Threads for the rays; the result does not depend on it.
     progress : callable, optional
         Called with the number of mesh pixels finished after each tile.
+    texturing : prtbake.texture.Texturing, optional
+        The albedo per point from a base-colour texture (module docstring).
     """
     for name, val, lo in (("samples", samples, 4), ("bounces", bounces, 0), ("seed", seed, 0)):
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
@@ -225,8 +233,8 @@ def pixel_ground_truth(scene, vertices, faces, normals, albedo, probe, camera, *
     kw = dict(up=up, rotation=rotation, workers=workers)
     for t, s in enumerate(range(0, len(h), TILE)):
         sel = h[s:s + TILE]
-        surf = surface_at_hits(_take(hits, sel), V, F, N, A, scene.face_normals)
-        halves = [_estimate(scene, surf, (V, F, N, A), probe, kw, samples // 2, bounces, paths // 2,
+        surf = surface_at_hits(_take(hits, sel), V, F, N, A, scene.face_normals, texturing)
+        halves = [_estimate(scene, surf, (V, F, N, A, texturing), probe, kw, samples // 2, bounces, paths // 2,
                             (int(seed), t, half)) for half in (0, 1)]
         img[sel] = 0.5 * (halves[0] + halves[1])
         half_diff[sel] = 0.5 * (halves[0] - halves[1])

@@ -2,7 +2,10 @@
 
 A pixel whose primary ray hits triangle f at barycentrics (u, v) shows the
 per-vertex exit radiance interpolated as (1 − u − v) B₀ + u B₁ + v B₂ (the
-same interpolation the baker's bounces use); a pixel whose ray escapes shows
+same interpolation the baker's bounces use), times, for a texture bake
+(radiance = ρ(x) · (T · L)), the base-colour albedo sampled at the pixel's
+interpolated texture coordinates (:meth:`prtbake.texture.Texturing.albedo_at`:
+bilinear, the file's wrap modes, sRGB decoded); a pixel whose ray escapes shows
 the lighting in that direction: with the lighting turned by R,
 L'(ω) = L(Rᵀω), looked up in the probe image in the SH frame
 (d_sh = P d_world, ``docs/conventions.md``), bilinearly with the azimuth
@@ -152,7 +155,7 @@ def frame_mesh(vertices, *, up: str = "y", direction=None, fov: float = 40.0, wi
     return Camera(tuple(eye), tuple(centre), tuple(upv), fov, width, height)
 
 
-def render(scene, faces, vertex_radiance, camera: Camera, background=None) -> np.ndarray:
+def render(scene, faces, vertex_radiance, camera: Camera, background=None, texturing=None) -> np.ndarray:
     """Render per-vertex radiance through a pinhole camera.
 
     Parameters
@@ -166,6 +169,9 @@ def render(scene, faces, vertex_radiance, camera: Camera, background=None) -> np
     background : callable, optional
         World directions (n, 3) → radiance (n, 3) for rays that miss
         (:func:`probe_background`, :func:`sh_background`); default black.
+    texturing : prtbake.texture.Texturing, optional
+        Multiply each hit by the albedo at its point: ``vertex_radiance`` is
+        then the relit ``T · L`` of an ``albedo="texture"`` bake.
 
     Returns
     -------
@@ -188,6 +194,8 @@ def render(scene, faces, vertex_radiance, camera: Camera, background=None) -> np
         u = np.asarray(hits.u, dtype=np.float64)[h, None]
         v = np.asarray(hits.v, dtype=np.float64)[h, None]
         out[h] = (1 - u - v) * B[f[:, 0]] + u * B[f[:, 1]] + v * B[f[:, 2]]
+        if texturing is not None:
+            out[h] *= texturing.albedo_at(F, np.asarray(hits.prim)[h], u[:, 0], v[:, 0])
     if background is not None and (~h).any():
         out[~h] = background(d[~h])
     return out.reshape(camera.height, camera.width, 3).astype(np.float32)

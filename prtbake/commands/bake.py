@@ -67,6 +67,12 @@ def register(sub):
                         "is at most --tol (relative radiance), and --refine auto measure its misses in relit radiance")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     add_convention_argument(p)
+    p.add_argument("--albedo", default="vertex", choices=("vertex", "texture"),
+                   help="'vertex' (default): each vertex's albedo is baked into its transfer; 'texture': it is "
+                        "left out, and render, relight and view multiply by the base-colour texture where the "
+                        "surface is seen (radiance = rho(x) (T . L)); needs a textured mesh")
+    p.add_argument("--texture", default=None, metavar="IMAGE",
+                   help="base-colour image (sRGB PNG/JPEG) for an OBJ/PLY with UVs whose file names none")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
     p.add_argument("--refine", default="off", metavar="auto|off",
                    help="'auto': split the surface where the interpolated transfer (with --probe, the relit "
@@ -182,8 +188,13 @@ def run(args) -> int:
         log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
     elif args.resume and not folder.is_dir():
         log(f"--resume: no {folder}; baking from the start")
+    if args.albedo == "texture" and (args.refine == "auto" or compress is not None):
+        raise PrtbakeError("--albedo texture does not combine with --refine auto or --compress yet: "
+                           "bake with --albedo vertex for those")
     t0 = time.perf_counter()
-    mesh = load_mesh(args.mesh, up=args.up)
+    mesh = load_mesh(args.mesh, up=args.up, texture=args.texture)
+    for note in mesh.notes:
+        log(f"note: {note}")
     light = None
     probe_meta = None
     if args.probe is not None:
@@ -202,6 +213,8 @@ def run(args) -> int:
               tol=tol, workers=workers, progress=not args.quiet, robust=args.robust, log=log, light=light,
               scheduler=scheduler, dask_workers=dask_workers, checkpoint=folder, resume=args.resume,
               control_variate=args.control_variate)
+    if args.albedo != "vertex":  # the default route's call stays exactly as it was
+        kw["albedo"] = args.albedo
     try:
         if args.refine == "auto":
             from ..refine import refine_bake

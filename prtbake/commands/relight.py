@@ -51,6 +51,8 @@ def run(args) -> int:
     tf = load_transfer(args.transfer)
     lighting, R = lighting_for(args, tf)
     rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+    if tf.textured:  # a texture bake's transfer lacks the receiver's albedo: the vertex's own, here
+        rad = (rad * tf.receiver_albedo()).astype(rad.dtype)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     rad = np.asarray(rad, dtype=np.float32)

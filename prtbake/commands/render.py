@@ -104,7 +104,7 @@ def run(args) -> int:
         rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
         for n in notes:
             print(f"prtbake: note: {n}", file=sys.stderr)
-        img = render(scene, tf.faces, rad, cam, bg)
+        img = render(scene, tf.faces, rad, cam, bg, tf.texturing if tf.textured else None)
     else:
         img, extra = _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt)
     write_image(out, img, exposure=args.exposure, method=args.tonemap)
@@ -153,7 +153,7 @@ def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):
         bounces = int(tf.meta.get("bounces") or 0) if tf.meta["mode"] == "interreflected" else 0
     truth = pixel_ground_truth(scene, tf.vertices, tf.faces, tf.normals, tf.albedo, lighting.image, cam,
                                up=args.up or tf.up, rotation=R, samples=samples, bounces=bounces, seed=args.seed,
-                               background=bg, workers=None)
+                               background=bg, workers=None, texturing=tf.texturing if tf.textured else None)
     if truth.mask.any():
         print(f"ground truth: {samples} samples, {bounces} bounces ({truth.paths} paths) per pixel; "
               f"noise (RMS standard error) {truth.relative_noise:.2%} of the RMS luminance")
