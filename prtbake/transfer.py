@@ -373,6 +373,13 @@ def _textured_glb_bytes(a: dict, attrs: dict, meta: dict, tex) -> bytes:
                             validate=False, **kw)
         scene.add_geometry(m, geom_name=f"prtbake_group{gi}")
     meta["glb_layout"]["texture_groups"] = [k for k, _, _ in groups]
+    # the faces' order in the baked mesh, as runs of (group, count): groups keep their faces in order
+    ftex = tex.tex[faces[:, 0]]
+    gid = np.searchsorted(np.array([k for k, _, _ in groups]), ftex)
+    cut = np.flatnonzero(np.diff(gid)) + 1
+    starts = np.concatenate([[0], cut])
+    counts = np.diff(np.concatenate([starts, [len(gid)]]))
+    meta["glb_layout"]["face_runs"] = [[int(gid[s]), int(c)] for s, c in zip(starts, counts)] if len(gid) else []
     meta["glb_layout"]["texture_wrap"] = [[t.wrap_s, t.wrap_t] for t in tex.textures]
     meta["glb_layout"]["texture_order"] = "_ORDER holds each vertex's row in the baked mesh; _BASE the " \
                                           "texture's linear multiplier"
@@ -541,6 +548,19 @@ def _merge_texture_groups(scene, layout: dict, path: Path):
         raise _fail(path, "the textured .glb lacks one of its textures")
     texturing = Texturing(st[inv], tex[inv], np.asarray(attrs["_BASE"], np.float64)[:, :3],
                           [textures[k] for k in range(n_tex)])
-    m = trimesh.Trimesh(vertices=verts, faces=order[faces], vertex_normals=normals, process=False, validate=False)
+    faces = order[faces]
+    runs = layout.get("face_runs")
+    if runs:  # back to the baked face order
+        fstart = np.cumsum([0] + [len(g.faces) for g in geoms])
+        taken = [0] * len(geoms)
+        pick = []
+        for gi, count in runs:
+            pick.append(np.arange(fstart[gi] + taken[gi], fstart[gi] + taken[gi] + count))
+            taken[gi] += count
+        pick = np.concatenate(pick)
+        if len(pick) != len(faces) or not np.array_equal(np.sort(pick), np.arange(len(faces))):
+            raise _fail(path, "face_runs do not cover the faces")
+        faces = faces[pick]
+    m = trimesh.Trimesh(vertices=verts, faces=faces, vertex_normals=normals, process=False, validate=False)
     m.vertex_attributes.update(attrs)
     return m, texturing
