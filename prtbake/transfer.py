@@ -174,6 +174,26 @@ class TransferFile:
         v = self.vertices.shape[0]
         return np.asarray(self.albedo, dtype=np.float64) if self.textured else np.ones((v, 3))
 
+    def with_vertex_albedo(self) -> "TransferFile":
+        """This bake with each vertex's albedo folded back into its transfer (the vertex route's
+        layout and meaning, exit radiance = transfer · L), for consumers that interpolate per-vertex
+        radiance; self when it is not a texture bake."""
+        if not self.textured:
+            return self
+        rho = np.asarray(self.albedo, dtype=np.float64)
+        t = np.asarray(self.transfer, dtype=np.float64)
+        grey = bool(np.all(rho[:, 0] == rho[:, 1]) and np.all(rho[:, 1] == rho[:, 2]))
+        if t.ndim == 2:
+            folded = t * rho[:, :1] if grey else t[:, None, :] * rho[:, :, None]
+        else:
+            folded = t * rho[:, :, None]
+        meta = dict(self.meta)
+        meta["albedo"] = "grey" if folded.ndim == 2 else "coloured"
+        meta["albedo_folded_from"] = "texture"
+        return TransferFile(transfer=folded.astype(np.float32), vertices=self.vertices, faces=self.faces,
+                            normals=self.normals, albedo=self.albedo, vertex_node=self.vertex_node,
+                            vertex_index=self.vertex_index, meta=meta)
+
     @property
     def n_bands(self) -> int:
         return int(self.meta["n_bands"])

@@ -464,3 +464,27 @@ def test_spot_takes_its_texture_from_the_command_line():
 def test_cornell_box_light_is_noted():
     m = load_mesh(MESHES / "cornell_box_mcguire" / "CornellBox-Original.obj")
     assert any("'light'" in n and "emission" in n for n in m.notes)
+
+
+def test_viewer_gets_the_texture_bake_with_its_vertex_albedo_folded_in():
+    from prtbake.viewer.server import load_modes
+
+    mesh, _ = _scene()
+    kw = dict(n_bands=2, samples=16, seed=0, workers=1)
+    vb, tb = bake(mesh, **kw), bake(mesh, albedo="texture", **kw)
+    (_, folded), = load_modes(tb)
+    assert not folded.textured and folded.transfer.shape == vb.transfer.shape
+    tol = F32_REL * (np.abs(vb.transfer) + np.abs(folded.transfer)) + 1e-12 * np.abs(vb.transfer).max()
+    assert np.all(np.abs(folded.transfer - vb.transfer) <= tol)
+
+
+def test_compress_refuses_a_texture_bake(tmp_path, capsys):
+    from prtbake.cli import main
+
+    mesh, _ = _scene()
+    src = save_transfer(tmp_path / "t.npz", bake(mesh, albedo="texture", n_bands=2, samples=16, workers=1))
+    out = tmp_path / "c.npz"
+    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("prtbake: error: ") and "texture bake" in err[0]
+    assert not out.exists()

@@ -108,6 +108,9 @@ def run(args) -> int:
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
+    if tf.textured:
+        raise PrtbakeError(f"{args.transfer} is a texture bake (--albedo texture): compression does not keep its "
+                           "texture yet; compress a bake made with --albedo vertex")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
                       probe_convention=args.probe_convention)

@@ -134,6 +134,7 @@ def load_modes(transfers) -> list:
     names = [tf.meta["mode"] for tf, _ in loaded]
     out = []
     for i, (tf, p) in enumerate(loaded):
+        tf = tf.with_vertex_albedo()  # the page interpolates per-vertex radiance: a texture bake's ρ folded in
         name = names[i]
         if names.count(name) > 1:
             name = f"{name} ({p.name if p is not None else i})"
