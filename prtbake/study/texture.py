@@ -202,12 +202,11 @@ def run(args) -> int:
         bands, samples, gt_samples, size = 4, 64, 32, (64, 48)
     else:
         known = _scenes()
-        names = args.scenes or list(known)
-        unknown = [n for n in names if n not in known]
-        if unknown:
-            raise PrtbakeError(f"--scenes: unknown {', '.join(unknown)} (known: {', '.join(known)})")
+        bad = sorted(set(args.scenes or ()) - set(known))
+        if bad:
+            raise PrtbakeError(f"--scenes: unknown {', '.join(bad)} (known: {', '.join(known)})")
         scenes = {n: (lambda s=known[n]: load_mesh(s["mesh"], texture=s.get("texture")))
-                  for n in names if known[n]["mesh"].exists()}
+                  for n in (args.scenes or known) if known[n]["mesh"].exists()}
         if not scenes:
             raise PrtbakeError(f"none of the scenes' data exist (looked in {_data()})")
         bands, samples, gt_samples = args.bands, args.samples, args.gt_samples
