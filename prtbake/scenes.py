@@ -61,7 +61,8 @@ DEFAULTS = {
     "mesh": None,  # required
     "up": "y",
     "albedo": None,
-    "bake": {"mode": "shadowed", "bands": 4, "samples": 256, "sampler": None, "bounces": None, "seed": 0},
+    "bake": {"mode": "shadowed", "bands": 4, "samples": 256, "sampler": None, "bounces": None, "seed": 0,
+             "albedo": "vertex"},
     "probe": {"file": None, "procedural": None, "analytic": None, "flip": False, "window": "none",
               "height": 128, "convention": None},
     "rotations": [[0.0, 0.0, 0.0]],
@@ -197,6 +198,9 @@ def load_scene(path) -> Scene:
     _number(path, "bake.bands", b["bands"], integer=True, lo=1)
     _number(path, "bake.samples", b["samples"], integer=True, lo=1)
     _number(path, "bake.seed", b["seed"], integer=True, lo=0)
+    _choice(path, "bake.albedo", b["albedo"], ("vertex", "texture"))
+    if b["albedo"] == "texture" and d["albedo"] is not None:
+        raise _err(path, "bake.albedo", "'texture' takes the albedo from the mesh's texture: drop the scene's albedo")
     if b["sampler"] is not None:
         _string(path, "bake.sampler", b["sampler"])
     if b["bounces"] is not None:
@@ -345,6 +349,8 @@ def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = Fal
           "workers": workers, "progress": progress}
     if b["sampler"] is not None:
         kw["sampler"] = b["sampler"]
+    if b.get("albedo", "vertex") != "vertex":  # the per-vertex route's call stays as it was
+        kw["albedo"] = b["albedo"]
     if b["bounces"] is not None and b["mode"] == "interreflected":
         kw["bounces"] = b["bounces"]
     if b["bands"] == "auto":  # light-aware: the fewest bands the scene's own light needs

@@ -488,3 +488,44 @@ def test_compress_refuses_a_texture_bake(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("prtbake: error: ") and "texture bake" in err[0]
     assert not out.exists()
+
+
+def test_a_scene_with_a_texture_bake_renders_and_truths_per_pixel(tmp_path):
+    """bake.albedo = "texture" in a scene file reaches demo and regress's pipeline: the render and
+    the per-pixel truth sample the texture, and the vertices' radiance keeps the vertex route's meaning."""
+    from prtbake.pipeline import pixel_truth, render_scene
+    from prtbake.pixeltruth import relative_rmse
+    from prtbake.scenes import load_scene
+
+    img = np.zeros((8, 8, 3), np.uint8)
+    img[:, :4] = 230  # a sharp edge inside the quad's two triangles
+    img[:, 4:] = 30
+    _quad_gltf(tmp_path / "q.gltf", img, texcoord=0)
+    toml = ('mesh = "q.gltf"\nup = "z"\n[bake]\nbands = 3\nsamples = 64\nalbedo = "texture"\n'
+            '[probe]\nanalytic = "constant"\n[camera]\nsize = [32, 24]\ndirection = [0.0, -0.3, 1.0]\n')
+    (tmp_path / "q.toml").write_text(toml)
+    sc = load_scene(tmp_path / "q.toml")
+    assert sc.bake["albedo"] == "texture"
+    sr = render_scene(sc, workers=1, background=False)
+    assert sr.transfer.textured
+    # the vertices' radiance is ρ_v (T · L): the vertex route's meaning
+    vb = bake(sr.mesh, n_bands=3, samples=64, seed=0, workers=1)
+    from prtbake.relight import relight
+
+    np.testing.assert_allclose(sr.radiance[0], relight(vb.transfer, sr.lighting.coeffs), rtol=1e-5, atol=1e-7)
+    # the image shows the edge between the vertices: both halves of the texture are in the render
+    lum = sr.images[0][sr.images[0].sum(axis=2) > 0].mean(axis=1)
+    assert lum.max() > 4 * lum.min()
+    with pytest.raises(ValueError, match="probe image"):
+        pixel_truth(sr, samples=8)
+    assert relative_rmse(sr.images[0], _truth_of(sr)) < 0.05
+
+
+def _truth_of(sr):
+    """The per-pixel truth of a scene render under a constant probe image (its analytic light has none)."""
+    from prtbake.pixeltruth import pixel_ground_truth
+
+    probe = np.full((16, 32, 3), float(sr.lighting.coeffs[0, 0]) * 0.5 / np.sqrt(np.pi))  # L = c00 · y00
+    m = sr.mesh
+    return pixel_ground_truth(sr.ray_scene, m.vertices, m.faces, m.normals, m.albedo, probe, sr.camera, up=m.up,
+                              samples=64, seed=0, texturing=sr.transfer.texturing, workers=1)
