@@ -342,10 +342,8 @@ def test_render_samples_the_texture_per_pixel():
     assert np.all(np.diff(r_mid) >= 0) and r_mid[-1] - r_mid[0] > 0.5
     assert np.all(np.diff(g_mid) >= 0) and g_mid[-1] - g_mid[0] > 0.5
     # an interior pixel: the hit's st bilinearly sampled, decoded (hand formula via Texture.sample)
-    from prtbake.raycast import RayScene as RS
-
     o, d = cam.rays()
-    hits = RS(v, f).intersect(o, d)
+    hits = RayScene(v, f).intersect(o, d)
     k = int(np.flatnonzero(hits.hit)[len(np.flatnonzero(hits.hit)) // 2])
     p = o[k] + hits.t[k] * d[k]
     expected = tx.textures[0].sample([[(p[0] + 1) / 2, 1 - (p[1] + 1) / 2]])[0]
