@@ -41,7 +41,7 @@ Albedo (linear RGB, per vertex)
       1 as the specification says) × ``baseColorTexture`` sampled bilinearly
       at the vertex UV after decoding sRGB to linear (the UV set the
       material's ``texCoord`` names, its ``KHR_texture_transform``, its
-      sampler's wrap modes: :mod:`prtbake.materials`, :mod:`prtbake.texture`),
+      sampler's wrap modes: :mod:`prtbake.material_files`, :mod:`prtbake.texture`),
       × ``COLOR_0`` (linear) when present.
     * OBJ: the material's ``Kd`` (× ``map_Kd`` at the UV, decoded from sRGB,
       wrap = repeat); ``load_mesh(texture=...)`` supplies the image of an OBJ
@@ -61,7 +61,7 @@ Texture per point
 Materials the baker cannot model
     Emission, transmission, clearcoat, other ``KHR_materials_*`` extensions,
     alpha modes, normal maps; MTL ``Ke``, ``d``/``Tr``, bump maps: one line
-    each in ``notes`` (:mod:`prtbake.materials`), which the bake prints and
+    each in ``notes`` (:mod:`prtbake.material_files`), which the bake prints and
     records.
 
 Bad input
@@ -85,7 +85,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
-from .materials import (gltf_accessor, gltf_material_notes, gltf_texture_bindings, gltf_triangle_primitives,
+from .material_files import (gltf_accessor, gltf_material_notes, gltf_texture_bindings, gltf_triangle_primitives,
                         mtl_material_notes)
 from .texture import REPEAT, Texture, Texturing, apply_texture_transform
 

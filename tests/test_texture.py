@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from prtbake.bake import bake
-from prtbake.materials import gltf_material_notes, mtl_material_notes
+from prtbake.material_files import gltf_material_notes, mtl_material_notes
 from prtbake.mesh import Mesh, load_mesh
 from prtbake.texture import (CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT, Texture, Texturing, apply_texture_transform,
                              srgb8_to_linear, texture_transform_matrix)
