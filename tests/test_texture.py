@@ -516,7 +516,15 @@ def test_a_scene_with_a_texture_bake_renders_and_truths_per_pixel(tmp_path):
     assert lum.max() > 4 * lum.min()
     with pytest.raises(ValueError, match="probe image"):
         pixel_truth(sr, samples=8)
-    assert relative_rmse(sr.images[0], _truth_of(sr)) < 0.05
+    # a constant light on an open quad: the SH relight is exact at any band count, so what is left is
+    # the truth's own noise (6.5 % relative at 64 samples a pixel, taken out: measured 0.016 left over);
+    # the vertex radiance rendered without the texture (the halves blended across each triangle): 0.66
+    truth = _truth_of(sr)
+    assert relative_rmse(sr.images[0], truth) < 0.05
+    from prtbake.render import render
+
+    blended = render(sr.ray_scene, sr.mesh.faces, sr.radiance[0], sr.camera)
+    assert relative_rmse(blended, truth) > 0.3
 
 
 def _truth_of(sr):
