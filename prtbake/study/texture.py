@@ -26,15 +26,13 @@ figure is :func:`prtbake.pixeltruth.relative_rmse` with the truth's noise
 taken out; the truth's own relative noise is in the table.
 
 ``--quick`` runs a box on a floor with a procedural checker texture at small
-settings (for the test suite).  Writes ``texture.csv`` and ``texture.md``
-into ``--out``; ``--figure PATH`` writes render | truth of the first scene
-(tone-mapped alike) as a PNG.
+settings (for the test suite).  Writes ``texture.csv``, ``texture.png`` (the
+four errors per scene) and ``texture.md`` into ``--out``; ``--figure PATH``
+writes render | truth of the first scene (tone-mapped alike) as a PNG.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import time
 from pathlib import Path
 
@@ -42,6 +40,7 @@ import numpy as np
 
 from ..errors import PrtbakeError
 from ..io import atomic_output
+from .kit import finish_figure, pyplot, write_csv, write_text
 
 NAME = "texture"
 HELP = "textured albedo per pixel vs per vertex, each against its own per-pixel truth (truck, Duck, Spot)"
@@ -173,9 +172,21 @@ def _size(text, flag):
     return w, h
 
 
-def _write(path, text):
-    with atomic_output(Path(path)) as tmp:
-        Path(tmp).write_text(text)
+def plot(rows, path):
+    """Bars per scene: the vertex and texture routes against their truths, the vertex route against the
+    textured truth, and the constant-albedo band and surface error."""
+    plt = pyplot(NAME)
+    labels = ("vertex route", "texture route", "vertex route vs textured truth", "constant albedo")
+    cols = (5, 6, 7, 12)
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    x = np.arange(len(rows))
+    for j, (lab, c) in enumerate(zip(labels, cols)):
+        ax.bar(x + (j - 1.5) * 0.2, [r[c] for r in rows], 0.2, label=lab, color=f"C{j}")
+    ax.set_xticks(x, [r[0] for r in rows])
+    ax.set_ylabel("per-pixel relative RMSE")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    finish_figure(fig, path, "textured albedo per pixel: error against each route's per-pixel truth")
 
 
 def summarise(rows, seconds, quick):
@@ -195,6 +206,7 @@ def run(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    pyplot(NAME)  # a missing matplotlib costs nothing
     size = _size(args.size, "--size")
     t0 = time.perf_counter()
     if args.quick:
@@ -213,7 +225,6 @@ def run(args) -> int:
     grace = _data() / "probes" / "grace_latlong.exr"
     probe = str(grace) if grace.exists() and not args.quick else "procedural:sky"
     rows, first = [], None
-    buf = io.StringIO()
     for name, make in scenes.items():
         mesh = make()
         light = resolve_probe(probe, n_bands=bands, up=mesh.up, window="none", height=64 if args.quick else None)
@@ -221,12 +232,9 @@ def run(args) -> int:
                                     size=size, workers=args.workers)
         rows.append(row)
         first = first or images
-    wr = csv.writer(buf, lineterminator="\n")
-    wr.writerow(HEADER)
-    for r in rows:
-        wr.writerow([f"{x:.6g}" if isinstance(x, float) else x for x in r])
-    _write(out / "texture.csv", buf.getvalue())
-    _write(out / "texture.md", summarise(rows, time.perf_counter() - t0, args.quick))
+    write_csv(out / "texture.csv", HEADER, rows)
+    plot(rows, out / "texture.png")
+    write_text(out / "texture.md", summarise(rows, time.perf_counter() - t0, args.quick))
     if args.quick:
         r = rows[0]
         if not r[6] < r[7]:  # the checker is far finer than the vertices: only the texture route sees it
@@ -235,5 +243,6 @@ def run(args) -> int:
     if args.figure:
         figure(first["mesh"], first["tf"], first["light"], args.figure, _size(args.figure_size, "--figure-size"),
                gt_samples, args.workers)
-    print(f"wrote {out / 'texture.csv'}, {out / 'texture.md'}" + (f", {args.figure}" if args.figure else ""))
+    print(f"wrote {out / 'texture.csv'}, {out / 'texture.png'}, {out / 'texture.md'}"
+          + (f", {args.figure}" if args.figure else ""))
     return 0
