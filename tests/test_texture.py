@@ -440,6 +440,7 @@ def test_an_untextured_bake_writes_the_same_files_as_before(tmp_path):
 # ----------------------------------------------------------------------------
 # the data set's textured meshes
 # ----------------------------------------------------------------------------
+@pytest.mark.data
 @needs_data
 @pytest.mark.parametrize("name", ["gltf/CesiumMilkTruck.glb", "gltf/Duck.glb"])
 def test_gltf_assets_keep_their_texture_and_vertex_albedo(name):
@@ -449,6 +450,7 @@ def test_gltf_assets_keep_their_texture_and_vertex_albedo(name):
     np.testing.assert_array_equal(np.clip(m.texturing.albedo_at_vertices(), 0, 1), m.albedo)
 
 
+@pytest.mark.data
 @needs_data
 def test_spot_takes_its_texture_from_the_command_line():
     obj = MESHES / "spot" / "spot_triangulated.obj"
@@ -458,6 +460,7 @@ def test_spot_takes_its_texture_from_the_command_line():
     assert not m.grey
 
 
+@pytest.mark.data
 @needs_data
 def test_cornell_box_light_is_noted():
     m = load_mesh(MESHES / "cornell_box_mcguire" / "CornellBox-Original.obj")
