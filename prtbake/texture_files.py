@@ -61,12 +61,20 @@ def textured_glb_bytes(a: dict, attrs: dict, meta: dict, tex) -> bytes:
         gattrs["_ORDER"] = vrows.astype(np.float32)
         gattrs["_BASE"] = tex.base[vrows].astype(np.float32)
         kw = {}
+        base = tex.base[vrows]
         if k >= 0:
             st = tex.st[vrows]
             uv = np.stack([st[:, 0], 1.0 - st[:, 1]], axis=1)  # trimesh's origin is bottom-left
+            # for other glTF readers: a multiplier that is one colour over the group is the material's
+            # factor (8-bit in trimesh's export; _BASE keeps it exactly for prtbake)
+            uniform = len(base) and np.all(base == base[0])
+            factor = [*np.clip(base[0], 0, 1), 1.0] if uniform else [1.0, 1.0, 1.0, 1.0]
             mat = trimesh.visual.material.PBRMaterial(name=f"texture{k}", baseColorTexture=images[k],
-                                                      metallicFactor=0.0, roughnessFactor=1.0)
+                                                      baseColorFactor=factor, metallicFactor=0.0,
+                                                      roughnessFactor=1.0)
             kw["visual"] = trimesh.visual.TextureVisuals(uv=uv, material=mat)
+        else:  # untextured faces: their vertex albedo as COLOR_0 (linear, 8-bit) for other readers
+            kw["vertex_colors"] = np.round(np.clip(base, 0, 1) * 255).astype(np.uint8)
         m = trimesh.Trimesh(vertices=a["vertices"][vrows], faces=local[faces[frows]],
                             vertex_normals=a["normals"][vrows], vertex_attributes=gattrs, process=False,
                             validate=False, **kw)

@@ -25,7 +25,9 @@ also holds its :class:`prtbake.texture.Texturing` as ``texture_st`` (v, 2),
 ``texture_image0`` … (H, W, 3) uint8 sRGB.  Its ``.glb`` keeps them as glTF
 does: one primitive per texture (and one for the untextured faces) with
 ``TEXCOORD_0``, a ``baseColorTexture`` material with the sampler's wrap
-modes, the embedded PNG, the multiplier as ``COLOR_0``, and ``_ORDER``
+modes and the embedded PNG (``baseColorFactor`` the multiplier where it is
+one colour over the group), the untextured faces' albedo as ``COLOR_0``,
+the exact multiplier as ``_BASE`` (VEC3 float32), and ``_ORDER``
 (SCALAR float32) giving each vertex's row in the baked mesh, so that the
 loader puts the vertices back in their order.
 

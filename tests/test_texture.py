@@ -538,3 +538,22 @@ def _truth_of(sr):
     m = sr.mesh
     return pixel_ground_truth(sr.ray_scene, m.vertices, m.faces, m.normals, m.albedo, probe, sr.camera, up=m.up,
                               samples=64, seed=0, texturing=sr.transfer.texturing, workers=1)
+
+
+def test_glb_gives_other_readers_the_factors_and_the_untextured_colours(tmp_path):
+    import struct
+
+    mesh, tx = _scene()
+    tb = bake(mesh, albedo="texture", n_bands=2, samples=16, seed=0, workers=1)
+    data = save_transfer(tmp_path / "t.glb", tb).read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20:20 + n])
+    prims = [p for m in tree["meshes"] for p in m["primitives"]]
+    plain = [p for p in prims if "TEXCOORD_0" not in p["attributes"]]
+    assert len(plain) == 1 and "COLOR_0" in plain[0]["attributes"]
+    # texture 1's faces have the one multiplier (1.0, 0.8, 0.6): the material's factor, to 8 bits
+    k1 = next(tree["materials"][p["material"]] for p in prims if "material" in p
+              and tree["materials"][p["material"]].get("name") == "texture1")
+    np.testing.assert_allclose(k1["pbrMetallicRoughness"]["baseColorFactor"], [1.0, 0.8, 0.6, 1.0], atol=0.5 / 255)
+    # and prtbake reads the exact multiplier back, not the 8-bit factor
+    np.testing.assert_allclose(load_transfer(tmp_path / "t.glb").texturing.base, tx.base, rtol=2.0**-24, atol=0)
