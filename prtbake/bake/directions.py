@@ -19,10 +19,11 @@
 
 from __future__ import annotations
 
+import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
-
-import math
 
 import numpy as np
 
@@ -64,8 +65,52 @@ class DirectionSet:
     open_t: np.ndarray | None = None  # (columns,) the exact transfer of a fully open vertex (local frame)
 
 
+#: Direction sets kept for reuse, at most this many bytes in all: a set is a fixed function of a few settings
+#: (:func:`_set_key`) and costs a few milliseconds to draw, project and grid, as much as tracing a small
+#: mesh, so a caller that bakes many small meshes with one setting (adaptive refinement: three bakes a pass)
+#: draws it once.
+DIRECTION_CACHE_BYTES = 64 * 2 ** 20
+_cache: OrderedDict = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def _set_key(st: Settings) -> tuple:
+    """Everything :func:`direction_set`'s result depends on."""
+    return (st.n_bands, st.samples, st.samples_auto, st.sampler, st.seed, st.control_variate, replicate_halves(st),
+            with_energy(st))
+
+
+def _nbytes(ds: DirectionSet) -> int:
+    return sum(a.nbytes for a in (ds.dirs32, ds.weight, ds.Y, ds.WY, ds.WYx, ds.open_error, ds.open_cum, ds.open_t)
+               if a is not None)
+
+
 def direction_set(st: Settings) -> DirectionSet:
-    """The direction set of the settings ``st``: drawn from its seed, batched, with its open-vertex errors."""
+    """The direction set of the settings ``st``: drawn from its seed, batched, with its open-vertex errors.
+
+    The same settings give the same object (read-only arrays), from a cache of the
+    most recent sets (:data:`DIRECTION_CACHE_BYTES`).
+    """
+    key = _set_key(st)
+    with _cache_lock:
+        ds = _cache.get(key)
+        if ds is not None:
+            _cache.move_to_end(key)
+            return ds
+    ds = _draw_direction_set(st)
+    for a in (ds.dirs32, ds.weight, ds.Y, ds.WY, ds.WYx, ds.open_error, ds.open_cum, ds.open_t):
+        if a is not None:
+            a.flags.writeable = False  # shared by every bake with these settings
+    with _cache_lock:
+        _cache[key] = ds
+        total = sum(_nbytes(d) for d in _cache.values())
+        while len(_cache) > 1 and total > DIRECTION_CACHE_BYTES:
+            total -= _nbytes(_cache.popitem(last=False)[1])
+    return ds
+
+
+def _draw_direction_set(st: Settings) -> DirectionSet:
+    """:func:`direction_set` without the cache."""
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(0,)))
     if st.samples_auto:
         B, nb = AUTO_BATCH, AUTO_MAX_SAMPLES // AUTO_BATCH
