@@ -36,11 +36,15 @@ interpolation misses it and no sample count or band count can repair it.
    averaged over their faces (:data:`NOISE_FACTOR`), so that a tolerance
    below the bake's noise does not refine noise.
 4. **Split** every edge whose miss exceeds ``tol`` (the largest misses
-   first when ``max_vertices`` would be exceeded), and bake the new
-   vertices with the full sample count on the refined mesh (again the only
-   live vertices), with everything else unchanged.  Stop when no edge misses
-   by more than ``tol``, when the budget allows no further split, or after
-   :data:`MAX_PASSES` passes.
+   first when ``max_vertices`` would be exceeded); a new vertex keeps its
+   candidate transfer while the passes go on (it is an end of the next
+   pass's edges, as noisy as their midpoints, which :data:`NOISE_FACTOR`
+   assumes).  Stop when no edge misses by more than ``tol``, when the
+   budget allows no further split, or after :data:`MAX_PASSES` passes.
+5. **Bake the added vertices** with the full sample count, once, on the
+   refined mesh (the only live vertices there), with everything else
+   unchanged: one bake for all passes, not one a pass, since on a small
+   mesh a bake's fixed cost (its scene, frames and chunks) outweighs its rays.
 
 Conformity
 ----------
@@ -390,7 +394,7 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
     detect_samples : int, optional
         Samples per candidate for testing the edges (two halves; default a
         quarter of the bake's, :data:`DETECT_DIVISOR`); kept midpoints are
-        baked again with the full count.  Ignored for ``samples="auto"``.
+        baked again with the full count, once, at the end.  Ignored for ``samples="auto"``.
 
     Returns
     -------
@@ -477,8 +481,7 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
                 m = np.sqrt(np.maximum(0.0, m ** 2 - NOISE_FACTOR * _local_mean(es, cand, noise2)))
             for i, e, mi in zip(cand.tolist(), Tm.astype(np.float32), m.tolist()):
                 miss_of[keys[i]] = mi
-                if not rebake:
-                    keep_T[keys[i]] = e
+                keep_T[keys[i]] = e
         miss = np.array([miss_of.get(k, 0.0) for k in keys])
         geo_miss = np.zeros(es.n_geo)
         np.maximum.at(geo_miss, es.ve_geo, miss)
@@ -501,19 +504,13 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
         split = np.zeros(es.n_geo, dtype=bool)
         split[take] = True
         new_mesh, sv, _ = split_edges(mesh, split, es)
+        # the kept midpoints keep their candidate transfer until the end (the ends of the next pass's edges,
+        # as noisy as its candidates, which NOISE_FACTOR assumes); with ``rebake`` they are baked again at
+        # the full count once, on the final mesh, rather than once a pass
         rows = np.zeros((len(sv),) + T.shape[1:], dtype=np.float32)
-        if rebake:  # the kept midpoints with the bake's full sample count, on the refined mesh
-            nb = dataclasses.replace(new_mesh, orphan=new_mesh.orphan | (np.arange(new_mesh.n_vertices)
-                                                                         < mesh.n_vertices))
-            tfr = bake(nb, **kw)
-            rays += int(tfr.meta["rays"])
-            baked += int(tfr.meta["vertices_baked"])
-            bake_seconds.append(float(tfr.meta["timing"]["wall_seconds"]))
-            rows[:] = np.asarray(tfr.transfer)[mesh.n_vertices:][..., : n_bands * n_bands]
-        else:
-            for j, i in enumerate(sv.tolist()):
-                if es.ve_live[i]:
-                    rows[j] = keep_T[keys[i]]
+        for j, i in enumerate(sv.tolist()):
+            if es.ve_live[i]:
+                rows[j] = keep_T[keys[i]]
         T = np.concatenate([T.astype(np.float32), rows])
         for i in sv.tolist():
             miss_of.pop(keys[i], None)
@@ -533,6 +530,14 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
     remaining = (float(known[tested].max(initial=0.0)), int((known[tested] > tol).sum()),
                  int((~np.isfinite(known) & es.ve_live).sum()))
     result = tf0
+    if rebake and added:  # every added vertex with the bake's full sample count, on the refined mesh
+        n_in = tf0.vertices.shape[0]
+        nb = dataclasses.replace(mesh, orphan=mesh.orphan | (np.arange(mesh.n_vertices) < n_in))
+        tfr = bake(nb, **kw)
+        rays += int(tfr.meta["rays"])
+        baked += int(tfr.meta["vertices_baked"])
+        bake_seconds.append(float(tfr.meta["timing"]["wall_seconds"]))
+        T = np.concatenate([T[:n_in], np.asarray(tfr.transfer)[n_in:][..., : n_bands * n_bands]])
     if whole:
         result = bake(mesh, **kw)
         rays += int(result.meta["rays"])
@@ -566,8 +571,9 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
         "last_pass": {"worst_miss": last[0], "rms_miss": last[1], "edges_over_tol": int(last[2])},
         "input_detail_vertices": int(detail),
         "estimate": ("candidate edge midpoints baked (two seeded halves of the detection samples) on the mesh with "
-                     "those edges split, the baked vertices skipped as orphans; kept midpoints baked again at the "
-                     "full count" if rebake else "candidate edge midpoints baked on the mesh with those edges split"
+                     "those edges split, the baked vertices skipped as orphans; every kept midpoint baked again at "
+                     "the full count once, on the refined mesh" if rebake
+                     else "candidate edge midpoints baked on the mesh with those edges split"
                      + (" (the whole split mesh: interreflected), then the refined mesh baked" if whole else "")),
         "detect_samples": sum(int(k.get("samples", 0) or 0) for k in halves) if rebake else None,
         "new_vertex_index": -1,
