@@ -389,6 +389,22 @@ def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):
         assert im.size[0] == 640 and im.getextrema() != ((0, 0),) * len(im.getbands())
 
 
+def test_bench_view_takes_the_texture_path_of_a_wide_bake(bakes, browser, capsys):
+    """A bake above 16 texels a vertex (9 bands grey: 21) has only the texture path: `bench view`
+    measures that path as the default instead of refusing the bake for not taking the attribute path."""
+    from prtbake.cli import main
+
+    rc = main(["bench", "view", "--transfer", str(bakes["nine"]), "--probe", str(SKY), "--repeats", "1",
+               "--seconds", "0.2", "--size", "96x72"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "transfer path the page takes: texture" in out
+    for case in ("light turning", "camera orbiting", "orbit, half res", "orbit full + cull"):
+        rows = [line[len(case):].split() for line in out.splitlines() if line.startswith(case)]
+        assert len(rows) == 1 and rows[0][0] == "texture", (case, out)
+    assert "attributes" not in out
+
+
 # ----------------------------------------------------------------------------
 # the coarse proxy drawn while the camera moves (level of detail)
 # ----------------------------------------------------------------------------
