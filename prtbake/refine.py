@@ -89,9 +89,11 @@ __all__ = ["MAX_PASSES", "REFINE_MODES", "EdgeSet", "edges", "split_edges", "sub
 
 #: ``refine`` settings the baker's command line accepts
 REFINE_MODES = ("off", "auto")
-#: Passes at most: each halves the edges it splits, so 8 passes shrink an
-#: edge 256-fold, finer than any contact shadow a bake's ray offset resolves.
-MAX_PASSES = 8
+#: Passes at most: each halves the edges it splits, so 4 passes shrink an edge 16-fold, as fine as uniform
+#: subdivision x256.  An edge across a shadow's hard boundary keeps its miss at any length, so each further
+#: pass doubles the vertices along that boundary for a sliver of surface that an image hardly shows
+#: (docs/baking.md measures 8 passes against 4).
+MAX_PASSES = 4
 #: The miss's noise variance in units of a candidate's own: its midpoint (1) and the mean of its two
 #: vertices (2 × 1/4), each about as noisy as the candidate (baked with as many samples).
 NOISE_FACTOR = 1.5
