@@ -34,8 +34,9 @@ criterion and the measured error are the same quantity:
    what one writes first): at equal error the default bake (sobol, 256 samples, 4 bands)
    should be ≥ 4× faster, at equal time its error ≥ 2× lower.  Measured
    with two errors — transfer relative L2 against the reference (sampling
-   only) and relit radiance against the ground-truth renderer (what a
-   viewer sees; includes the band limit) — by interpolating the naive
+   only) and relit radiance against the per-pixel ground truth
+   (:func:`prtbake.study.kit.pixel_yardstick`: what a viewer sees; includes
+   the band limit and what interpolation misses between the vertices) — by interpolating the naive
    curve (extended to more samples until it reaches the default's error).
 
 Writes ``auto_samples.csv``, ``auto_bands.csv``, ``auto_light_bands.csv``,
@@ -87,22 +88,26 @@ def add_arguments(p):
                    help="samples of each of two reference replicates (default 4096)")
     p.add_argument("--repeats", type=int, default=3, help="timing repeats of the default and naive bakes")
     p.add_argument("--auto-seeds", type=int, default=3, help="seeds of each --samples auto bake (default 3)")
-    p.add_argument("--gt-vertices", type=int, default=256, help="ground-truth vertex subset (default 256)")
-    p.add_argument("--gt-samples", type=int, default=4096, help="ground-truth samples per vertex per estimate")
+    p.add_argument("--gt-size", default="96x72", help="per-pixel ground truth's image size (default 96x72)")
+    p.add_argument("--gt-samples", type=int, default=512,
+                   help="per-pixel ground truth's samples per pixel, both halves (default 512)")
 
 
 def _plan(args):
     if args.quick:
         return dict(scenes=["sphere", "rock"], scene_vertices=900, real=None, real_vertices=600, tols=[0.05, 0.02],
                     band_tols=[0.1, 0.05], energy_samples=1024, ref=1024, auto_seeds=2, repeats=2,
-                    counts=[16, 64, 256, 1024], naive_counts=[16, 64, 256, 1024], max_naive=4096, gt_vertices=96,
-                    gt_samples=1024)
+                    counts=[16, 64, 256, 1024], naive_counts=[16, 64, 256, 1024], max_naive=4096, gt_size=(64, 48),
+                    gt_samples=256)
 
     for flag, v in (("--ref-samples", args.ref_samples), ("--repeats", args.repeats),
-                    ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples),
+                    ("--gt-samples", args.gt_samples),
                     ("--auto-seeds", args.auto_seeds)):
         if v < (2 if flag not in ("--repeats", "--auto-seeds") else 1):
             raise ValueError(f"{flag} is too small: {v}")
+    if args.gt_samples < 4 or args.gt_samples % 2:
+        raise ValueError(f"--gt-samples must be even and at least 4 (two halves), got {args.gt_samples}")
+    from ..commands.render import parse_size
     if args.scenes == "all":
         from ..scenes import list_scenes
 
@@ -115,7 +120,7 @@ def _plan(args):
                 auto_seeds=args.auto_seeds,
                 repeats=args.repeats, counts=FIXED_COUNTS,
                 naive_counts=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096], max_naive=16384,
-                gt_vertices=args.gt_vertices, gt_samples=args.gt_samples)
+                gt_size=parse_size(args.gt_size, "--gt-size"), gt_samples=args.gt_samples)
 
 
 def _scene_light(sc, n_bands):
@@ -171,7 +176,7 @@ def _curve_bakes(mesh, sampler, counts, n_bands, repeats_small, ref, rho, gt=Non
             e95.append(float(np.percentile(kit.tol_error_rows(T, ref.transfer, rho), 95)))
             er.append(kit.rel_l2(T, ref.transfer))
             if gt is not None:
-                eg.append(kit.rel_l2(kit.relit(T, L_gt)[gt.ids], gt.radiance))
+                eg.append(gt.error(kit.relit(T, L_gt)))
         rms = lambda xs: float(np.sqrt(np.mean(np.square(xs)))) if xs else float("nan")  # noqa: E731
         pts.append(dict(samples=n, repeats=reps, time_median_s=kit.median(ts), tol_error=rms(et),
                         tol_error_p95=float(np.mean(e95)),
@@ -306,13 +311,13 @@ def measure(plan, log=print):
                                    bands_auto_transfer_only=bands_default,
                                    **{f"relit_trunc_{n}": float(rt[n - 1]) for n in range(1, REF_BANDS)}))
         # 4. targets against the naive baseline, under the sun-lit real probe
-        gt = kit.ground_truth(mesh, sun_img, n_vertices=plan["gt_vertices"], samples=plan["gt_samples"], seed=11,
-                              probe_label=sun_label)
+        gt = kit.pixel_yardstick(mesh, sun_img, size=plan["gt_size"], samples=plan["gt_samples"], seed=11,
+                                 probe_label=sun_label)
         L_def = project_probe(sun_img, DEFAULT_BANDS, up=mesh.up)
         L_nv = project_probe(sun_img, NAIVE_BANDS, up=mesh.up)
-        floor4 = kit.rel_l2(kit.relit(ref.transfer, L_def)[gt.ids], gt.radiance)
-        floor5 = kit.rel_l2(kit.relit(ref.transfer, L_nv)[gt.ids], gt.radiance)
-        gross = kit.gross_disagreement(kit.relit(ref.transfer, project_probe(sun_img, REF_BANDS, up=mesh.up)), gt)
+        floor4 = gt.error(kit.relit(ref.transfer, L_def))
+        floor5 = gt.error(kit.relit(ref.transfer, L_nv))
+        gross = gt.gross_fraction(kit.relit(ref.transfer, project_probe(sun_img, REF_BANDS, up=mesh.up)))
         R = max(plan["repeats"], 3)
         default = _curve_bakes(mesh, DEFAULT_SAMPLER, [DEFAULT_SAMPLES], DEFAULT_BANDS, R, ref, rho, gt,
                                L_def)[0]
@@ -596,8 +601,8 @@ def summary(samples_rows, bands_rows, light_rows, target_rows, meta, plan, secon
     for m in bad_gt:
         g = next(r["gt_gross_fraction"] for r in rl_all if r["mesh"] == m)
         L += [f"**{m}: relit-vs-ground-truth rows left out of that summary** — even the converged {REF_BANDS}-band "
-              f"reference differs from the ground truth by more than {kit.GROSS_DEVIATION:.0%} at {g:.0%} of its "
-              f"ground-truth vertices (≤ 1 % on the other meshes): the two renderers do not model the same "
+              f"reference differs from the ground truth by more than {kit.GROSS_DEVIATION:.0%} (and three of the "
+              f"pixel's own standard errors) at {g:.0%} of its mesh pixels: the two renderers do not model the same "
               "thing there, which no sample count or band count changes (see docs/study-bake.md)."]
     L += ["", f"![auto]({png.name})"]
     return "\n".join(L) + "\n"

@@ -19,12 +19,15 @@ Two errors per bake:
     estimated from the two replicates' spread (:class:`prtbake.study.kit.Reference`); it is
     reported, drawn as a floor, and subtracted in quadrature in the
     ``*_corrected`` column (test bake and reference are independent).
-(b) relit radiance relative L2 under a real probe: for shadowed bakes
-    against the ground-truth renderer (:mod:`prtbake.groundtruth`, Monte
-    Carlo against the probe's pixels, no SH) on a random vertex subset — this
-    includes the band-limit error of ``n_bands``, drawn as the floor the
-    converged reference reaches; for interreflected bakes (the ground truth
-    is direct light only) against the relit converged reference.
+(b) relit radiance under a real probe: for shadowed bakes the relative
+    RMSE of luminance against the per-pixel ground truth
+    (:func:`prtbake.study.kit.pixel_yardstick`: Monte Carlo at every pixel's
+    own point of a ``--gt-size`` image, no SH and no interpolation between
+    vertices, its own noise taken out) — this includes the band-limit error
+    of ``n_bands`` and what the mesh's interpolation misses between its
+    vertices, drawn as the floor the converged reference reaches; for
+    interreflected bakes (the truth is direct light only) the relative L2
+    against the relit converged reference.
 
 The Pareto front (settings no other setting beats in both time and error)
 is drawn per panel, and the default setting
@@ -76,8 +79,9 @@ def add_arguments(p):
                    help="samples of each of the two reference replicates, shadowed (default 8192)")
     p.add_argument("--ref-samples-ir", type=int, default=8192,
                    help="the same for interreflected (default 8192)")
-    p.add_argument("--gt-vertices", type=int, default=256, help="ground-truth vertex subset (default 256)")
-    p.add_argument("--gt-samples", type=int, default=4096, help="ground-truth samples per vertex per estimate")
+    p.add_argument("--gt-size", default="96x72", help="per-pixel ground truth's image size (default 96x72)")
+    p.add_argument("--gt-samples", type=int, default=512,
+                   help="per-pixel ground truth's samples per pixel, both halves (default 512)")
     p.add_argument("--modes", default=",".join(MODES), help="modes (default shadowed,interreflected)")
 
 
@@ -101,7 +105,7 @@ def settings_from_args(args):
     if args.quick:
         return dict(scenes=["rock"], scene_vertices=900, real=None, real_vertices=600, counts=[16, 64, 256],
                     tols=[0.05, 0.02],
-                    repeats=2, ref={"shadowed": 2048, "interreflected": 1024}, gt_vertices=128, gt_samples=1024,
+                    repeats=2, ref={"shadowed": 2048, "interreflected": 1024}, gt_size=(64, 48), gt_samples=256,
                     modes=list(MODES))
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     for m in modes:
@@ -109,15 +113,18 @@ def settings_from_args(args):
             raise ValueError(f"--modes: unknown mode {m!r} (known: {', '.join(MODES)})")
     check_flag(args.repeats, "--repeats")
     for flag, v in (("--ref-samples", args.ref_samples), ("--ref-samples-ir", args.ref_samples_ir),
-                    ("--gt-vertices", args.gt_vertices), ("--gt-samples", args.gt_samples),
+                    ("--gt-samples", args.gt_samples),
                     ("--real-vertices", args.real_vertices)):
         check_flag(v, flag, 2)
+    if args.gt_samples < 4 or args.gt_samples % 2:
+        raise ValueError(f"--gt-samples must be even and at least 4 (two halves), got {args.gt_samples}")
+    from ..commands.render import parse_size
     return dict(scenes=kit.check_scenes(s.strip() for s in args.scenes.split(",") if s.strip()), scene_vertices=None,
                 real=None if args.real_mesh.lower() == "none" else args.real_mesh,
                 real_vertices=args.real_vertices, counts=int_list(args.counts, "--counts"),
                 tols=positive_float_list(args.tols, "--tols"), repeats=args.repeats,
                 ref={"shadowed": args.ref_samples, "interreflected": args.ref_samples_ir},
-                gt_vertices=args.gt_vertices, gt_samples=args.gt_samples, modes=modes)
+                gt_size=parse_size(args.gt_size, "--gt-size"), gt_samples=args.gt_samples, modes=modes)
 
 
 def _meshes(plan):
@@ -150,13 +157,13 @@ def measure(plan, log=print):
             B_ref = kit.relit(ref.transfer, L)
             floor_gt = gt_noise = float("nan")
             if mode == "shadowed":
-                gt = kit.ground_truth(mesh, image, n_vertices=plan["gt_vertices"], samples=plan["gt_samples"],
-                                      seed=7, probe_label=probe_label)
-                floor_gt = kit.rel_l2(B_ref[gt.ids], gt.radiance)
+                gt = kit.pixel_yardstick(mesh, image, size=plan["gt_size"], samples=plan["gt_samples"], seed=7,
+                                         probe_label=probe_label)
+                floor_gt = gt.error(B_ref)
                 gt_noise = gt.noise
             refs.append(dict(mesh=sm.name, mode=mode, ref_samples=ref.samples, replicates=len(ref.replicates),
                              ref_seconds=ref.seconds, ref_rel_error=ref.own_rel_error,
-                             gt_vertices=len(gt.ids) if mode == "shadowed" else 0,
+                             gt_pixels=gt.pixels if mode == "shadowed" else 0,
                              gt_samples=gt.samples if mode == "shadowed" else 0,
                              gt_noise=gt_noise, relit_floor_vs_gt=floor_gt,
                              n_vertices=sm.n_vertices, n_faces=sm.n_faces, source=sm.source))
@@ -180,7 +187,7 @@ def measure(plan, log=print):
                     B = kit.relit(T, L)
                     e_rr.append(kit.rel_l2(B, B_ref))
                     if mode == "shadowed":
-                        e_gt.append(kit.rel_l2(B[gt.ids], gt.radiance))
+                        e_gt.append(gt.error(B))
                     sa = tf.meta.get("samples_auto")
                     used.append(sa["mean"] if sa else float(n))
                 et = _rms(e_t)
@@ -336,9 +343,12 @@ def summary(rows, refs, defaults, meta, plan, seconds, pngs):
         "(‖A − B‖/2 / ‖mean‖). It suffices where it lies well below the errors it judges: the "
         "`transfer_rel_l2_corrected` column subtracts it in quadrature (the test bake and the reference are "
         "independent), which changes only the most-sampled points. The ground truth (direct light only, no SH) is "
-        "the mean of two independent Monte-Carlo estimates on a random vertex subset; its noise is the same "
-        "half-difference estimate. Relit errors against it include the band limit of n_bands = "
-        f"{meta['bands']} (the floor column), so beyond a few hundred samples more rays buy nothing there.",
+        f"per pixel: Monte Carlo at every mesh pixel's own point of a {plan['gt_size'][0]}x{plan['gt_size'][1]} "
+        f"image, {plan['gt_samples']} samples a pixel, the mean of two independent halves; its noise is their "
+        "half-difference, taken out of every relit error against it (relative RMSE of luminance over the mesh "
+        "pixels). Relit errors against it include the band limit of n_bands = "
+        f"{meta['bands']} and what interpolating between the vertices misses (the floor column), so beyond a few "
+        "hundred samples more rays buy nothing there.",
         "",
         "## Is the default on the front?",
         "",

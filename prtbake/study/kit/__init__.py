@@ -9,6 +9,9 @@ a study.  Its modules, each one concept:
 ``bakes``
     timed bakes, converged references with their own error estimate, ground
     truth on a vertex subset, the error measures;
+``pixels``
+    the per-pixel ground truth as the yardstick of relit radiance
+    (:func:`pixel_yardstick`);
 ``stats``
     medians and spreads, log-log fits, crossings, Pareto fronts;
 ``geometry``
@@ -30,6 +33,7 @@ from .bakes import (GROSS_DEVIATION, GROSS_FRACTION, GroundTruth, Reference, alb
 from .geometry import GENERIC_ANGLE, GENERIC_AXIS, bake_ray_pattern, generic_rotation, merge_parts, quad_grid, weld
 from .inputs import (REAL_MESH, SMOOTH_PROBE, SUN_PROBE, StudyMesh, check_scenes, data_dir, decimate, decimated,
                      probe_image, real_mesh, repo_scenes_dir, scene_mesh)
+from .pixels import GT_SIZE, PixelYardstick, pixel_yardstick
 from .output import finish_figure, fmt, out_dir, pyplot, read_csv, save_figure, save_png, write_csv, write_text
 from .stats import crossing, front_error, loglog_fit, loglog_interp, median, pareto_mask, spread
 
@@ -41,6 +45,8 @@ __all__ = [
     "warm_up", "timed_bake", "Reference", "reference_bake", "transfer_energy", "albedo_rows", "tol_error",
     "tol_error_rows", "rel_l2", "relit", "GroundTruth", "ground_truth", "GROSS_DEVIATION", "GROSS_FRACTION",
     "gross_disagreement",
+    # pixels
+    "GT_SIZE", "PixelYardstick", "pixel_yardstick",
     # stats
     "median", "spread", "loglog_fit", "loglog_interp", "crossing", "pareto_mask", "front_error",
     # geometry
