@@ -55,3 +55,37 @@ def test_a_chart_that_fails_while_saving_leaves_nothing(tmp_path):
     with pytest.raises(OSError, match="disk full"):
         kit.save_figure(Broken(), p)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pixel_yardstick_interpolates_as_render_does_and_measures_as_relative_rmse():
+    """The yardstick's one interpolation per bake is `render`'s (same hits, same barycentric weights) and its
+    error is `relative_rmse` of that render: the studies' per-pixel figures are `render --ground-truth`'s."""
+    import numpy as np
+
+    from prtbake.groundtruth import LUMINANCE
+    from prtbake.pixeltruth import relative_rmse
+    from prtbake.raycast import RayScene
+    from prtbake.render import frame_mesh, render
+    from prtbake.scenes import resolve_probe
+    from prtbake.study.surface import box_on_floor
+
+    mesh = box_on_floor()
+    probe = resolve_probe("procedural:sky", n_bands=4, up="y", window="none", height=32).image
+    gt = kit.pixel_yardstick(mesh, probe, size=(32, 24), samples=8, seed=3)
+    assert gt.pixels == int(gt.truth.mask.sum()) > 0 and gt.samples == 8
+    assert gt.noise == gt.truth.relative_noise
+    rad = np.random.default_rng(5).uniform(0.1, 1.0, (mesh.n_vertices, 3))
+    cam = frame_mesh(mesh.vertices, up=mesh.up, width=32, height=24)
+    ref = render(RayScene(mesh.vertices, mesh.faces), mesh.faces, rad, cam)
+    # render rounds its float64 sum to float32 (half an ulp, 2^-24 relative); the yardstick keeps float64 and
+    # sums the same three products in another order (a few float64 ulps): 2^-23 relative covers both
+    np.testing.assert_allclose(gt.image(rad), ref, rtol=2.0 ** -23, atol=0)
+    # the same difference through relative_rmse: an error of 2^-23 relative in every pixel moves the figure by
+    # at most that much of the truth's RMS, far below 1e-6 of a figure that is O(1) here
+    assert abs(gt.error(rad) - relative_rmse(ref, gt.truth)) < 1e-6
+    # no radiance at all differs grossly wherever the truth is lit beyond three of its own standard errors
+    m = gt.truth.mask
+    yt = gt.truth.image[m].astype(np.float64) @ LUMINANCE
+    se = np.abs(gt.truth.half_difference[m].astype(np.float64) @ LUMINANCE)
+    assert gt.gross_fraction(np.zeros_like(rad)) == np.mean(np.abs(yt) > 0.3 * np.abs(yt) + 3 * se)
+    assert gt.gross_fraction(np.zeros_like(rad)) > 0.5
