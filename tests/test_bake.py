@@ -747,3 +747,25 @@ def test_projection_is_exact_whatever_the_block_shape():
             assert np.array_equal(project(vis[i:i + 1], WYx)[0], full[i])
             exact = [math.fsum(WYx[vis[i], j].tolist()) for j in range(c)]
             assert np.array_equal(full[i], np.array(exact))
+
+
+def test_direction_sets_are_cached_read_only_and_change_no_bit():
+    """One direction set per setting, shared by every bake with it (read-only, so no bake can change another's);
+    a bake from the cache gives the same bytes as one that draws its set afresh."""
+    from prtbake.bake import directions
+    from prtbake.bake.settings import make_settings
+
+    st = make_settings(4, "shadowed", None, 64, "sobol", 3, 0.05, 1, "y")
+    a = directions.direction_set(st)
+    assert directions.direction_set(make_settings(4, "shadowed", None, 64, "sobol", 3, 0.05, 2, "y")) is a
+    assert directions.direction_set(make_settings(4, "shadowed", None, 64, "sobol", 4, 0.05, 1, "y")) is not a
+    with pytest.raises(ValueError):
+        a.WY[0, 0] = 1.0
+    from prtbake.study.surface import box_on_floor
+
+    mesh = box_on_floor()
+    bake(mesh, 4, samples=64, seed=3, workers=1)
+    cached = bake(mesh, 4, samples=64, seed=3, workers=1)  # its set from the cache
+    directions.clear_direction_sets()
+    fresh = bake(mesh, 4, samples=64, seed=3, workers=1)
+    assert cached.transfer.tobytes() == fresh.transfer.tobytes()

@@ -130,6 +130,23 @@ def test_refinement_goes_to_the_contact_shadow(refined_box):
     assert np.allclose(tf.albedo, 0.8)
 
 
+def test_added_vertices_carry_one_full_count_bake_of_the_refined_mesh(refined_box):
+    """The passes test candidates at a quarter of the samples; what the file keeps for every added vertex is
+    one bake at the full count on the refined mesh, the input's vertices skipped: the same bytes as that bake
+    made directly.  Bakes: the input, two candidate halves a pass, that one."""
+    import dataclasses
+
+    from prtbake.bake import bake
+
+    m, tf = refined_box
+    r = tf.meta["refine"]
+    assert r["added"] > 0 and len(tf.meta["timing"]["bake_seconds"]) == 1 + 2 * r["passes"] + 1
+    refined = Mesh.from_arrays(tf.vertices, tf.faces, tf.normals)
+    refined = dataclasses.replace(refined, orphan=refined.orphan | (np.arange(len(tf.vertices)) < m.n_vertices))
+    direct = bake(refined, **dict(BAKE, workers=2))
+    assert direct.transfer[m.n_vertices:].tobytes() == tf.transfer[m.n_vertices:].tobytes()
+
+
 def test_no_refinement_on_an_open_plane(capsys):
     plane = Mesh.from_arrays([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], [[0, 2, 1], [0, 3, 2]])
     notes = []

@@ -35,7 +35,8 @@ if TYPE_CHECKING:  # annotations only: the plan and the chunk state hold a direc
     from .plan import Plan
     from .trace import ChunkState
 
-__all__ = ["AUTO_QMC_RATE", "DirectionSet", "direction_set", "open_errors", "estimate"]
+__all__ = ["AUTO_QMC_RATE", "DIRECTION_CACHE_BYTES", "DirectionSet", "clear_direction_sets", "direction_set",
+           "open_errors", "estimate"]
 
 #: adaptive sampling: the error of the first m batches of one scrambled Sobol
 #: sequence falls as m^-AUTO_QMC_RATE times the spread of single-batch means
@@ -107,6 +108,12 @@ def direction_set(st: Settings) -> DirectionSet:
         while len(_cache) > 1 and total > DIRECTION_CACHE_BYTES:
             total -= _nbytes(_cache.popitem(last=False)[1])
     return ds
+
+
+def clear_direction_sets() -> None:
+    """Empty :func:`direction_set`'s cache (the memory back; the next bake draws its set afresh)."""
+    with _cache_lock:
+        _cache.clear()
 
 
 def _draw_direction_set(st: Settings) -> DirectionSet:
