@@ -756,9 +756,9 @@ def test_direction_sets_are_cached_read_only_and_change_no_bit():
     from prtbake.bake.settings import make_settings
 
     st = make_settings(4, "shadowed", None, 64, "sobol", 3, 0.05, 1, "y")
-    a = directions.direction_set(st)
-    assert directions.direction_set(make_settings(4, "shadowed", None, 64, "sobol", 3, 0.05, 2, "y")) is a
-    assert directions.direction_set(make_settings(4, "shadowed", None, 64, "sobol", 4, 0.05, 1, "y")) is not a
+    a = directions.shared_direction_set(st)
+    assert directions.shared_direction_set(make_settings(4, "shadowed", None, 64, "sobol", 3, 0.05, 2, "y")) is a
+    assert directions.shared_direction_set(make_settings(4, "shadowed", None, 64, "sobol", 4, 0.05, 1, "y")) is not a
     with pytest.raises(ValueError):
         a.WY[0, 0] = 1.0
     from prtbake.study.surface import box_on_floor

@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections import OrderedDict
@@ -35,8 +36,8 @@ if TYPE_CHECKING:  # annotations only: the plan and the chunk state hold a direc
     from .plan import Plan
     from .trace import ChunkState
 
-__all__ = ["AUTO_QMC_RATE", "DIRECTION_CACHE_BYTES", "DirectionSet", "clear_direction_sets", "direction_set",
-           "open_errors", "estimate"]
+__all__ = ["AUTO_QMC_RATE", "DIRECTION_CACHE_BYTES", "DirectionSet", "direction_set", "shared_direction_set",
+           "clear_direction_sets", "open_errors", "estimate"]
 
 #: adaptive sampling: the error of the first m batches of one scrambled Sobol
 #: sequence falls as m^-AUTO_QMC_RATE times the spread of single-batch means
@@ -66,58 +67,8 @@ class DirectionSet:
     open_t: np.ndarray | None = None  # (columns,) the exact transfer of a fully open vertex (local frame)
 
 
-#: Direction sets kept for reuse, at most this many bytes in all: a set is a fixed function of a few settings
-#: (:func:`_set_key`) and costs a few milliseconds to draw, project and grid, as much as tracing a small
-#: mesh, so a caller that bakes many small meshes with one setting (adaptive refinement: three bakes a pass)
-#: draws it once.
-DIRECTION_CACHE_BYTES = 64 * 2 ** 20
-_cache: OrderedDict = OrderedDict()
-_cache_lock = threading.Lock()
-
-
-def _set_key(st: Settings) -> tuple:
-    """Everything :func:`direction_set`'s result depends on."""
-    return (st.n_bands, st.samples, st.samples_auto, st.sampler, st.seed, st.control_variate, replicate_halves(st),
-            with_energy(st))
-
-
-def _nbytes(ds: DirectionSet) -> int:
-    return sum(a.nbytes for a in (ds.dirs32, ds.weight, ds.Y, ds.WY, ds.WYx, ds.open_error, ds.open_cum, ds.open_t)
-               if a is not None)
-
-
 def direction_set(st: Settings) -> DirectionSet:
-    """The direction set of the settings ``st``: drawn from its seed, batched, with its open-vertex errors.
-
-    The same settings give the same object (read-only arrays), from a cache of the
-    most recent sets (:data:`DIRECTION_CACHE_BYTES`).
-    """
-    key = _set_key(st)
-    with _cache_lock:
-        ds = _cache.get(key)
-        if ds is not None:
-            _cache.move_to_end(key)
-            return ds
-    ds = _draw_direction_set(st)
-    for a in (ds.dirs32, ds.weight, ds.Y, ds.WY, ds.WYx, ds.open_error, ds.open_cum, ds.open_t):
-        if a is not None:
-            a.flags.writeable = False  # shared by every bake with these settings
-    with _cache_lock:
-        _cache[key] = ds
-        total = sum(_nbytes(d) for d in _cache.values())
-        while len(_cache) > 1 and total > DIRECTION_CACHE_BYTES:
-            total -= _nbytes(_cache.popitem(last=False)[1])
-    return ds
-
-
-def clear_direction_sets() -> None:
-    """Empty :func:`direction_set`'s cache (the memory back; the next bake draws its set afresh)."""
-    with _cache_lock:
-        _cache.clear()
-
-
-def _draw_direction_set(st: Settings) -> DirectionSet:
-    """:func:`direction_set` without the cache."""
+    """The direction set of the settings ``st``: drawn from its seed, batched, with its open-vertex errors."""
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(0,)))
     if st.samples_auto:
         B, nb = AUTO_BATCH, AUTO_MAX_SAMPLES // AUTO_BATCH
@@ -158,6 +109,50 @@ def _draw_direction_set(st: Settings) -> DirectionSet:
     return DirectionSet(dirs32=np.ascontiguousarray(dirs, dtype=np.float32), weight=w, Y=Y, WY=WY,
                         WYx=WYx, batch_slices=slices, batch_size=B, energy=energy,
                         open_error=open_error, open_cum=open_cum, open_t=open_t)
+
+
+#: Direction sets kept by :func:`shared_direction_set`, at most this many bytes in all.  A set is a fixed
+#: function of the settings and costs a few milliseconds to draw, project and grid, as much as tracing a
+#: small mesh: a caller that bakes many small meshes with one setting (adaptive refinement, two bakes a
+#: pass) draws it once.
+DIRECTION_CACHE_BYTES = 64 * 2 ** 20
+_cache: OrderedDict = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def _arrays(ds) -> list:
+    return [a for a in vars(ds).values() if isinstance(a, np.ndarray)]
+
+
+def shared_direction_set(st: Settings):
+    """:func:`direction_set` of ``st``, shared: the same settings (every field but ``workers``, which only
+    schedules the chunks) give the same object, its arrays read-only, from a cache of the most recent sets
+    (:data:`DIRECTION_CACHE_BYTES`).  Settings that do not hash are drawn afresh."""
+    key = tuple((f.name, getattr(st, f.name)) for f in dataclasses.fields(st) if f.name != "workers")
+    try:
+        hash(key)
+    except TypeError:
+        return direction_set(st)
+    with _cache_lock:
+        ds = _cache.get(key)
+        if ds is not None:
+            _cache.move_to_end(key)
+            return ds
+    ds = direction_set(st)
+    for a in _arrays(ds):
+        a.flags.writeable = False  # shared by every bake with these settings
+    with _cache_lock:
+        _cache[key] = ds
+        total = sum(a.nbytes for d in _cache.values() for a in _arrays(d))
+        while len(_cache) > 1 and total > DIRECTION_CACHE_BYTES:
+            total -= sum(a.nbytes for a in _arrays(_cache.popitem(last=False)[1]))
+    return ds
+
+
+def clear_direction_sets() -> None:
+    """Empty :func:`shared_direction_set`'s cache (the memory back; the next bake draws its set afresh)."""
+    with _cache_lock:
+        _cache.clear()
 
 
 def exact_grid(WY: np.ndarray, batch_size: int) -> np.ndarray:

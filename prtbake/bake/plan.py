@@ -18,7 +18,7 @@ import numpy as np
 from ..frames import sh_frame_matrix
 from ..mesh import Mesh
 from ..raycast import EPS_REL, RayScene
-from .directions import DirectionSet, direction_set
+from .directions import DirectionSet, shared_direction_set
 from .geometry import morton_order, origin_pull, rz, tangent_frames
 from .settings import CHUNK_VERTICES, Settings
 
@@ -50,7 +50,7 @@ def make_plan(mesh: Mesh, st: Settings, rep: np.ndarray, robust: bool = False,
         inverse[rep] = np.arange(len(rep))
     # origin p + ε (n + pull): see origin_pull
     origins = scene.offset_origins(mesh.vertices[rep], normals_u + origin_pull(mesh, rep, inverse))
-    return Plan(st=st, scene=scene, ds=direction_set(st), origins32=scene.to_internal(origins),
+    return Plan(st=st, scene=scene, ds=shared_direction_set(st), origins32=scene.to_internal(origins),
                 frames=tangent_frames(normals_u), P=sh_frame_matrix(st.up), order=morton_order(mesh.vertices[rep]),
                 n_chunks=-(-len(rep) // CHUNK_VERTICES), eps=scene.eps)
 
@@ -68,7 +68,8 @@ def scene_eps(mesh: Mesh) -> float:
 
 def index_plan(mesh: Mesh, st: Settings, rep: np.ndarray) -> Plan:
     """A plan without the scene, origins or frames: the chunking and the direction set only."""
-    return Plan(st=st, scene=None, ds=direction_set(st), origins32=None, frames=None, P=sh_frame_matrix(st.up),
+    return Plan(st=st, scene=None, ds=shared_direction_set(st), origins32=None, frames=None,
+                P=sh_frame_matrix(st.up),
                 order=morton_order(mesh.vertices[rep]), n_chunks=-(-len(rep) // CHUNK_VERTICES),
                 eps=scene_eps(mesh))
 
