@@ -174,3 +174,17 @@ def test_default_beats_naive_baseline_at_equal_rays(auto):
             assert float(r["error_factor_equal_rays"]) >= 2.0, r
         else:  # relit against ground truth: bounded by the default's 4-band floor, still lower than naive
             assert float(r["error_factor_equal_rays"]) > 1.0, r
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["pareto", "--gt-samples", "5"], "--gt-samples must be even and at least 4 (two halves), got 5"),
+    (["pareto", "--gt-size", "0x3"], "--gt-size must look like WxH"),
+    (["auto", "--gt-samples", "2"], "--gt-samples must be even and at least 4 (two halves), got 2"),
+    (["auto", "--gt-size", "big"], "--gt-size must look like WxH"),
+])
+def test_per_pixel_truth_flags_are_checked_before_any_work(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["study", *argv, "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("prtbake: error: ") and message in err[0]
+    assert not out.exists() or not any(out.iterdir())
