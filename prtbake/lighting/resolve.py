@@ -55,6 +55,9 @@ class Lighting:
         analytic light.
     convention_note : str
         Why that convention (:meth:`prtbake.lighting.ProbeImage.summary`); empty when none.
+    compact : prtbake.lighting.compact.Candidates or None
+        The compact lights found in it (suns, soft boxes), filled in by
+        :func:`prtbake.lighting.compact.find_compact_lights` on first use.
     """
 
     coeffs: object
@@ -63,6 +66,7 @@ class Lighting:
     label: str
     convention: str | None = None
     convention_note: str = ""
+    compact: object = None
 
     def background(self, rotation=None):
         """World dirs (n, 3) → radiance (n, 3) of this lighting turned by ``rotation``."""

@@ -1,0 +1,291 @@
+"""Relighting with compact lights split out of SH: the residual's SH product plus each light in closed form.
+
+For a rotation R of the lighting (a light from s now comes from R s), the
+exit radiance of vertex p with normal n and albedo ρ is
+
+    B(p) = T(p) · D(R) L_res + Σ_k (ρ/π) E_k C(n · R s_k, α_k) V(p, R s_k, α_k)
+           [+ T_bounce(p) · D(R) L_k   for interreflected transfer]
+
+with L_res the residual SH light (:func:`prtbake.lighting.compact.split_lighting`),
+E_k the light's irradiance at normal incidence, C the clamped cosine averaged
+over the light's disk (:func:`disk_cosine`, exact also where the disk
+straddles the horizon of n), and V the visible fraction of the disk
+(``visibility.lookup(direction, radius)``: the baked visibility maps of
+:mod:`prtbake.visibility`, or :class:`RayVisibility`, ray traced).  The
+product ⟨cos⁺⟩⟨V⟩ over the disk is exact for a disk wholly above the horizon
+that is wholly visible or wholly hidden; inside a penumbra it is the usual
+separable approximation, which is what keeps the penumbra's width that of
+the disk.
+
+The bounce term: interreflected transfer keeps only the total T = T_direct
++ T_bounce, so the direct part is rebuilt from the visibility itself
+(:func:`direct_transfer`, a quadrature of V cos⁺ y over the sphere) and the
+light's indirect part goes through T − T_direct, which is smooth, with the
+light's own SH form.
+
+The compact lights' ground truth (:func:`compact_truth`) samples each disk
+explicitly (next-event estimation), which a sun needs: a hemisphere sampler
+would find a 0.27° disk once in 10⁵ rays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from .frames import from_sh_frame, to_sh_frame
+
+__all__ = ["VisibilityLookup", "RayVisibility", "disk_cosine", "cone_directions", "SplitRelighter",
+           "direct_transfer", "compact_truth", "DIRECT_TRANSFER_DIRECTIONS"]
+
+#: Directions of the quadrature that rebuilds the direct transfer from the visibility (the
+#: bounce term needs T_direct at the transfer's bands, ≤ 16: 1024 points hold l ≤ 16 to ~1 %).
+DIRECT_TRANSFER_DIRECTIONS = 1024
+
+
+class VisibilityLookup(Protocol):
+    """What the relighting needs of a visibility: the visible fraction of a cone, per vertex."""
+
+    def lookup(self, direction, radius: float) -> np.ndarray:
+        """(v,) float64 in [0, 1]: the visible fraction of the cone of half-angle ``radius`` about the
+        unit SH-frame ``direction``."""
+
+
+def disk_cosine(cos_beta, radius: float) -> np.ndarray:
+    """(v,) irradiance of a uniform disk of angular radius ``radius`` at angle β from n, over its E.
+
+    That is ∫_disk max(0, n·ω) dω / ∫_disk (ω·s) dω, so that (ρ/π) E times
+    it is the disk's unshadowed exit radiance.  Wholly above the horizon
+    (β ≤ π/2 − α) it is cos β exactly (the cap's first moment is
+    π sin²α · s); wholly below it is 0; in between the closed form of the
+    irradiance of a spherical cap on a tilted plane (Snyder 1996, "Area light
+    sources for real-time graphics"; as written in Lagarde & de Rousiers
+    2014, "Moving Frostbite to PBR", eq. 19), over the cap's π sin²α.
+    ``radius`` 0 is the point light, max(0, cos β).
+    """
+    c = np.clip(np.asarray(cos_beta, dtype=np.float64), -1.0, 1.0)
+    a = float(radius)
+    if a <= 0.0:
+        return np.maximum(c, 0.0)
+    s2 = math.sin(a) ** 2
+    out = np.maximum(c, 0.0)
+    mid = c * c <= s2  # the disk straddles the horizon
+    if mid.any():
+        cm = c[mid]
+        sn = np.sqrt(np.maximum(1.0 - cm * cm, 1e-300))
+        x = math.sqrt(1.0 / s2 - 1.0)  # cot α
+        y = np.clip(-x * cm / sn, -1.0, 1.0)
+        sy = sn * np.sqrt(1.0 - y * y)
+        ill = (cm * np.arccos(y) - x * sy) * s2 + np.arctan(sy / x)
+        out[mid] = np.maximum(ill, 0.0) / (math.pi * s2)
+    return out
+
+
+def cone_directions(direction, radius: float, n: int) -> np.ndarray:
+    """(n, 3) directions uniform in solid angle over the cap of ``radius`` about ``direction``.
+
+    A deterministic spiral (golden angle in φ, cos θ stratified): the same
+    n directions every call, so that a lookup is a fixed quadrature.
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    if radius <= 0.0 or n <= 1:
+        return d[None, :].copy()
+    k = np.arange(n) + 0.5
+    z = 1.0 - (1.0 - math.cos(radius)) * k / n
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    return local @ _frame(d)
+
+
+def _frame(d: np.ndarray) -> np.ndarray:
+    """(3, 3) rows t, b, d: an orthonormal frame whose third row is the unit ``d``."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t = np.cross(a, d)
+    t /= np.linalg.norm(t)
+    return np.stack([t, np.cross(d, t), d])
+
+
+class RayVisibility:
+    """A visibility traced on demand: each lookup shoots ``samples`` rays over the disk from every point.
+
+    The reference the baked visibility maps are checked against, and the
+    visibility of points that are not vertices (the penumbra study's
+    lines across a shadow edge).
+
+    Parameters
+    ----------
+    scene : prtbake.raycast.RayScene
+    points, origin_dirs : (v, 3) float
+        World positions and the directions their ray origins are offset
+        along (the normals, or :func:`prtbake.bake.ray_origin_dirs`).
+    up : {"y", "z"}
+        World up axis (the SH pole).
+    samples : int
+        Rays per point over a disk of radius > 0 (one ray for a point light).
+    """
+
+    def __init__(self, scene, points, origin_dirs, *, up: str = "y", samples: int = 64):
+        self.scene = scene
+        self.up = up
+        self.samples = int(samples)
+        self.origins32 = scene.to_internal(scene.offset_origins(points, origin_dirs))
+
+    def lookup(self, direction, radius: float) -> np.ndarray:
+        dirs = from_sh_frame(cone_directions(direction, radius, self.samples), self.up)
+        m = len(dirs)
+        v = len(self.origins32)
+        o = np.ascontiguousarray(np.repeat(self.origins32, m, axis=0))
+        d = np.ascontiguousarray(np.tile(dirs, (v, 1)), dtype=np.float32)
+        hit = self.scene.occluded_internal(o, d).reshape(v, m)
+        return 1.0 - hit.mean(axis=1)
+
+
+def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
+                    directions: int = DIRECT_TRANSFER_DIRECTIONS) -> np.ndarray:
+    """(v, c) unit-albedo direct transfer (1/π) ∫ V(ω) max(0, n·ω) y(ω) dω rebuilt from a visibility.
+
+    A quadrature over a spiral of ``directions`` points on the sphere, each
+    weighted 4π/directions, with V the lookup over a cap of that solid angle
+    (so that the cells tile the sphere).
+    """
+    from . import sh
+
+    N = int(directions)
+    k = np.arange(N) + 0.5
+    z = 1.0 - 2.0 * k / N
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    dirs = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    cell = math.acos(1.0 - 2.0 / N)  # a cap of solid angle 4π/N
+    Y = sh.eval_sh(dirs, n_bands)  # (N, c)
+    nrm = np.asarray(normals_sh, dtype=np.float64)
+    out = np.zeros((len(nrm), n_bands * n_bands))
+    for j in range(N):
+        w = np.maximum(nrm @ dirs[j], 0.0)
+        live = w > 0
+        if not live.any():
+            continue
+        vis = visibility.lookup(dirs[j], cell)
+        out += np.outer(w * vis, Y[j])
+    return out * (4.0 / N)  # (4π/N) / π
+
+
+class SplitRelighter:
+    """Relight a transfer under a :class:`~prtbake.lighting.compact.LightSplit` for any rotation.
+
+    Parameters
+    ----------
+    transfer : (v, c) or (v, 3, c) float
+        SH-frame transfer with ρ/π folded in.
+    normals, albedo : (v, 3) float
+        World unit normals and linear albedo of the vertices.
+    split : prtbake.lighting.compact.LightSplit
+    visibility : VisibilityLookup
+        Looked up at R s_k in the SH frame for each light.
+    up : {"y", "z"}
+    bounce : (v, c) or (v, 3, c) float, optional
+        The transfer's indirect part (interreflected transfer: T − T_direct,
+        :func:`direct_transfer`); None for direct-only transfer.
+    """
+
+    def __init__(self, transfer, normals, albedo, split, visibility, *, up: str = "y", bounce=None):
+        from .lighting.compact import compact_light_coeffs
+
+        self.T = transfer
+        self.n_bands = math.isqrt(np.shape(transfer)[-1])
+        self.normals_sh = to_sh_frame(np.asarray(normals, dtype=np.float64), up)
+        self.rho_pi = np.asarray(albedo, dtype=np.float64) / math.pi
+        self.split = split
+        self.visibility = visibility
+        self.bounce = bounce
+        self.light_sh = sum(compact_light_coeffs(li, self.n_bands) for li in split.lights) \
+            if split.lights and bounce is not None else None
+
+    def compact_radiance(self, rotation=None) -> np.ndarray:
+        """(v, 3) the compact lights' direct radiance alone, under ``rotation``."""
+        R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+        out = np.zeros_like(self.rho_pi)
+        for li in self.split.lights:
+            s = R @ li.direction
+            shade = disk_cosine(self.normals_sh @ s, li.radius)
+            lit = np.flatnonzero(shade > 0)  # only these need a lookup
+            if len(lit) == 0:
+                continue
+            vis = self.visibility.lookup(s, li.radius)
+            out[lit] += (shade[lit] * vis[lit])[:, None] * li.irradiance[None, :]
+        return out * self.rho_pi
+
+    def __call__(self, rotation=None) -> np.ndarray:
+        """(v, 3) exit radiance for one rotation (3, 3) in the SH frame (or none), float64."""
+        from .relight import relight
+
+        out = np.asarray(relight(self.T, self.split.residual, rotation, on_mismatch="ignore"), dtype=np.float64)
+        out += self.compact_radiance(rotation)
+        if self.light_sh is not None:
+            out += relight(self.bounce, self.light_sh, rotation, on_mismatch="ignore")
+        return out
+
+    def relight_many(self, rotations) -> np.ndarray:
+        """(K, v, 3) for a stack (K, 3, 3) of rotations."""
+        return np.stack([self(R) for R in np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)])
+
+
+def compact_truth(scene, points, normals, albedo, lights, *, up: str = "y", rotation=None, samples: int = 256,
+                  rng=0, origin_dirs=None) -> np.ndarray:
+    """(v, 3) the compact lights' direct exit radiance without SH or lookups: next-event estimation.
+
+    Each light's disk is sampled uniformly in solid angle (``samples`` rays
+    per point and light, a fresh random rotation of a stratified pattern per
+    point), each ray weighted by the disk's radiance E/(π sin²α) × solid
+    angle / samples × max(0, n·ω) and traced for visibility: an unbiased
+    estimate of (ρ/π) ∫_disk L V max(0, n·ω) dω.  A point light is one
+    exact ray.
+    """
+    from .sampling import as_generator
+
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    odir = nrm if origin_dirs is None else np.asarray(origin_dirs, dtype=np.float64)
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+    gen = as_generator(rng)
+    origins32 = scene.to_internal(scene.offset_origins(pts, odir))
+    out = np.zeros((len(pts), 3))
+    V = len(pts)
+    for li in lights:
+        s = from_sh_frame(R @ li.direction, up)
+        a = float(li.radius)
+        if a <= 0.0:
+            cos = nrm @ s
+            lit = np.flatnonzero(cos > 0)
+            d = np.ascontiguousarray(np.broadcast_to(s, (len(lit), 3)), dtype=np.float32)
+            vis = ~scene.occluded_internal(np.ascontiguousarray(origins32[lit]), d)
+            out[lit] += (cos[lit] * vis)[:, None] * li.irradiance[None, :]
+            continue
+        m = int(samples)
+        L = li.irradiance / (math.pi * math.sin(a) ** 2)
+        omega = 2 * math.pi * (1 - math.cos(a))
+        frame = _frame(s)
+        block = max(1, (1 << 18) // m)
+        for b0 in range(0, V, block):
+            b1 = min(V, b0 + block)
+            k = b1 - b0
+            # stratified in cos θ, jittered; φ uniform per sample
+            u = (np.arange(m)[None, :] + gen.random((k, m))) / m
+            z = 1.0 - (1.0 - math.cos(a)) * u
+            phi = 2 * math.pi * gen.random((k, m))
+            r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+            local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)  # (k, m, 3)
+            d = local @ frame
+            cos = np.einsum("kmj,kj->km", d, nrm[b0:b1])
+            vi, si = np.nonzero(cos > 0)
+            if len(vi) == 0:
+                continue
+            o = np.ascontiguousarray(origins32[b0:b1][vi])
+            vis = ~scene.occluded_internal(o, np.ascontiguousarray(d[vi, si], dtype=np.float32))
+            acc = np.bincount(vi, weights=cos[vi, si] * vis, minlength=k) * (omega / m)
+            out[b0:b1] += acc[:, None] * L[None, :]
+    return out * np.asarray(albedo, dtype=np.float64) / math.pi
