@@ -17,6 +17,11 @@ key                 dtype, shape                 meaning
                                                  in the source file (see
                                                  :mod:`prtbake.mesh`)
 ``meta``            JSON string                  see :data:`REQUIRED_META`
+``visibility``      uint8 (v, ⌈N²/8⌉)            optional (``bake --visibility``): per-vertex
+                                                 visibility bitmasks over the sphere,
+                                                 ``meta["visibility"]`` = {"layout":
+                                                 "octahedral", "res": N, ...}; see
+                                                 :mod:`prtbake.visibility`
 ==================  ===========================  ======================================
 
 ``.glb`` holds the mesh (positions, normals) with the transfer as custom
@@ -25,8 +30,10 @@ coefficients, 4 per attribute, the last padded with zeros; a coloured
 transfer is stored channel-major, all of R's coefficients, then G's, then
 B's, so ``3c`` values), the albedo as ``_ALBEDO`` (VEC3 float32), the
 vertex map as ``_VERTEX_NODE`` / ``_VERTEX_INDEX`` (SCALAR float32, exact
-below 2²⁴), and the meta dict in the scene's ``extras["prtbake"]``.
-``meta["glb_layout"]`` records the packing.
+below 2²⁴), the visibility maps (when baked) as ``_VISIBILITY0``, … (VEC4
+uint8: the map's bytes, 4 per attribute, zero-padded), and the meta dict in
+the scene's ``extras["prtbake"]``.  ``meta["glb_layout"]`` records the
+packing.
 
 Every file is written through :func:`prtbake.io.atomic_output`: an
 interrupted save never leaves a partial file and never clobbers an existing
@@ -46,6 +53,7 @@ import numpy as np
 
 from .errors import PrtbakeError
 from .io import atomic_output
+from .visibility import VisibilityMaps, from_meta
 
 __all__ = [
     "FORMAT",
@@ -139,6 +147,9 @@ class TransferFile:
     albedo : (v, 3) float32, linear RGB
     vertex_node, vertex_index : (v,) int64
     meta : dict (see :data:`REQUIRED_META`; ``node_names`` lists the nodes)
+    visibility : VisibilityMaps or None
+        Per-vertex visibility maps (``bake --visibility``), described by
+        ``meta["visibility"]``; None when not baked.
     """
 
     transfer: np.ndarray
@@ -149,6 +160,7 @@ class TransferFile:
     vertex_node: np.ndarray
     vertex_index: np.ndarray
     meta: dict = field(default_factory=dict)
+    visibility: VisibilityMaps | None = None
 
     @property
     def n_bands(self) -> int:
@@ -198,6 +210,13 @@ class TransferFile:
             raise _fail(path, f"faces has shape {self.faces.shape}, expected (f, 3)")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise _fail(path, "faces index vertices out of range")
+        vis = self.visibility
+        if vis is not None:
+            from_meta(vis.bits, self.meta.get("visibility"), v, path)
+            if int(self.meta["visibility"]["res"]) != vis.res:
+                raise _fail(path, f"meta visibility res {self.meta['visibility']['res']} is not the maps' {vis.res}")
+        elif "visibility" in self.meta:
+            raise _fail(path, "meta describes visibility maps that the file does not hold")
         if not np.isfinite(t).all():
             bad = np.flatnonzero(~np.isfinite(t.reshape(v, -1)).all(axis=1))
             raise _fail(path, f"transfer of vertex {int(bad[0])}" + (f" (and {bad.size - 1} more)" if bad.size > 1
@@ -228,6 +247,7 @@ def _arrays(result: TransferFile) -> dict:
         "vertex_node": np.ascontiguousarray(result.vertex_node, dtype=np.int64),
         "vertex_index": np.ascontiguousarray(result.vertex_index, dtype=np.int64),
         "meta": meta,
+        "visibility": result.visibility,
     }
 
 
@@ -246,6 +266,9 @@ def save_transfer(path, result: TransferFile) -> Path:
     with atomic_output(path) as tmp:
         if suffix == ".npz":
             meta = json.dumps(a.pop("meta"), sort_keys=True, allow_nan=False)
+            vis = a.pop("visibility")
+            if vis is not None:  # a key only when baked: files without maps stay byte-identical
+                a["visibility"] = np.ascontiguousarray(vis.bits, dtype=np.uint8)
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, meta=np.array(meta), **a)
         else:
@@ -262,6 +285,15 @@ def _pack_vec4(flat: np.ndarray) -> list:
     return [np.ascontiguousarray(padded[:, 4 * i: 4 * i + 4]) for i in range(n)]
 
 
+def _pack_bytes4(bits: np.ndarray) -> list:
+    """(v, k) uint8 → list of (v, 4) uint8 blocks, the last zero-padded."""
+    v, k = bits.shape
+    n = -(-k // 4)
+    padded = np.zeros((v, 4 * n), dtype=np.uint8)
+    padded[:, :k] = bits
+    return [np.ascontiguousarray(padded[:, 4 * i: 4 * i + 4]) for i in range(n)]
+
+
 def _glb_bytes(a: dict) -> bytes:
     import trimesh
 
@@ -274,6 +306,12 @@ def _glb_bytes(a: dict) -> bytes:
     if v < _F32_EXACT_INT and (a["vertex_index"].max(initial=0) < _F32_EXACT_INT):
         attrs["_VERTEX_NODE"] = a["vertex_node"].astype(np.float32)
         attrs["_VERTEX_INDEX"] = a["vertex_index"].astype(np.float32)
+    vis = a.get("visibility")
+    vis_names = []
+    if vis is not None:
+        vb = _pack_bytes4(vis.bits)
+        vis_names = [f"_VISIBILITY{i}" for i in range(len(vb))]
+        attrs.update(zip(vis_names, vb))
     meta = dict(a["meta"])
     meta["glb_layout"] = {
         "attributes": [f"_TRANSFER{i}" for i in range(len(blocks))],
@@ -282,6 +320,8 @@ def _glb_bytes(a: dict) -> bytes:
         "order": "channel-major (R coefficients, then G, then B)" if t.ndim == 3 else "coefficients",
         "padding": "zeros",
     }
+    if vis_names:
+        meta["glb_layout"]["visibility_attributes"] = vis_names
     mesh = trimesh.Trimesh(vertices=a["vertices"], faces=a["faces"], vertex_normals=a["normals"],
                            vertex_attributes=attrs, process=False, validate=False)
     scene = trimesh.Scene(mesh)
@@ -321,16 +361,29 @@ def load_transfer(path) -> TransferFile:
                 if missing:
                     raise _fail(path, f"not a prtbake transfer file (no {', '.join(missing)})")
                 d = {k: z[k] for k in _NPZ_KEYS}
+                vis_bits = z["visibility"] if "visibility" in z.files else None
         except (ValueError, OSError, EOFError) as exc:
             if isinstance(exc, PrtbakeError):
                 raise
             raise _fail(path, f"cannot read as .npz ({exc})") from None
         meta = validate_meta(str(d.pop("meta")), path)
-        tf = TransferFile(meta=meta, **d).validate(path)
+        vis = _visibility(vis_bits, meta, d["vertices"].shape[0], path)
+        tf = TransferFile(meta=meta, visibility=vis, **d).validate(path)
         if mesh_hash(tf.vertices, tf.faces) != meta["mesh_hash"]:
             raise _fail(path, "stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")
         return tf
     return _load_glb(path)
+
+
+def _visibility(bits, meta: dict, v: int, path) -> VisibilityMaps | None:
+    """The maps a file holds (``bits`` None: none), checked against ``meta["visibility"]``."""
+    if bits is None:
+        if "visibility" in meta:
+            raise _fail(path, "meta describes visibility maps that the file does not hold")
+        return None
+    if "visibility" not in meta:
+        raise _fail(path, "the file holds visibility maps but its meta has no visibility entry")
+    return from_meta(bits, meta["visibility"], v, path)
 
 
 def _load_glb(path: Path) -> TransferFile:
@@ -359,6 +412,19 @@ def _load_glb(path: Path) -> TransferFile:
     t = flat[:, :k]
     if int(layout.get("channels", 1)) == 3:
         t = t.reshape(v, 3, k // 3)
+    vis_bits = None
+    vis_names = layout.get("visibility_attributes")
+    if vis_names is not None or "visibility" in meta:
+        if not vis_names or any(n not in attrs for n in vis_names):
+            raise _fail(path, f"missing visibility attributes {vis_names}")
+        res = meta.get("visibility", {}).get("res") if isinstance(meta.get("visibility"), dict) else None
+        flat_v = np.concatenate([np.asarray(attrs[n]).reshape(v, -1) for n in vis_names], axis=1)
+        if flat_v.dtype != np.uint8:
+            raise _fail(path, f"visibility attributes must be uint8, got {flat_v.dtype}")
+        nbytes = -(-res * res // 8) if isinstance(res, int) and not isinstance(res, bool) and res > 0 \
+            else flat_v.shape[1]
+        vis_bits = np.ascontiguousarray(flat_v[:, :nbytes])
+    vis = _visibility(vis_bits, meta, v, path)
     node = attrs.get("_VERTEX_NODE")
     index = attrs.get("_VERTEX_INDEX")
     tf = TransferFile(
@@ -370,5 +436,6 @@ def _load_glb(path: Path) -> TransferFile:
         vertex_node=np.zeros(v, np.int64) if node is None else np.rint(np.ravel(node)).astype(np.int64),
         vertex_index=np.arange(v, dtype=np.int64) if index is None else np.rint(np.ravel(index)).astype(np.int64),
         meta=meta,
+        visibility=vis,
     )
     return tf.validate(path)
