@@ -37,9 +37,14 @@ import numpy as np
 
 from .frames import from_sh_frame, to_sh_frame
 
-__all__ = ["VisibilityLookup", "RayVisibility", "disk_cosine", "cone_directions", "SplitRelighter",
-           "direct_transfer", "compact_truth", "DIRECT_TRANSFER_DIRECTIONS"]
+__all__ = ["VisibilityLookup", "RayVisibility", "disk_cosine", "disk_above_horizon", "cone_directions",
+           "light_radiance", "SplitRelighter",
+           "direct_transfer", "compact_truth", "DIRECT_TRANSFER_DIRECTIONS", "RAY_VISIBILITY_SAMPLES",
+           "transfer_visibility", "split_for_transfer", "relighter_for_transfer", "relight_split"]
 
+#: Rays per point and disk of :class:`RayVisibility` where no maps were baked: the visible fraction
+#: of a half-shadowed disk to ±1/64, finer than the 1/2⁸ of an 8-bit display.
+RAY_VISIBILITY_SAMPLES = 64
 #: Directions of the quadrature that rebuilds the direct transfer from the visibility (the
 #: bounce term needs T_direct at the transfer's bands, ≤ 16: 1024 points hold l ≤ 16 to ~1 %).
 DIRECT_TRANSFER_DIRECTIONS = 1024
@@ -81,6 +86,21 @@ def disk_cosine(cos_beta, radius: float) -> np.ndarray:
         ill = (cm * np.arccos(y) - x * sy) * s2 + np.arctan(sy / x)
         out[mid] = np.maximum(ill, 0.0) / (math.pi * s2)
     return out
+
+
+def disk_above_horizon(cos_beta, radius: float) -> np.ndarray:
+    """(v,) the fraction of a disk of angular ``radius`` at angle β from n that lies above n's horizon.
+
+    The disk taken flat (small radius): a circle of radius α cut by a chord
+    at distance h = π/2 − β from its centre, the fraction above it
+    1 − (acos(h/α) − (h/α)√(1 − h²/α²))/π.
+    """
+    c = np.clip(np.asarray(cos_beta, dtype=np.float64), -1.0, 1.0)
+    a = float(radius)
+    if a <= 0.0:
+        return (c > 0).astype(np.float64)
+    x = np.clip((math.pi / 2 - np.arccos(c)) / a, -1.0, 1.0)
+    return 1.0 - (np.arccos(x) - x * np.sqrt(1.0 - x * x)) / math.pi
 
 
 def cone_directions(direction, radius: float, n: int) -> np.ndarray:
@@ -134,8 +154,9 @@ class RayVisibility:
         self.samples = int(samples)
         self.origins32 = scene.to_internal(scene.offset_origins(points, origin_dirs))
 
-    def lookup(self, direction, radius: float) -> np.ndarray:
-        dirs = from_sh_frame(cone_directions(direction, radius, self.samples), self.up)
+    def lookup(self, direction, radius: float, samples: int | None = None) -> np.ndarray:
+        """(v,) the fraction of ``samples`` (default the instance's) rays over the disk that escape."""
+        dirs = from_sh_frame(cone_directions(direction, radius, samples or self.samples), self.up)
         m = len(dirs)
         v = len(self.origins32)
         o = np.ascontiguousarray(np.repeat(self.origins32, m, axis=0))
@@ -169,9 +190,32 @@ def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
         live = w > 0
         if not live.any():
             continue
-        vis = visibility.lookup(dirs[j], cell)
+        vis = visibility.lookup(dirs[j], cell, samples=4) if isinstance(visibility, RayVisibility) \
+            else visibility.lookup(dirs[j], cell)
         out += np.outer(w * vis, Y[j])
     return out * (4.0 / N)  # (4π/N) / π
+
+
+def light_radiance(normals_sh, rho_pi, light, direction, visibility) -> np.ndarray:
+    """(v, 3) one compact light's direct exit radiance (ρ/π) E C(n·s, α) V(s, α), the light at ``direction``.
+
+    ``normals_sh`` (v, 3) unit SH-frame normals, ``rho_pi`` (v, 3) albedo
+    over π, ``light`` a :class:`~prtbake.lighting.compact.CompactLight`
+    (its radius and irradiance; ``direction`` is where it is now, R s).
+    Only vertices the disk reaches are looked up.
+    """
+    out = np.zeros_like(rho_pi)
+    cb = normals_sh @ direction
+    shade = disk_cosine(cb, light.radius)
+    lit = np.flatnonzero(shade > 0)
+    if len(lit) == 0:
+        return out
+    vis = visibility.lookup(direction, light.radius)[lit]
+    # a disk across the horizon: its part below is occluded by the surface itself, and the disk
+    # cosine already leaves that part out, so V is the visible fraction of the part above
+    vis = np.minimum(1.0, vis / np.maximum(disk_above_horizon(cb[lit], light.radius), 1e-12))
+    out[lit] = rho_pi[lit] * (shade[lit] * vis)[:, None] * np.asarray(light.irradiance)[None, :]
+    return out
 
 
 class SplitRelighter:
@@ -210,14 +254,8 @@ class SplitRelighter:
         R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
         out = np.zeros_like(self.rho_pi)
         for li in self.split.lights:
-            s = R @ li.direction
-            shade = disk_cosine(self.normals_sh @ s, li.radius)
-            lit = np.flatnonzero(shade > 0)  # only these need a lookup
-            if len(lit) == 0:
-                continue
-            vis = self.visibility.lookup(s, li.radius)
-            out[lit] += (shade[lit] * vis[lit])[:, None] * li.irradiance[None, :]
-        return out * self.rho_pi
+            out += light_radiance(self.normals_sh, self.rho_pi, li, R @ li.direction, self.visibility)
+        return out
 
     def __call__(self, rotation=None) -> np.ndarray:
         """(v, 3) exit radiance for one rotation (3, 3) in the SH frame (or none), float64."""
@@ -289,3 +327,90 @@ def compact_truth(scene, points, normals, albedo, lights, *, up: str = "y", rota
             acc = np.bincount(vi, weights=cos[vi, si] * vis, minlength=k) * (omega / m)
             out[b0:b1] += acc[:, None] * L[None, :]
     return out * np.asarray(albedo, dtype=np.float64) / math.pi
+
+
+# ----------------------------------------------------------------------------
+# transfer files
+# ----------------------------------------------------------------------------
+def transfer_visibility(tf, *, samples: int = RAY_VISIBILITY_SAMPLES):
+    """The visibility a transfer file relights its compact lights with: its baked maps, else ray traced.
+
+    ``tf`` is a :class:`prtbake.transfer.TransferFile` (or anything with
+    ``vertices``, ``faces``, ``normals``, ``up`` and optionally
+    ``visibility``).  Without maps, a :class:`RayVisibility` of its own mesh
+    (rays from the vertices offset along their normals).
+    """
+    maps = getattr(tf, "visibility", None)
+    if maps is not None:
+        return maps
+    from .raycast import RayScene
+
+    return RayVisibility(RayScene(tf.vertices, tf.faces), tf.vertices, tf.normals, up=tf.up, samples=samples)
+
+
+def split_for_transfer(tf, lighting, *, tol: float | None = None, window: str = "none", visibility=None):
+    """:func:`prtbake.lighting.compact.split_lighting` for a transfer file, the error measured with its visibility."""
+    from .bake.settings import DEFAULT_TOL
+    from .lighting.compact import split_lighting
+
+    vis = transfer_visibility(tf) if visibility is None else visibility
+    return split_lighting(lighting, tf.transfer, tol=DEFAULT_TOL if tol is None else tol, window=window,
+                          visibility=vis, normals_sh=to_sh_frame(np.asarray(tf.normals, dtype=np.float64), tf.up),
+                          albedo=tf.albedo)
+
+
+def relighter_for_transfer(tf, split, visibility=None) -> SplitRelighter:
+    """A :class:`SplitRelighter` for a transfer file; interreflected transfer gets its bounce part.
+
+    The bake keeps only the total transfer, so the bounce part is T minus the
+    direct transfer rebuilt from the visibility (:func:`direct_transfer`,
+    albedo folded in as the bake folds it).
+    """
+    vis = transfer_visibility(tf) if visibility is None else visibility
+    bounce = None
+    if tf.meta.get("mode") == "interreflected" and split.lights:
+        n = math.isqrt(np.shape(tf.transfer)[-1])
+        unit = direct_transfer(vis, to_sh_frame(np.asarray(tf.normals, dtype=np.float64), tf.up), n)
+        rho = np.asarray(tf.albedo, dtype=np.float64)
+        T = np.asarray(tf.transfer, dtype=np.float64)
+        bounce = T - (unit * rho[:, :1] if T.ndim == 2 else unit[:, None, :] * rho[:, :, None])
+    return SplitRelighter(tf.transfer, tf.normals, tf.albedo, split, vis, up=tf.up, bounce=bounce)
+
+
+def relight_split(tf, lighting, rotation=None, *, window: str = "none", tol: float | None = None, visibility=None):
+    """(radiance (v, 3) or (K, v, 3) float64, the split's one-line message) for a transfer file.
+
+    SH for the residual, closed form for the compact lights; a lighting that
+    stays pure SH relights exactly as :func:`prtbake.relight.relight`.
+    """
+    from .relight import relight
+
+    vis = transfer_visibility(tf) if visibility is None else visibility
+    split = split_for_transfer(tf, lighting, tol=tol, window=window, visibility=vis)
+    if not split.lights:
+        return np.asarray(relight(tf.transfer, lighting.coeffs, rotation, on_mismatch="ignore"),
+                          dtype=np.float64), split.message
+    r = relighter_for_transfer(tf, split, vis)
+    R = None if rotation is None else np.asarray(rotation, dtype=np.float64)
+    rad = r(R) if R is None or R.ndim == 2 else r.relight_many(R)
+    return rad, split.message
+
+
+def record_light_split(tf, probe: str, *, flip: bool = False, convention: str | None = None, log=None):
+    """Split the bake's ``--probe`` for its own transfer and write ``meta["lights"]`` (and ``meta["light_split"]``).
+
+    ``meta["lights"]`` is ``[{"direction": [x, y, z] (SH frame), "radius": rad,
+    "irradiance": [r, g, b]}, ...]``, empty when the light stays pure SH;
+    ``meta["light_split"]`` is the decision (errors, tolerance, notes).
+    The visibility is the bake's maps when it has them, else ray traced.
+    """
+    from .lighting.compact import lights_meta
+    from .scenes import resolve_probe
+
+    lit = resolve_probe(probe, n_bands=tf.n_bands, up=tf.up, flip=flip, window="none", convention=convention)
+    split = split_for_transfer(tf, lit)
+    tf.meta["lights"] = lights_meta(split)
+    tf.meta["light_split"] = {k: v for k, v in split.meta.items() if k != "lights"} | {"frame": "sh"}
+    if log is not None:
+        log(split.message)
+    return split

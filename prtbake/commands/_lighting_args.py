@@ -23,6 +23,10 @@ def add_probe_arguments(p, *, rotate_help: str):
     p.add_argument("--clamp-negative", action="store_true", help="set negative probe pixels to 0 instead of failing")
     p.add_argument("--window", choices=[w for w in WINDOWS], default="none",
                    help="per-band window on the light coefficients against ringing (default none)")
+    p.add_argument("--no-split", action="store_true",
+                   help="relight with SH alone, even where the transfer carries visibility maps (by default "
+                        "the compact lights, suns and soft boxes, are split out of SH and shadowed through the "
+                        "maps; docs/sunlight.md)")
     p.add_argument("--bands", type=int, default=None, metavar="N",
                    help="bands of the lighting (default: the transfer's); a different count is truncated "
                         "to the smaller, with a note")
@@ -54,14 +58,30 @@ def lighting_for(args, tf):
     return lighting, R
 
 
-def relight_with_notes(tf, lighting, R, *, up):
-    """Relight and return (radiance, notes) where notes are the BandMismatchWarning messages."""
+def relight_with_notes(tf, lighting, R, *, up, split: bool = True, window: str = "none"):
+    """Relight and return (radiance, notes) where notes are the BandMismatchWarning messages.
+
+    A transfer with visibility maps splits the compact lights out of SH
+    (:func:`prtbake.sunlight.split_for_transfer`) unless ``split`` is False;
+    the split's decision is the first note.
+    """
     from ..relight import BandMismatchWarning, relight_transfer
 
+    pre = []
+    if split and getattr(tf, "visibility", None) is not None and not hasattr(tf, "relight"):
+        from ..sunlight import relighter_for_transfer, split_for_transfer
+
+        tf.validate()
+        tf.check_up(up)
+        decision = split_for_transfer(tf, lighting, window=window)
+        pre.append(decision.message)
+        if decision.lights:
+            r = relighter_for_transfer(tf, decision)
+            return (r(R) if R is None or R.ndim == 2 else r.relight_many(R)), pre
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", BandMismatchWarning)
         rad = relight_transfer(tf, lighting.coeffs, R, up=up)
-    notes = [str(w.message) for w in caught if issubclass(w.category, BandMismatchWarning)]
+    notes = pre + [str(w.message) for w in caught if issubclass(w.category, BandMismatchWarning)]
     for w in caught:
         if not issubclass(w.category, BandMismatchWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

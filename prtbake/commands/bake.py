@@ -218,6 +218,10 @@ def run(args) -> int:
         raise
     if probe_meta is not None:  # the light --bands auto was chosen for, as it was read
         result.meta["probe"] = probe_meta
+    if args.probe is not None:  # its compact lights (meta["lights"]), for relight and the viewer
+        from ..sunlight import record_light_split
+
+        record_light_split(result, args.probe, flip=args.probe_flip, convention=args.probe_convention, log=log)
     save_transfer(out, result)
     if folder is not None:
         remove_checkpoint(folder)

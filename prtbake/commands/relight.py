@@ -50,7 +50,8 @@ def run(args) -> int:
             raise FileNotFoundError(f"output folder does not exist: {Path(p).parent}")
     tf = load_transfer(args.transfer)
     lighting, R = lighting_for(args, tf)
-    rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+    rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up, split=not args.no_split,
+                                    window=args.window)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     rad = np.asarray(rad, dtype=np.float32)

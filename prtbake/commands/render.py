@@ -101,7 +101,8 @@ def run(args) -> int:
     scene = RayScene(tf.vertices, tf.faces)
     extra = None
     if gt is None:
-        rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+        rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up, split=not args.no_split,
+                                        window=args.window)
         for n in notes:
             print(f"prtbake: note: {n}", file=sys.stderr)
         img = render(scene, tf.faces, rad, cam, bg)

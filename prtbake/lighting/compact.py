@@ -360,7 +360,7 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     measured = visibility is not None and bool(cand.lights)
     fitted = True
     if measured:
-        from ..sunlight import disk_cosine
+        from ..sunlight import light_radiance
 
         rho_pi = np.asarray(albedo, dtype=np.float64) / math.pi
         nrm = np.asarray(normals_sh, dtype=np.float64)
@@ -368,8 +368,7 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
         miss = []
         exact_sum = np.zeros_like(rho_pi)
         for li, part in zip(cand.lights, parts):
-            exact = rho_pi * (disk_cosine(nrm @ li.direction, li.radius)
-                              * visibility.lookup(li.direction, li.radius))[:, None] * li.irradiance[None, :]
+            exact = light_radiance(nrm, rho_pi, li, li.direction, visibility)
             exact_sum += exact
             miss.append(relit(part) - exact)
         scale = max(math.sqrt(float(np.mean((relit(full - sum(parts)) + exact_sum) ** 2))), 1e-300)
