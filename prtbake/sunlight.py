@@ -169,12 +169,26 @@ def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
                     directions: int = DIRECT_TRANSFER_DIRECTIONS) -> np.ndarray:
     """(v, c) unit-albedo direct transfer (1/π) ∫ V(ω) max(0, n·ω) y(ω) dω rebuilt from a visibility.
 
-    A quadrature over a spiral of ``directions`` points on the sphere, each
-    weighted 4π/directions, with V the lookup over a cap of that solid angle
-    (so that the cells tile the sphere).
+    Visibility maps (:class:`prtbake.visibility.VisibilityMaps`) are summed
+    cell by cell (every cell has the solid angle 4π/res²).  Any other lookup
+    is a quadrature over a spiral of ``directions`` points on the sphere,
+    each weighted 4π/directions, with V the lookup over a cap of that solid
+    angle (so that the caps about tile the sphere).
     """
     from . import sh
 
+    nrm = np.asarray(normals_sh, dtype=np.float64)
+    if hasattr(visibility, "unpack") and hasattr(visibility, "res"):  # maps: every cell is one sample
+        from .visibility import cell_directions
+
+        dirs = cell_directions(visibility.res)
+        Y = sh.eval_sh(dirs, n_bands)  # (cells, c)
+        out = np.zeros((len(nrm), n_bands * n_bands))
+        for s0 in range(0, len(nrm), 2048):
+            idx = np.arange(s0, min(len(nrm), s0 + 2048))
+            w = np.maximum(nrm[idx] @ dirs.T, 0.0) * visibility.unpack(idx)
+            out[idx] = w @ Y
+        return out * (4.0 / len(dirs))  # (4π/cells) / π
     N = int(directions)
     k = np.arange(N) + 0.5
     z = 1.0 - 2.0 * k / N
@@ -183,7 +197,6 @@ def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
     dirs = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
     cell = math.acos(1.0 - 2.0 / N)  # a cap of solid angle 4π/N
     Y = sh.eval_sh(dirs, n_bands)  # (N, c)
-    nrm = np.asarray(normals_sh, dtype=np.float64)
     out = np.zeros((len(nrm), n_bands * n_bands))
     for j in range(N):
         w = np.maximum(nrm @ dirs[j], 0.0)

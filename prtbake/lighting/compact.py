@@ -345,7 +345,9 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
         light's band energies do not decay and four bands never hold one.
 
     Candidates are taken out brightest first until what stays in SH meets
-    ``tol``; if the full light meets it the lighting stays pure SH.
+    ``tol`` and (measured) makes no more relit values negative than the
+    full split does: a light that rings is split whatever its RMS error.  If
+    the full light meets both it stays pure SH.
     """
     T = np.asarray(transfer, dtype=np.float64)
     n = math.isqrt(T.shape[-1])
@@ -356,6 +358,7 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     parts = [np.pad(p[:k], ((0, n * n - k), (0, 0))) for p in cand.parts]
     relit = (lambda L: T @ L) if T.ndim == 2 else (lambda L: np.einsum("vkc,ck->vk", T, L))  # noqa: E731
     errors = {}
+    notes_ring = False
     chosen = 0
     measured = visibility is not None and bool(cand.lights)
     fitted = True
@@ -371,14 +374,20 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
             exact = light_radiance(nrm, rho_pi, li, li.direction, visibility)
             exact_sum += exact
             miss.append(relit(part) - exact)
-        scale = max(math.sqrt(float(np.mean((relit(full - sum(parts)) + exact_sum) ** 2))), 1e-300)
+        split_all = relit(full - sum(parts)) + exact_sum
+        scale = max(math.sqrt(float(np.mean(split_all ** 2))), 1e-300)
+        negative_all = int(np.count_nonzero(split_all < 0))
         for j in range(len(cand.lights) + 1):
             kept = sum(miss[j:]) if j < len(miss) else np.zeros_like(rho_pi)
             e = math.sqrt(float(np.mean(kept ** 2))) / scale
+            # ringing: a light kept in SH must not drive more relit values negative than the split does
+            rings = int(np.count_nonzero(split_all + kept < 0)) > negative_all
             errors["full" if j == 0 else f"without {j}"] = e
             chosen = j
-            if e <= tol:
+            if e <= tol and not rings:
                 break
+            if rings:
+                notes_ring = True
     else:
         err_full, fitted = _relit_error(T, full, n)
         scale = max(math.sqrt(_relit_sq(T, full)), 1e-300)
@@ -399,8 +408,11 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     meta = {"tol": tol, "candidates": len(cand.lights), "split": len(lights), "source": cand.source,
             "relit_error": {k_: round(v, 6) for k_, v in errors.items()}, "measure": how,
             "notes": list(cand.notes), "lights": [li.as_meta() for li in lights]}
+    if notes_ring:
+        meta["notes"].append("kept in SH, a compact light made relit radiance negative (ringing): split")
     if lights:
-        what = (f"relit error of SH alone {errors['full']:.3f} > tol {tol:g}" if fitted
+        what = (f"SH alone: relit error {errors['full']:.3f}, tol {tol:g}"
+                + ("; it rings (negative radiance)" if notes_ring else "") if fitted
                 else f"{n} bands: too few to fit the tail, and a compact light never fits them")
         msg = (f"light split: {len(lights)} compact light(s) out of SH ("
                + ", ".join(f"radius {math.degrees(li.radius):.2f} deg" for li in lights) + f"; {what})")
