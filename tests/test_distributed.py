@@ -84,6 +84,9 @@ def _same(a, b):
     assert a.transfer.dtype == b.transfer.dtype and a.transfer.shape == b.transfer.shape
     assert np.array_equal(a.transfer, b.transfer)
     assert a.transfer.tobytes() == b.transfer.tobytes()
+    assert (a.visibility is None) == (b.visibility is None)
+    if a.visibility is not None:
+        assert a.visibility.bits.tobytes() == b.visibility.bits.tobytes()
 
 
 CASES = {
@@ -91,6 +94,7 @@ CASES = {
     "interreflected-coloured": (dict(mode="interreflected", samples=32, bounces=2), True),
     "samples-auto": (dict(mode="shadowed", samples="auto", tol=0.05), False),
     "bands-auto": (dict(mode="shadowed", samples=32, n_bands="auto"), True),
+    "visibility": (dict(mode="shadowed", samples=32, visibility=16), False),
 }
 
 

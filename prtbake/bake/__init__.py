@@ -25,6 +25,7 @@ Each concept has a module of its own, in the order a bake runs them:
 ``task``            one chunk's work, picklable: what every runner runs
 ``threads``         the thread pool of this process
 ``runners``         the :class:`~prtbake.bake.runners.Runner` protocol, threads, the choice
+``vismap``          ``visibility``: per-vertex visibility maps over the sphere, one ray a cell
 ``checkpoint``      finished chunks in a folder, for ``resume``
 ``progress``        the tqdm bar or the callback
 ``metadata``        the transfer file's meta
@@ -49,6 +50,7 @@ from .geometry import origin_pull, ray_origin_dirs, tangent_frames
 from .settings import (AUTO_BATCH, AUTO_MAX_BANDS, AUTO_MAX_SAMPLES, AUTO_MIN_SAMPLES, CHUNK_VERTICES,
                        DEFAULT_BANDS, DEFAULT_BOUNCES, DEFAULT_SAMPLER, DEFAULT_SAMPLES, DEFAULT_TOL, IID_SAMPLERS,
                        MAX_BANDS, MAX_SAMPLES, MODES, OPEN_NORM, SAMPLERS)
+from .settings import AUTO_VISIBILITY_RES, DEFAULT_VISIBILITY
 from .task import CHUNK_KINDS
 
 __all__ = [
@@ -89,4 +91,6 @@ __all__ = [
     "AUTO_BANDS_PROBE_SAMPLES",
     "CHUNK_KINDS",
     "CHECKPOINT_SUFFIX",
+    "DEFAULT_VISIBILITY",
+    "AUTO_VISIBILITY_RES",
 ]

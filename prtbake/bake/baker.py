@@ -23,6 +23,7 @@ from ..errors import PrtbakeError
 from ..frames import sh_frame_matrix
 from ..mesh import Mesh, load_mesh
 from ..transfer import TransferFile
+from ..visibility import VisibilityMaps, map_bytes
 from .auto_bands import BandsProbe, bands_probe, decide_bands, light_arg
 from .auto_samples import allocate_samples
 from .bounces import interreflect
@@ -32,8 +33,8 @@ from .metadata import bake_meta
 from .plan import chunk_ids
 from .progress import Progress
 from .runners import make_runner, run_pass
-from .settings import DEFAULT_BANDS, DEFAULT_SAMPLER, DEFAULT_SAMPLES, DEFAULT_TOL, Settings, int_arg, \
-    make_settings, uses_bands_probe
+from .settings import DEFAULT_BANDS, DEFAULT_SAMPLER, DEFAULT_SAMPLES, DEFAULT_TOL, DEFAULT_VISIBILITY, Settings, \
+    int_arg, make_settings, uses_bands_probe
 from .task import PlanInputs
 from .trace import Stats
 
@@ -44,7 +45,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
          sampler: str = DEFAULT_SAMPLER, seed: int = 0, tol: float = DEFAULT_TOL, workers=None,
          progress=False, *, up: str | None = None, robust: bool = False,
          log=None, light=None, scheduler=None, dask_workers=None, checkpoint=None,
-         resume: bool = False, control_variate: bool = True) -> TransferFile:
+         resume: bool = False, control_variate: bool = True, visibility=DEFAULT_VISIBILITY) -> TransferFile:
     """Bake per-vertex SH transfer (the method: :mod:`prtbake.bake` and docs/baking.md).
 
     Parameters
@@ -96,17 +97,24 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     control_variate : bool
         Subtract the direction set's known error on an open vertex (default);
         False: the plain Monte-Carlo estimator, for comparisons.
+    visibility : "off", "auto" or int in [MIN_RES, MAX_RES]
+        Also bake per-vertex visibility maps over the sphere
+        (:mod:`prtbake.visibility`, :mod:`.vismap`) of that many cells per side
+        ("auto": :data:`AUTO_VISIBILITY_RES`), for compact lights' sharp
+        shadows; "off" (default): none, and the bake is unchanged.
 
     Returns
     -------
     TransferFile
         transfer (v, c) or (v, 3, c) float32 with ρ/π folded in; the meta
-        records every setting, the mesh hash and the timings.
+        records every setting, the mesh hash and the timings; ``visibility``
+        holds the maps when asked for (``meta["visibility"]`` describes them).
     """
     t_wall = time.perf_counter()
     if not isinstance(mesh, Mesh):
         mesh = load_mesh(mesh, up=up or "y")
-    st = make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up or mesh.up, control_variate)
+    st = make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up or mesh.up, control_variate,
+                       visibility)
     L_auto = light_arg(light, st.n_bands) if (light is not None and st.bands_auto) else None
     grey = mesh.grey
     rho = mesh.albedo[:, 0] if grey else mesh.albedo  # (v,) or (v, 3)
@@ -144,11 +152,23 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                      n_orphans=int((~live).sum()), meta_bands=meta_bands, samples_used=passes.samples_used,
                      calibration=passes.calibration, stats=passes.stats, wall=wall, pass_times=passes.pass_times,
                      workers_used=passes.workers_used, route=passes.route, counts=passes.counts)
+    vis = None
+    if st.visibility:
+        vis = _full_maps(passes.vis_bits, st.visibility, inverse, live)
+        meta["visibility"] = {**vis.meta, "rays": passes.vis_rays, "below_tangent_plane": "occluded (not traced)"}
     return TransferFile(
         transfer=np.ascontiguousarray(T_total, dtype=np.float32),
         vertices=mesh.vertices, faces=mesh.faces, normals=mesh.normals,
         albedo=mesh.albedo.astype(np.float32), vertex_node=mesh.vertex_node, vertex_index=mesh.vertex_index,
-        meta=meta)
+        meta=meta, visibility=vis)
+
+
+def _full_maps(bits_u, res: int, inverse: np.ndarray, live: np.ndarray) -> VisibilityMaps:
+    """(v, bytes) maps of every vertex from the baked ones (copies share their twin's; orphans all occluded)."""
+    out = np.zeros((len(inverse), map_bytes(res)), dtype=np.uint8)
+    if bits_u is not None and live.any():
+        out[live] = bits_u[inverse[live]]
+    return VisibilityMaps(out, res)
 
 
 @dataclass
@@ -167,6 +187,8 @@ class _Passes:
     counts: dict = field(default_factory=lambda: {"run": 0, "resumed": 0})  # chunks run and resumed
     route: str = "threads"
     workers_used: int = 1
+    vis_bits: np.ndarray | None = None  # (u, bytes) uint8 visibility maps of the baked vertices
+    vis_rays: int = 0  # rays the visibility pass traced
 
 
 def _unshadowed(mesh: Mesh, st: Settings, live: np.ndarray) -> np.ndarray:
@@ -193,8 +215,9 @@ def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray
     if checkpoint is not None:
         store = Checkpoint(checkpoint, checkpoint_fields(mesh, st, robust), resume)
     runner = make_runner(scheduler, inputs, st.workers, dask_workers, log)
-    n_passes = 1 + st.bounces + (1 if st.samples_auto else 0)
-    prog = Progress(progress, n_passes * plan.n_chunks, len(rep) * (1 + st.bounces), runner.route != "threads")
+    n_passes = 1 + st.bounces + (1 if st.samples_auto else 0) + (1 if st.visibility else 0)
+    prog = Progress(progress, n_passes * plan.n_chunks, len(rep) * (1 + st.bounces + (1 if st.visibility else 0)),
+                    runner.route != "threads")
     all_chunks = range(plan.n_chunks)
     ids_of = lambda k: chunk_ids(plan, k)  # noqa: E731
 
@@ -237,6 +260,15 @@ def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray
             if st.bounces:
                 out.T_total, s = interreflect(plan, out.T_unit, rho, grey, inverse, nb_of, a_pass, out.pass_times)
                 out.stats.add(s)
+            if st.visibility:
+                t0 = time.perf_counter()
+                out.vis_bits = np.zeros((len(rep), map_bytes(st.visibility)), dtype=np.uint8)
+                rays0 = out.stats.rays
+                for _, r in a_pass("vismap", "vismap"):
+                    out.vis_bits[r.ids] = r.bits
+                    out.stats.add(r.stats)
+                out.vis_rays = out.stats.rays - rays0
+                out.pass_times.append(time.perf_counter() - t0)
     finally:
         prog.close()
     return out

@@ -55,7 +55,9 @@ def checkpoint_fields(mesh: Mesh, st: Settings, robust: bool) -> dict:
             "mesh_normals_albedo": h.hexdigest(), "n_bands": st.n_bands, "bands_auto": st.bands_auto,
             "mode": st.mode, "bounces": st.bounces, "samples": "auto" if st.samples_auto else st.samples,
             "sampler": st.sampler, "seed": st.seed, "tol": st.tol if used_tol else None, "up": st.up,
-            "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES, "control_variate": st.control_variate}
+            "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES, "control_variate": st.control_variate,
+            # only when maps are baked, so a bake without them keeps its key
+            **({"visibility": st.visibility} if st.visibility else {})}
 
 
 def _fields_key(fields_: dict) -> str:
@@ -169,7 +171,7 @@ class Checkpoint:
 
 
 #: a checkpoint's own files: the key, chunk files, and atomic_output's temporaries of either
-_CHECKPOINT_FILE = re.compile(r"^\.?(key\.json|(pilot|direct|bounce\d+)-\d{6}\.npz)(\..+)?$")
+_CHECKPOINT_FILE = re.compile(r"^\.?(key\.json|(pilot|direct|bounce\d+|vismap)-\d{6}\.npz)(\..+)?$")
 
 
 def remove_checkpoint(folder) -> None:

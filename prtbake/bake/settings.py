@@ -20,7 +20,8 @@ __all__ = [
     "MODES", "SAMPLERS", "DEFAULT_SAMPLER", "DEFAULT_SAMPLES", "DEFAULT_BANDS", "DEFAULT_BOUNCES", "DEFAULT_TOL",
     "MAX_BANDS", "MAX_SAMPLES", "IID_SAMPLERS", "CHUNK_VERTICES", "AUTO_BATCH", "AUTO_MIN_SAMPLES",
     "AUTO_MAX_SAMPLES", "AUTO_MAX_BANDS", "OPEN_NORM", "int_arg", "Settings", "make_settings",
-    "replicate_halves", "uses_bands_probe", "with_energy",
+    "replicate_halves", "uses_bands_probe", "with_energy", "DEFAULT_VISIBILITY", "AUTO_VISIBILITY_RES",
+    "visibility_arg",
 ]
 
 MODES = ("unshadowed", "shadowed", "interreflected")
@@ -46,6 +47,11 @@ CHUNK_VERTICES = 512
 AUTO_BATCH = 16
 AUTO_MIN_SAMPLES = 32
 AUTO_MAX_SAMPLES = 4096
+#: ``visibility`` when none is given: no maps (the bake is unchanged, bit for bit)
+DEFAULT_VISIBILITY = "off"
+#: the map resolution ``visibility="auto"`` bakes: chosen from the chart of docs/visibility.md (shadow
+#: error against storage and bake cost on the demo scene and the bunny)
+AUTO_VISIBILITY_RES = 32
 #: ``n_bands="auto"`` bakes this many bands and truncates
 AUTO_MAX_BANDS = 12
 #: L2 norm of the full (all bands) transfer of an open vertex with ρ = 1:
@@ -84,10 +90,28 @@ class Settings:
     up: str
     bands_probe: bool = False  # the settings of bands_probe's own bake (never a user's)
     control_variate: bool = True  # subtract the direction set's known error on an open vertex (open_errors)
+    visibility: int = 0  # visibility-map cells per side (prtbake.bake.vismap); 0: none
+
+
+def visibility_arg(value) -> int:
+    """``visibility`` ("off", "auto" or a resolution) as cells per side, 0 for off; TypeError / ValueError.
+
+    >>> visibility_arg("auto") == AUTO_VISIBILITY_RES, visibility_arg("off"), visibility_arg(16)
+    (True, 0, 16)
+    """
+    from ..visibility import MAX_RES, MIN_RES
+
+    if value is None or value == "off":
+        return 0
+    if value == "auto":
+        return AUTO_VISIBILITY_RES
+    if isinstance(value, str):
+        raise ValueError(f"visibility (--visibility) must be 'auto', 'off' or a resolution, got {value!r}")
+    return int_arg(value, "visibility (--visibility)", MIN_RES, MAX_RES)
 
 
 def make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up,
-                  control_variate: bool = True) -> Settings:
+                  control_variate: bool = True, visibility=DEFAULT_VISIBILITY) -> Settings:
     """Check :func:`prtbake.bake.bake`'s arguments (TypeError / ValueError naming the flag) into a :class:`Settings`."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -114,8 +138,12 @@ def make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, 
         raise ValueError(f"up (--up) must be 'y' or 'z', got {up!r}")
     if not isinstance(control_variate, (bool, np.bool_)):
         raise ValueError(f"control_variate must be True or False, got {control_variate!r}")
+    vis = visibility_arg(visibility)
+    if vis and mode == "unshadowed":
+        raise ValueError("visibility (--visibility) needs a traced mode (shadowed or interreflected), "
+                         "got mode unshadowed")
     return Settings(nb, bands_auto, mode, bounces, s, samples_auto, sampler, seed, float(tol), int(workers), up,
-                    control_variate=bool(control_variate))
+                    control_variate=bool(control_variate), visibility=vis)
 
 
 def replicate_halves(st: Settings) -> bool:

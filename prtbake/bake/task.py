@@ -20,14 +20,15 @@ from .bounces import BounceResult, bounce_chunk
 from .plan import Plan, index_plan, make_plan
 from .settings import Settings
 from .trace import DirectResult, direct_chunk
+from .vismap import VismapResult, vismap_chunk
 
 __all__ = ["CHUNK_KINDS", "RESULT_TYPES", "PlanInputs", "chunk_work", "worker_chunk"]
 
 #: the kinds of chunk work: the ``samples="auto"`` pilot, the direct pass
-#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce
-CHUNK_KINDS = ("pilot", "direct", "bounce")
+#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce, the visibility maps
+CHUNK_KINDS = ("pilot", "direct", "bounce", "vismap")
 #: the named result of each kind of chunk work
-RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult}
+RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult, "vismap": VismapResult}
 
 
 class PlanInputs:
@@ -93,6 +94,8 @@ def chunk_work(inputs: PlanInputs, kind: str, k: int, per_chunk=None, shared=())
     if kind == "bounce":
         nb_of, prev = shared
         return bounce_chunk(plan, k, nb_of, prev, faces)
+    if kind == "vismap":
+        return vismap_chunk(plan, k)
     raise ValueError(f"kind must be one of {', '.join(CHUNK_KINDS)}, got {kind!r}")
 
 

@@ -67,6 +67,10 @@ def register(sub):
                         "is at most --tol (relative radiance), and --refine auto measure its misses in relit radiance")
     p.add_argument("--probe-flip", action="store_true", help="mirror the --probe left-right")
     add_convention_argument(p)
+    p.add_argument("--visibility", default="off", metavar="auto|N|off",
+                   help="also bake per-vertex visibility maps over the sphere (an N x N equal-area octahedral bitmask "
+                        "per vertex, N in 4..90; 'auto' picks the resolution from docs/visibility.md's chart), for "
+                        "compact lights' sharp shadows (default off)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary on stderr")
     p.add_argument("--refine", default="off", metavar="auto|off",
                    help="'auto': split the surface where the interpolated transfer (with --probe, the relit "
@@ -102,6 +106,25 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
         raise PrtbakeError(f"{flag} must be {'>= ' + str(lo) if hi is None else f'between {lo} and {hi}'}, "
                            f"got {v}")
     return v
+
+
+def _visibility(text: str, mode: str):
+    """``--visibility auto|N|off`` checked: "auto", "off" or the resolution."""
+    from ..visibility import MAX_RES, MIN_RES
+
+    if text in ("auto", "off"):
+        value = text
+    else:
+        try:
+            value = int(text)
+        except ValueError:
+            raise PrtbakeError(f"--visibility must be 'auto', 'off' or a resolution N, got {text!r}") from None
+        if not MIN_RES <= value <= MAX_RES:
+            raise PrtbakeError(f"--visibility must be between {MIN_RES} and {MAX_RES} (or 'auto' or 'off'), "
+                               f"got {value}")
+    if value != "off" and mode == "unshadowed":
+        raise PrtbakeError("--visibility needs --mode shadowed or interreflected (unshadowed traces no rays)")
+    return value
 
 
 def _compress_spec(text):
@@ -165,6 +188,10 @@ def run(args) -> int:
 
     if args.refine not in REFINE_MODES:
         raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
+    visibility = _visibility(args.visibility, args.mode)
+    if visibility != "off" and args.refine == "auto":
+        raise PrtbakeError("--visibility cannot be combined with --refine auto (the refined mesh's maps are not "
+                           "baked); bake the refined mesh again with --visibility")
     max_vertices = _int("--max-vertices", args.max_vertices, 1)
     if max_vertices is not None and args.refine == "off":
         raise PrtbakeError("--max-vertices is the budget of --refine auto")
@@ -201,7 +228,7 @@ def run(args) -> int:
     kw = dict(n_bands=bands, mode=args.mode, bounces=bounces, samples=samples, sampler=args.sampler, seed=seed,
               tol=tol, workers=workers, progress=not args.quiet, robust=args.robust, log=log, light=light,
               scheduler=scheduler, dask_workers=dask_workers, checkpoint=folder, resume=args.resume,
-              control_variate=args.control_variate)
+              control_variate=args.control_variate, visibility=visibility)
     try:
         if args.refine == "auto":
             from ..refine import refine_bake
@@ -237,6 +264,9 @@ def run(args) -> int:
             f"carry detail above --tol)")
     log(f"baked {len(result.vertices)} vertices ({m['n_bands']} bands, {m['mode']}{extra}, {samples_txt} "
         f"{m['sampler']} samples, {m['rays']} rays) in {time.perf_counter() - t0:.2f} s -> {out}")
+    if result.visibility is not None:
+        v = m["visibility"]
+        log(f"visibility maps {v['res']}x{v['res']} ({v['bytes_per_vertex']} bytes per vertex, {v['rays']} rays)")
     if m["timing"].get("chunks_resumed"):
         log(f"resumed {m['timing']['chunks_resumed']} chunks from {folder}, baked {m['timing']['chunks_run']}")
     if mesh.repairs:
