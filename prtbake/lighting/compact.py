@@ -53,8 +53,8 @@ MAX_COMPACT_LIGHTS = 8
 #: A region is the connected pixels above background + this fraction of (peak − background) (the
 #: light's full extent, for its power) ...
 _EDGE_FRACTION = 0.02
-#: ... and its radius is that of a cap with the solid angle of the pixels above half the peak
-#: (a uniform disk's edge pixels are half covered on average).
+#: ... and a first check of its size is the cap with the solid angle of the pixels above half the
+#: peak (a uniform disk's edge pixels are half covered on average).
 _HALF_FRACTION = 0.5
 #: Rec. 709 luminance weights of linear RGB (as the ground truth's sampler).
 _LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -97,6 +97,15 @@ class Candidates:
     full: np.ndarray  # (c, 3) the lighting's coefficients
     source: str  # "image" or "analytic"
     notes: list = field(default_factory=list)
+    regions: list = field(default_factory=list)  # image lights: (pixel ids (k,), excess radiance (k, 3)) each
+    shape: tuple = ()  # the probe image's (H, W)
+
+    def light_image(self, k: int) -> np.ndarray:
+        """(H, W, 3) the probe image's pixels of light k alone (its excess over its surroundings)."""
+        idx, excess = self.regions[k]
+        img = np.zeros((self.shape[0] * self.shape[1], 3))
+        img[idx] = excess
+        return img.reshape(self.shape[0], self.shape[1], 3)
 
 
 @dataclass
@@ -168,8 +177,7 @@ def _image_candidates(image: np.ndarray, n_bands: int, up: str, window: str) -> 
     background = float(np.median(Y))
     floor = COMPACT_CONTRAST * max(background, 1e-12 * max(float(Y.max()), 1e-300))
     taken = np.zeros((H, W), dtype=bool)
-    residual = img.copy()
-    lights, parts, notes = [], [], []
+    lights, parts, notes, regions = [], [], [], []
     cap_omega = 2 * math.pi * (1 - math.cos(COMPACT_MAX_RADIUS))
     full = project_probe(img, n_bands, up=up, window=window)
     for _ in range(4 * MAX_COMPACT_LIGHTS):
@@ -208,12 +216,23 @@ def _image_candidates(image: np.ndarray, n_bands: int, up: str, window: str) -> 
             continue
         s = centre / np.linalg.norm(centre)
         E = (flux * np.maximum(dirs[region] @ s, 0.0)[:, None]).sum(axis=0)
+        # the radius from the flux's second moment about the centre: a uniform disk of radius α has
+        # ⟨θ²⟩ = α²/2, and a sun smaller than a pixel gets the spread of the pixels that hold it,
+        # which is the light the probe actually describes (and the width of its penumbra)
+        lum = flux @ _LUMINANCE
+        theta = np.arccos(np.clip(dirs[region] @ s, -1.0, 1.0))
+        radius = math.sqrt(2.0 * float(lum @ theta ** 2) / max(float(lum.sum()), 1e-300))
+        if radius > COMPACT_MAX_RADIUS:
+            notes.append(f"a bright region at {np.round(s, 3).tolist()} is not compact "
+                         f"(radius {math.degrees(radius):.1f} > {math.degrees(COMPACT_MAX_RADIUS):.0f} deg): "
+                         "left in SH")
+            continue
         lights.append(CompactLight(s, radius, E))
         part_img = np.zeros_like(img)
         part_img[region] = excess
-        residual[region] -= excess
         parts.append(project_probe(part_img, n_bands, up=up, window=window))
-    return Candidates(tuple(lights), parts, full, "image", notes)
+        regions.append((np.flatnonzero(region), excess))
+    return Candidates(tuple(lights), parts, full, "image", notes, regions, (H, W))
 
 
 def _analytic_candidates(spec: str, n_bands: int, up: str, window: str) -> Candidates:
