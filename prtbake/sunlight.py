@@ -38,7 +38,7 @@ import numpy as np
 from .frames import from_sh_frame, to_sh_frame
 
 __all__ = ["VisibilityLookup", "RayVisibility", "disk_cosine", "disk_above_horizon", "cone_directions",
-           "light_radiance", "SplitRelighter",
+           "light_weight", "light_radiance", "SplitRelighter",
            "direct_transfer", "compact_truth", "DIRECT_TRANSFER_DIRECTIONS", "RAY_VISIBILITY_SAMPLES",
            "transfer_visibility", "split_for_transfer", "relighter_for_transfer", "relight_split"]
 
@@ -70,13 +70,14 @@ def disk_cosine(cos_beta, radius: float) -> np.ndarray:
     2014, "Moving Frostbite to PBR", eq. 19), over the cap's π sin²α.
     ``radius`` 0 is the point light, max(0, cos β).
     """
-    c = np.clip(np.asarray(cos_beta, dtype=np.float64), -1.0, 1.0)
+    c = np.asarray(cos_beta)
+    c = np.clip(c if c.dtype in (np.float32, np.float64) else c.astype(np.float64), -1.0, 1.0)
     a = float(radius)
     if a <= 0.0:
         return np.maximum(c, 0.0)
     s2 = math.sin(a) ** 2
     out = np.maximum(c, 0.0)
-    mid = c * c <= s2  # the disk straddles the horizon
+    mid = np.abs(c) <= math.sin(a)  # the disk straddles the horizon
     if mid.any():
         cm = c[mid]
         sn = np.sqrt(np.maximum(1.0 - cm * cm, 1e-300))
@@ -209,26 +210,54 @@ def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
     return out * (4.0 / N)  # (4π/N) / π
 
 
-def light_radiance(normals_sh, rho_pi, light, direction, visibility) -> np.ndarray:
-    """(v, 3) one compact light's direct exit radiance (ρ/π) E C(n·s, α) V(s, α), the light at ``direction``.
+def _lookup(visibility, direction, radius: float, dtype) -> np.ndarray:
+    """(v,) ``visibility.lookup(direction, radius)`` in ``dtype``; visibility maps by a column sum.
 
-    ``normals_sh`` (v, 3) unit SH-frame normals, ``rho_pi`` (v, 3) albedo
-    over π, ``light`` a :class:`~prtbake.lighting.compact.CompactLight`
-    (its radius and irradiance; ``direction`` is where it is now, R s).
-    Only vertices the disk reaches are looked up.
+    The maps' filter touches a handful of cells (:func:`prtbake.visibility.cell_weights`); summing
+    those bit columns one by one reads each byte column once and never calls BLAS, whose threads
+    spin on a loaded machine for a (v, m) @ (m,) product this thin.  Same weights, same cells.
     """
-    out = np.zeros_like(rho_pi)
-    cb = normals_sh @ direction
+    from .visibility import VisibilityMaps, cell_weights
+
+    if not isinstance(visibility, VisibilityMaps):
+        return np.asarray(visibility.lookup(direction, radius)).astype(dtype, copy=False)
+    cells, w = cell_weights(visibility.res, direction, radius)
+    byte, inv = np.unique(cells >> 3, return_inverse=True)
+    cols = visibility.bits[:, byte]  # (v, k) the bytes that hold the cells
+    dt = np.dtype(dtype)
+    out = np.zeros(visibility.n_vertices, dtype=dt)
+    for j, cell in enumerate(cells):
+        bit = (cols[:, inv[j]] >> np.uint8(7 - (cell & 7))) & np.uint8(1)
+        out += dt.type(w[j]) * bit
+    return out
+
+
+def light_weight(cos_beta, light, direction, visibility) -> np.ndarray:
+    """(v,) one compact light's C(n·s, α) V(s, α): its direct exit radiance is (ρ/π) E times this.
+
+    ``cos_beta`` (v,) is n · s for the light where it is now (``direction``,
+    R s, SH frame); ``light`` a :class:`~prtbake.lighting.compact.CompactLight`
+    (its radius); ``visibility`` anything with ``lookup``.
+    """
+    cb = np.asarray(cos_beta)
     shade = disk_cosine(cb, light.radius)
-    lit = np.flatnonzero(shade > 0)
-    if len(lit) == 0:
-        return out
-    vis = visibility.lookup(direction, light.radius)[lit]
+    w = shade * _lookup(visibility, direction, light.radius, shade.dtype)
     # a disk across the horizon: its part below is occluded by the surface itself, and the disk
     # cosine already leaves that part out, so V is the visible fraction of the part above
-    vis = np.minimum(1.0, vis / np.maximum(disk_above_horizon(cb[lit], light.radius), 1e-12))
-    out[lit] = rho_pi[lit] * (shade[lit] * vis)[:, None] * np.asarray(light.irradiance)[None, :]
-    return out
+    cross = np.flatnonzero(np.abs(cb) < math.sin(light.radius))
+    if len(cross):
+        up = np.maximum(disk_above_horizon(cb[cross], light.radius), 1e-12)
+        w[cross] = shade[cross] * np.minimum(1.0, w[cross] / np.maximum(shade[cross], 1e-300) / up)
+    return w
+
+
+def light_radiance(normals_sh, rho_pi, light, direction, visibility) -> np.ndarray:
+    """(v, 3) one compact light's direct exit radiance (ρ/π) E C(n·s, α) V(s, α) (:func:`light_weight`).
+
+    ``normals_sh`` (v, 3) unit SH-frame normals, ``rho_pi`` (v, 3) albedo over π.
+    """
+    w = light_weight(np.asarray(normals_sh) @ np.asarray(direction, dtype=np.float64), light, direction, visibility)
+    return rho_pi * (w[:, None] * np.asarray(light.irradiance, dtype=np.float64)[None, :])
 
 
 class SplitRelighter:
@@ -254,28 +283,43 @@ class SplitRelighter:
 
         self.T = transfer
         self.n_bands = math.isqrt(np.shape(transfer)[-1])
-        self.normals_sh = to_sh_frame(np.asarray(normals, dtype=np.float64), up)
-        self.rho_pi = np.asarray(albedo, dtype=np.float64) / math.pi
+        # float32 transfer relights in float32 (~1e-7): the per-vertex light terms follow it
+        dt = np.float32 if np.asarray(transfer).dtype == np.float32 else np.float64
+        self.normals_sh = to_sh_frame(np.asarray(normals, dtype=np.float64), up).astype(dt)
+        self.rho_pi = (np.asarray(albedo, dtype=np.float64) / math.pi).astype(dt)
+        self.normals_cols = np.ascontiguousarray(self.normals_sh.T)  # (3, v)
         self.split = split
         self.visibility = visibility
         self.bounce = bounce
         self.light_sh = sum(compact_light_coeffs(li, self.n_bands) for li in split.lights) \
             if split.lights and bounce is not None else None
 
+    def _add_compact(self, out, R) -> None:
+        """Add the compact lights' direct radiance under R to ``out`` (v, 3), in place."""
+        for li in self.split.lights:
+            s = R @ li.direction
+            # n · s from the normals' components (contiguous rows): no thin BLAS product
+            cb = self.normals_cols[0] * s[0] + self.normals_cols[1] * s[1] + self.normals_cols[2] * s[2]
+            w = light_weight(cb, li, s, self.visibility)
+            term = w[:, None] * li.irradiance.astype(w.dtype)[None, :]
+            term *= self.rho_pi
+            out += term
+
     def compact_radiance(self, rotation=None) -> np.ndarray:
         """(v, 3) the compact lights' direct radiance alone, under ``rotation``."""
-        R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
         out = np.zeros_like(self.rho_pi)
-        for li in self.split.lights:
-            out += light_radiance(self.normals_sh, self.rho_pi, li, R @ li.direction, self.visibility)
+        self._add_compact(out, np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64))
         return out
 
     def __call__(self, rotation=None) -> np.ndarray:
-        """(v, 3) exit radiance for one rotation (3, 3) in the SH frame (or none), float64."""
+        """(v, 3) exit radiance for one rotation (3, 3) in the SH frame (or none).
+
+        float32 for float32 transfer (as :func:`prtbake.relight.relight`), else float64.
+        """
         from .relight import relight
 
-        out = np.asarray(relight(self.T, self.split.residual, rotation, on_mismatch="ignore"), dtype=np.float64)
-        out += self.compact_radiance(rotation)
+        out = relight(self.T, self.split.residual, rotation, on_mismatch="ignore")
+        self._add_compact(out, np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64))
         if self.light_sh is not None:
             out += relight(self.bounce, self.light_sh, rotation, on_mismatch="ignore")
         return out

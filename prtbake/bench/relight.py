@@ -22,6 +22,8 @@ def add_arguments(p):
     p.add_argument("--bands", type=int, default=4, help="n_bands (default 4)")
     p.add_argument("--repeats", type=int, default=15, help="timed repeats; the median is reported (default 15)")
     p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8)")
+    p.add_argument("--split-res", type=int, default=32,
+                   help="visibility-map resolution of the split case (SH + one sun; default 32, bake's auto)")
 
 
 def _paired(copy, fn, repeats):
@@ -64,4 +66,35 @@ def run(args) -> int:
                   f"{p90:6.2f}" + ("  per rotation" if k > 1 else ""))
     print(f"ratio = relight time / copy time of the transfer's bytes, median of {args.repeats} interleaved pairs")
     print(f"worst single-relight ratio: {worst:.2f} ({'meets' if worst <= 2 else 'misses'} the <= 2 target)")
+    _split_case(args, rng, L, R)
     return 0
+
+
+def _split_case(args, rng, L, R):
+    """SH + one compact light through visibility maps (prtbake.sunlight) against the SH-only relight.
+
+    Same transfer, light and rotation, interleaved; the maps are random bits
+    (the lookup's cost does not depend on them), the sun 0.27° at 35°.
+    """
+    from ..lighting.compact import CompactLight, LightSplit
+    from ..relight import relight
+    from ..sunlight import SplitRelighter
+    from ..visibility import VisibilityMaps, map_bytes
+
+    V, c = args.vertices, args.bands ** 2
+    nrm = rng.normal(size=(V, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    albedo = np.full((V, 3), 0.8)
+    maps = VisibilityMaps(rng.integers(0, 256, size=(V, map_bytes(args.split_res)), dtype=np.uint8), args.split_res)
+    e = np.radians(35.0)
+    sun = CompactLight(np.array([np.cos(e), 0.0, np.sin(e)]), float(np.radians(0.2665)), np.array([9.4, 8.8, 7.9]))
+    print(f"split: SH + one sun through {args.split_res}x{args.split_res} visibility maps "
+          f"({map_bytes(args.split_res)} bytes per vertex) against the SH-only relight, one rotation")
+    print(f"{'case':38s} {'SH ms':>8s} {'split ms':>10s} {'ratio':>6s} {'p90':>6s}")
+    for label, shape in (("grey (v, c)", (V, c)), ("coloured (v, 3, c)", (V, 3, c))):
+        T = rng.random(shape, dtype=np.float32)
+        sr = SplitRelighter(T, nrm, albedo, LightSplit((sun,), L, {}, ""), maps, up="z")
+        t_sh, t_split, ratios = _paired(lambda: relight(T, L, R), lambda: sr(R), args.repeats)
+        med, p90 = float(np.median(ratios)), float(np.quantile(ratios, 0.9))
+        print(f"{label:38s} {t_sh * 1e3:8.2f} {t_split * 1e3:10.2f} {med:6.2f} {p90:6.2f}")
+    print("ratio = split relight / SH-only relight, median of interleaved pairs (target <= 3)")

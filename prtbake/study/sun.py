@@ -261,7 +261,7 @@ def figure(info, out: Path, samples: int):
     truth = pixel_truth(sr, samples=samples, seed=1, background=False)
     panels.append(truth.image)
     exposure = scene.camera["exposure"]
-    row = np.concatenate([srgb_encode(tonemap(np.asarray(p, dtype=np.float64)[None], exposure)[0]) for p in panels],
+    row = np.concatenate([srgb_encode(tonemap(np.asarray(p, dtype=np.float64), exposure)) for p in panels],
                          axis=1)
     from PIL import Image
 
