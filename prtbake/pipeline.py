@@ -45,11 +45,13 @@ class SceneRender:
     images: list  # (H, W, 3) float32 each
     camera: object
     ray_scene: object = None  # prtbake.raycast.RayScene of the mesh (the renders' and the ground truth's rays)
+    light_split: object = None  # prtbake.lighting.compact.LightSplit when rendered with split=True
     timings: dict = field(default_factory=dict)  # seconds: bake, lighting, relight (the batched call), render
 
 
 def render_scene(scene, *, rotations=None, size=None, workers: int | None = None, progress: bool = False,
-                 bake_overrides: dict | None = None, rotation_offset=None, background: bool = True) -> SceneRender:
+                 bake_overrides: dict | None = None, rotation_offset=None, background: bool = True,
+                 split: bool = False) -> SceneRender:
     """Bake, relight and render a scene (:class:`prtbake.scenes.Scene`) under each of its rotations.
 
     Parameters
@@ -71,6 +73,9 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
     background : bool
         Show the probe where rays miss (default); False renders black there,
         so that only the relit mesh is compared (tests use it).
+    split : bool
+        Bake visibility maps too and relight with the compact lights split
+        out of SH (:mod:`prtbake.sunlight`); the decision is ``light_split``.
 
     The scene passed in is not changed: ``rotations`` and ``size`` go into a
     copy, which the result holds as ``scene``.
@@ -90,14 +95,23 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
     scene = dataclasses.replace(scene, **changes) if changes else scene
 
     t0 = time.perf_counter()
-    mesh, result = bake_scene(scene, workers=workers, progress=progress, overrides=bake_overrides)
+    mesh, result = bake_scene(scene, workers=workers, progress=progress, overrides=bake_overrides,
+                              visibility="auto" if split else "off")
     t1 = time.perf_counter()
     lighting = load_lighting(scene, n_bands=result.n_bands)
     Rs = [rotation_matrix(*r) for r in scene.rotations]
     if rotation_offset is not None:
         Rs = [R @ np.asarray(rotation_offset, dtype=np.float64) for R in Rs]
     t2 = time.perf_counter()
-    rad = relight(result.transfer, lighting.coeffs, np.stack(Rs))  # (K, v, 3): one batched call
+    decision = None
+    if split:
+        from .sunlight import relighter_for_transfer, split_for_transfer
+
+        decision = split_for_transfer(result, lighting, window=scene.probe["window"])
+    if decision is not None and decision.lights:
+        rad = relighter_for_transfer(result, decision).relight_many(np.stack(Rs))
+    else:
+        rad = relight(result.transfer, lighting.coeffs, np.stack(Rs))  # (K, v, 3): one batched call
     t3 = time.perf_counter()
     rs = RayScene(mesh.vertices, mesh.faces)
     cam = scene_camera(scene, mesh.vertices)
@@ -105,7 +119,7 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
               for k in tqdm(range(len(Rs)), desc="views", unit="view", disable=not progress, file=sys.stderr)]
     t4 = time.perf_counter()
     return SceneRender(scene=scene, mesh=mesh, transfer=result, lighting=lighting, views=scene.view_names(),
-                       rotations=Rs, radiance=rad, images=images, camera=cam, ray_scene=rs,
+                       rotations=Rs, radiance=rad, images=images, camera=cam, ray_scene=rs, light_split=decision,
                        timings={"bake": t1 - t0, "lighting": t2 - t1, "relight": t3 - t2, "render": t4 - t3})
 
 

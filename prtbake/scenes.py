@@ -312,7 +312,8 @@ def scene_camera(scene: Scene, vertices):
                       eye=c["eye"], target=c["target"])
 
 
-def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = False, overrides: dict | None = None):
+def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = False, overrides: dict | None = None,
+               visibility="off"):
     """Load the scene's mesh (albedo overridden when the scene sets one) and bake it.
 
     Parameters
@@ -323,6 +324,8 @@ def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = Fal
         Show the baker's progress bar.
     overrides : dict, optional
         Bake settings that replace the scene's (``mode``, ``bands``, …).
+    visibility : "off", "auto" or int
+        Also bake visibility maps (:mod:`prtbake.visibility`) for the split relighting.
 
     Returns
     -------
@@ -345,6 +348,8 @@ def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = Fal
           "workers": workers, "progress": progress}
     if b["sampler"] is not None:
         kw["sampler"] = b["sampler"]
+    if visibility != "off":
+        kw["visibility"] = visibility
     if b["bounces"] is not None and b["mode"] == "interreflected":
         kw["bounces"] = b["bounces"]
     if b["bands"] == "auto":  # light-aware: the fewest bands the scene's own light needs

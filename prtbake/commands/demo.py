@@ -30,6 +30,9 @@ def register(sub):
     p.add_argument("--gt-samples", type=int, default=256,
                    help="samples per pixel of the per-pixel ground truth of frame 0 (even, >= 4; 0: skip; "
                         "default 256)")
+    p.add_argument("--no-split", action="store_true",
+                   help="relight with SH alone (by default the bake also stores visibility maps and the probe's "
+                        "compact lights, a sun, are split out of SH so that their shadows stay crisp)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run)
 
@@ -74,7 +77,9 @@ def run(args) -> int:
         f"{b['samples']} samples; {args.frames} rotations of the probe at {w}x{h}")
     yaws = [360.0 * k / args.frames for k in range(args.frames)]
     sr = render_scene(scene, rotations=[(y, 0.0, 0.0) for y in yaws], size=(w, h), workers=args.workers,
-                      progress=not args.quiet)
+                      progress=not args.quiet, split=not args.no_split)
+    if sr.light_split is not None:
+        say(sr.light_split.message)
     mesh, result, lighting = sr.mesh, sr.transfer, sr.lighting
     written = [save_transfer(out / "transfer.npz", result)]
     exposure, method = scene.camera["exposure"], scene.camera["tonemap"]
@@ -96,9 +101,16 @@ def run(args) -> int:
         written.append(write_exr(out / "frame00_ground_truth.exr", truth.image))
         written.append(write_png(out / "frame00_ground_truth.png", truth.image, exposure=exposure, method=method))
         light = "direct light" if not truth.bounces else f"{truth.bounces} diffuse bounces"
-        gt_line = (f"SH relighting ({result.n_bands} bands) vs per-pixel ground truth ({args.gt_samples} "
+        how = "SH relighting" if sr.light_split is None or not sr.light_split.lights else "SH + sun relighting"
+        gt_line = (f"{how} ({result.n_bands} bands) vs per-pixel ground truth ({args.gt_samples} "
                    f"samples/pixel, {light}, no SH): relative RMSE of luminance "
                    f"{100 * relative_rmse(sr.images[0], truth):.1f}% (the truth's own noise taken out)")
+        if how != "SH relighting":  # the same frame with SH alone, for comparison
+            from ..pipeline import render_view
+            from ..relight import relight
+
+            sh_img = render_view(sr, relight(result.transfer, lighting.coeffs, sr.rotations[0]))
+            gt_line += f"; SH alone {100 * relative_rmse(sh_img, truth):.1f}%"
     else:
         say("ground-truth check skipped (analytic light, or --gt-samples 0)")
     total = time.perf_counter() - t0
