@@ -71,7 +71,7 @@ def disk_cosine(cos_beta, radius: float) -> np.ndarray:
     ``radius`` 0 is the point light, max(0, cos β).
     """
     c = np.asarray(cos_beta)
-    c = np.clip(c if c.dtype in (np.float32, np.float64) else c.astype(np.float64), -1.0, 1.0)
+    c = c if c.dtype in (np.float32, np.float64) else c.astype(np.float64)
     a = float(radius)
     if a <= 0.0:
         return np.maximum(c, 0.0)
@@ -79,7 +79,7 @@ def disk_cosine(cos_beta, radius: float) -> np.ndarray:
     out = np.maximum(c, 0.0)
     mid = np.abs(c) <= math.sin(a)  # the disk straddles the horizon
     if mid.any():
-        cm = c[mid]
+        cm = np.clip(c[mid], -1.0, 1.0)
         sn = np.sqrt(np.maximum(1.0 - cm * cm, 1e-300))
         x = math.sqrt(1.0 / s2 - 1.0)  # cot α
         y = np.clip(-x * cm / sn, -1.0, 1.0)
@@ -210,25 +210,49 @@ def direct_transfer(visibility: VisibilityLookup, normals_sh, n_bands: int,
     return out * (4.0 / N)  # (4π/N) / π
 
 
+class _MapColumns:
+    """Visibility maps with their bytes stored cell-major ((bytes, v), one contiguous row per byte).
+
+    The maps keep each vertex's bits together (v, bytes), so a light's few
+    cells are a strided column read that touches a cache line per vertex and
+    byte: as much memory traffic as the SH product itself.  A relighter turns
+    many lights and rotations through the same maps, so it transposes them
+    once; each lookup then reads k contiguous rows of v bytes.
+    """
+
+    def __init__(self, maps):
+        self.maps = maps
+        self.cols = np.ascontiguousarray(maps.bits.T)
+
+    def lookup(self, direction, radius: float) -> np.ndarray:
+        return self.maps.lookup(direction, radius)
+
+
 def _lookup(visibility, direction, radius: float, dtype) -> np.ndarray:
-    """(v,) ``visibility.lookup(direction, radius)`` in ``dtype``; visibility maps by a column sum.
+    """(v,) ``visibility.lookup(direction, radius)`` in ``dtype``; cell-major maps by a column sum.
 
     The maps' filter touches a handful of cells (:func:`prtbake.visibility.cell_weights`); summing
     those bit columns one by one reads each byte column once and never calls BLAS, whose threads
     spin on a loaded machine for a (v, m) @ (m,) product this thin.  Same weights, same cells.
     """
-    from .visibility import VisibilityMaps, cell_weights
+    from .visibility import cell_weights
 
-    if not isinstance(visibility, VisibilityMaps):
+    if not isinstance(visibility, _MapColumns):
         return np.asarray(visibility.lookup(direction, radius)).astype(dtype, copy=False)
-    cells, w = cell_weights(visibility.res, direction, radius)
-    byte, inv = np.unique(cells >> 3, return_inverse=True)
-    cols = visibility.bits[:, byte]  # (v, k) the bytes that hold the cells
+    cells, w = cell_weights(visibility.maps.res, direction, radius)
     dt = np.dtype(dtype)
-    out = np.zeros(visibility.n_vertices, dtype=dt)
-    for j, cell in enumerate(cells):
-        bit = (cols[:, inv[j]] >> np.uint8(7 - (cell & 7))) & np.uint8(1)
-        out += dt.type(w[j]) * bit
+    out = np.zeros(visibility.maps.n_vertices, dtype=dt)
+    for g in range(0, len(cells), 8):
+        # up to 8 cells' bits packed into one code per vertex, then one gather from the 256
+        # weighted sums of those cells: byte-wide bit work, a single float pass per 8 cells
+        group = cells[g:g + 8]
+        code = np.zeros(visibility.maps.n_vertices, dtype=np.uint8)
+        for j, cell in enumerate(group):
+            bit = (visibility.cols[cell >> 3] >> np.uint8(7 - (cell & 7))) & np.uint8(1)
+            code |= bit << np.uint8(j)
+        k = np.arange(256)
+        table = (((k[:, None] >> np.arange(len(group))[None, :]) & 1) @ w[g:g + 8]).astype(dt)
+        out += table[code]
     return out
 
 
@@ -242,12 +266,13 @@ def light_weight(cos_beta, light, direction, visibility) -> np.ndarray:
     cb = np.asarray(cos_beta)
     shade = disk_cosine(cb, light.radius)
     w = shade * _lookup(visibility, direction, light.radius, shade.dtype)
-    # a disk across the horizon: its part below is occluded by the surface itself, and the disk
-    # cosine already leaves that part out, so V is the visible fraction of the part above
-    cross = np.flatnonzero(np.abs(cb) < math.sin(light.radius))
-    if len(cross):
-        up = np.maximum(disk_above_horizon(cb[cross], light.radius), 1e-12)
-        w[cross] = shade[cross] * np.minimum(1.0, w[cross] / np.maximum(shade[cross], 1e-300) / up)
+    if light.radius > 0.0:
+        # a disk across the horizon: its part below is occluded by the surface itself, and the disk
+        # cosine already leaves that part out, so V is the visible fraction of the part above
+        cross = np.flatnonzero((cb < math.sin(light.radius)) & (shade > 0))
+        if len(cross):
+            up = np.maximum(disk_above_horizon(cb[cross], light.radius), 1e-12)
+            w[cross] = shade[cross] * np.minimum(1.0, w[cross] / shade[cross] / up)
     return w
 
 
@@ -280,6 +305,7 @@ class SplitRelighter:
 
     def __init__(self, transfer, normals, albedo, split, visibility, *, up: str = "y", bounce=None):
         from .lighting.compact import compact_light_coeffs
+        from .visibility import VisibilityMaps
 
         self.T = transfer
         self.n_bands = math.isqrt(np.shape(transfer)[-1])
@@ -287,23 +313,24 @@ class SplitRelighter:
         dt = np.float32 if np.asarray(transfer).dtype == np.float32 else np.float64
         self.normals_sh = to_sh_frame(np.asarray(normals, dtype=np.float64), up).astype(dt)
         self.rho_pi = (np.asarray(albedo, dtype=np.float64) / math.pi).astype(dt)
-        self.normals_cols = np.ascontiguousarray(self.normals_sh.T)  # (3, v)
         self.split = split
-        self.visibility = visibility
+        self.visibility = _MapColumns(visibility) if isinstance(visibility, VisibilityMaps) else visibility
+        # (ρ/π) E_k per vertex and light: one product less per light and rotation
+        self.rho_e = [self.rho_pi * np.asarray(li.irradiance, dtype=dt)[None, :] for li in split.lights]
         self.bounce = bounce
         self.light_sh = sum(compact_light_coeffs(li, self.n_bands) for li in split.lights) \
             if split.lights and bounce is not None else None
 
     def _add_compact(self, out, R) -> None:
         """Add the compact lights' direct radiance under R to ``out`` (v, 3), in place."""
-        for li in self.split.lights:
+        from .parallel import one_blas_thread
+
+        for li, rho_e in zip(self.split.lights, self.rho_e):
             s = R @ li.direction
-            # n · s from the normals' components (contiguous rows): no thin BLAS product
-            cb = self.normals_cols[0] * s[0] + self.normals_cols[1] * s[1] + self.normals_cols[2] * s[2]
+            with one_blas_thread():  # OpenBLAS's own threads spin on a loaded machine for a product this thin
+                cb = self.normals_sh @ s.astype(self.normals_sh.dtype)
             w = light_weight(cb, li, s, self.visibility)
-            term = w[:, None] * li.irradiance.astype(w.dtype)[None, :]
-            term *= self.rho_pi
-            out += term
+            out += w[:, None] * rho_e
 
     def compact_radiance(self, rotation=None) -> np.ndarray:
         """(v, 3) the compact lights' direct radiance alone, under ``rotation``."""

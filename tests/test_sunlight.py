@@ -250,8 +250,9 @@ def test_sun_smaller_than_one_map_cell(scene):
         # never more than the unshadowed disk
         unshadowed = tf.albedo.astype(np.float64) / math.pi * disk_cosine(to_sh_frame(tf.normals, "y") @ cand.lights[0].direction,
                                                        cand.lights[0].radius)[:, None] * cand.lights[0].irradiance
-        # float32 transfer relights in float32: a few roundings of 2⁻²⁴ each
-        assert (got <= unshadowed * (1 + 1e-6)).all()
+        # float32 transfer relights in float32: a few roundings of 2⁻²⁴ each, and n·s from float32
+        # normals carries ~3·2⁻²⁴ absolute, times ρE/π ≤ 2.4: 1e-6 covers both
+        assert (got <= unshadowed * (1 + 1e-6) + 1e-6).all()
         errs[res] = math.sqrt(float(np.mean((got - truth) ** 2))) / ms
     # the cell's bilinear filter blurs the shadow edge over a cell: finer maps, smaller error
     assert errs[64] < errs[16]
