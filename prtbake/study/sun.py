@@ -44,7 +44,7 @@ HEADER = ["part", "case", "variant", "value", "unit", "note"]
 
 def add_arguments(p):
     p.add_argument("--truth-samples", type=int, default=4096,
-                   help="per-vertex ground-truth samples (default 4096; --quick 512)")
+                   help="per-vertex ground-truth samples (default 4096; --quick 256)")
     p.add_argument("--pixel-samples", type=int, default=64,
                    help="per-pixel truth samples of the comparison figure (default 64; 0 skips the figure)")
 
@@ -144,6 +144,23 @@ def demo_scene(truth_samples: int, quick: bool):
     rows.append(["penumbra", "demo sky", "SH + sun (fitted disk)", w_split, "scene units", "10-90 % of V"])
     rows.append(["penumbra", "demo sky", "truth (probe pixels)", w_truth, "scene units", "10-90 % of V"])
     rows.append(["penumbra", "demo sky", "ratio", w_split / w_truth, "split / truth", "target within 20 %"])
+    # the same line under the analytic sun-sky (the exact 0.27° disk): the truth samples the disk itself
+    from ..lighting import Lighting, analytic_light
+    from ..lighting.compact import find_compact_lights
+    from ..sunlight import compact_truth
+
+    exact = find_compact_lights(Lighting(analytic_light("sun-sky", tf.n_bands, scene.up), None, scene.up,
+                                         "sun-sky")).lights[0]
+    v_exact = RayVisibility(rs, pts, nrm, up=scene.up, samples=256).lookup(exact.direction, exact.radius)
+    tr_e = compact_truth(rs, pts, nrm, alb, [exact], up=scene.up, samples=256, rng=7)
+    op_e = compact_truth(far, pts, nrm, alb, [exact], up=scene.up, samples=256, rng=8)
+    f_exact = tr_e[:, 1] / np.maximum(op_e[:, 1], 1e-300)
+    we_split, we_truth = _width(t, v_exact), _width(t, f_exact)
+    rows.append(["penumbra", "analytic sun-sky", "SH + sun (exact disk)", we_split, "scene units", "10-90 % of V"])
+    rows.append(["penumbra", "analytic sun-sky", "truth (disk, next-event)", we_truth, "scene units",
+                 "10-90 % of V"])
+    rows.append(["penumbra", "analytic sun-sky", "ratio", we_split / we_truth, "split / truth",
+                 "target within 20 %"])
     return rows, {"t": t, "split": vis, "truth": f_truth, "radius_deg": math.degrees(sun.radius),
                   "scene": scene, "split_obj": split, "maps_tf": maps_tf, "rs": rs, "od": od,
                   "normals_sh": to_sh_frame(mesh.normals, scene.up)}
@@ -200,7 +217,7 @@ def regimes(truth_samples: int, quick: bool):
 
         cases["Stage (real probe)"] = np.asarray(read_probe(stage).image, dtype=np.float32)
     if quick:
-        cases = {k: cases[k] for k in list(cases)[:3]}
+        cases = {k: cases[k] for k in list(cases)[:1]}
     rows = []
     for name, img in cases.items():
         lit = Lighting(project_probe(img, 6, up="y"), img, "y", name)
@@ -233,7 +250,7 @@ def _cell_rows(tf, rs, od, vis, quick):
     ms = math.sqrt(float(np.mean(truth ** 2)))
     rows = []
     o = rs.to_internal(rs.offset_origins(tf.vertices, od))
-    for res in ((8, 32) if quick else (8, 16, 32, 64, 90)):
+    for res in ((8,) if quick else (8, 16, 32, 64, 90)):
         d = from_sh_frame(cell_directions(res), "y")
         hit = rs.occluded_internal(np.ascontiguousarray(np.repeat(o, len(d), axis=0)),
                                    np.ascontiguousarray(np.tile(d, (len(o), 1)), dtype=np.float32))
@@ -250,7 +267,6 @@ def _cell_rows(tf, rs, od, vis, quick):
 
 def figure(info, out: Path, samples: int):
     """Part 4: SH alone | SH + sun | per-pixel truth of the demo view (rotation 0), one small PNG."""
-    from ..image import srgb_encode, tonemap
     from ..pipeline import pixel_truth, render_scene, render_view
     from ..sunlight import relighter_for_transfer
 
@@ -260,12 +276,16 @@ def figure(info, out: Path, samples: int):
     panels = [sr.images[0], render_view(sr, split_rad, background=False)]
     truth = pixel_truth(sr, samples=samples, seed=1, background=False)
     panels.append(truth.image)
-    exposure = scene.camera["exposure"]
-    row = np.concatenate([srgb_encode(tonemap(np.asarray(p, dtype=np.float64), exposure)) for p in panels],
-                         axis=1)
+    from ..image import contact_sheet
+
+    res = info["maps_tf"].visibility.res
+    labels = [f"SH alone ({sr.transfer.n_bands} bands)", f"SH + sun ({res}x{res} maps)",
+              f"truth ({samples} samples/pixel)"]
+    sheet = contact_sheet(panels, labels, columns=3, exposure=scene.camera["exposure"],
+                          method=scene.camera["tonemap"])
     from PIL import Image
 
-    Image.fromarray(np.round(np.clip(row, 0, 1) * 255).astype(np.uint8)).save(out / "sun_compare.png")
+    Image.fromarray(sheet).save(out / "sun_compare.png")
 
 
 def plot(info, out: Path):
@@ -282,7 +302,7 @@ def plot(info, out: Path):
 
 def run(args) -> int:
     quick = bool(args.quick)
-    samples = 512 if quick else int(args.truth_samples)
+    samples = 256 if quick else int(args.truth_samples)
     if samples < 4 or samples % 2:
         raise ValueError(f"--truth-samples must be an even integer >= 4, got {samples}")
     out = Path(args.out)
