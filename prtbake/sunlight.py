@@ -40,7 +40,8 @@ from .frames import from_sh_frame, to_sh_frame
 __all__ = ["VisibilityLookup", "RayVisibility", "disk_cosine", "disk_above_horizon", "cone_directions",
            "light_weight", "light_radiance", "SplitRelighter",
            "direct_transfer", "compact_truth", "DIRECT_TRANSFER_DIRECTIONS", "RAY_VISIBILITY_SAMPLES",
-           "transfer_visibility", "split_for_transfer", "relighter_for_transfer", "relight_split"]
+           "transfer_visibility", "split_for_transfer", "relighter_for_transfer", "relight_split",
+           "record_light_split", "traced_maps"]
 
 #: Rays per point and disk of :class:`RayVisibility` where no maps were baked: the visible fraction
 #: of a half-shadowed disk to ±1/64, finer than the 1/2⁸ of an 8-bit display.
@@ -498,3 +499,20 @@ def record_light_split(tf, probe: str, *, flip: bool = False, convention: str | 
     if log is not None:
         log(split.message)
     return split
+
+
+def traced_maps(scene, points, origin_dirs, res: int, *, up: str = "y"):
+    """:class:`prtbake.visibility.VisibilityMaps` traced here, one ray per cell centre.
+
+    The reference of what a map holds (the bake's own pass,
+    :mod:`prtbake.bake.vismap`, traces the same cells with its chunks and
+    runners); the failure-regime study and tests look up these to see a
+    map resolution's cost apart from the bake.
+    """
+    from .visibility import VisibilityMaps, cell_directions, pack_bits
+
+    d = from_sh_frame(cell_directions(res), up)
+    o = scene.to_internal(scene.offset_origins(points, origin_dirs))
+    hit = scene.occluded_internal(np.ascontiguousarray(np.repeat(o, len(d), axis=0)),
+                                  np.ascontiguousarray(np.tile(d, (len(o), 1)), dtype=np.float32))
+    return VisibilityMaps(pack_bits(~hit.reshape(len(o), -1)), res)

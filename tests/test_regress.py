@@ -155,7 +155,8 @@ def test_demo_writes_frames_a_contact_sheet_and_a_ground_truth(tmp_path, capsys)
     assert np.asarray(Image.open(out / "contact_sheet.png")).shape[2] == 3
     assert (out / "frame00_ground_truth.exr").is_file()
     assert load_transfer(out / "transfer.npz").n_bands == load_scene(scenes_dir() / "sphere.toml").bake["bands"]
-    assert "SH relighting" in printed and "prtbake relight" in printed and str(out / "contact_sheet.png") in printed
+    # the demo splits the sky's sun out of SH (visibility maps) and reports SH alone beside it
+    assert "SH + sun relighting" in printed and "SH alone" in printed and "prtbake relight" in printed and str(out / "contact_sheet.png") in printed
     assert main(["demo", "-o", str(out), "--scene", "nope"]) == 2
     assert main(["demo", "-o", str(out), "--frames", "0"]) == 2
 

@@ -17,7 +17,7 @@ import pytest
 from prtbake import sh
 from prtbake.bake import bake, ray_origin_dirs
 from prtbake.cli import main
-from prtbake.frames import from_sh_frame, to_sh_frame
+from prtbake.frames import to_sh_frame
 from prtbake.groundtruth import ground_truth_radiance
 from prtbake.lighting import (Lighting, analytic_light, procedural_sky, procedural_studio, project_probe,
                               sun_and_sky)
@@ -28,9 +28,8 @@ from prtbake.procedural import sphere_on_plane
 from prtbake.raycast import RayScene
 from prtbake.relight import relight, rotation_matrix
 from prtbake.sunlight import (RayVisibility, SplitRelighter, compact_truth, cone_directions, direct_transfer,
-                              disk_above_horizon, disk_cosine, relight_split)
+                              disk_above_horizon, disk_cosine, relight_split, traced_maps)
 from prtbake.transfer import load_transfer, save_transfer
-from prtbake.visibility import VisibilityMaps, cell_directions, pack_bits
 
 #: The spiral quadrature of a function with a kink (max(0, cos) across the disk) converges about as
 #: 1/n^(3/4); at 40 000 points that is ~4e-4 of the function's unit scale.
@@ -172,7 +171,7 @@ def test_sun_exactly_on_the_horizon_matches_next_event_truth(scene):
     tf, rs, od, vis = scene
     spec = "sun-sky:elev=0:az=60:sun_angle=2"
     cand = find_compact_lights(Lighting(analytic_light(spec, 6, "y"), None, "y", spec))
-    split = LightSplit(cand.lights, cand.full - cand.parts[0], {}, "")
+    split = cand.split_all()
     got = SplitRelighter(tf.transfer, tf.normals, tf.albedo, split, vis, up="y").compact_radiance()
     a = compact_truth(rs, tf.vertices, tf.normals, tf.albedo, cand.lights, up="y", samples=256, rng=1,
                       origin_dirs=od)
@@ -221,20 +220,15 @@ def test_probe_without_compact_light_stays_pure_sh(scene):
 
 
 def _traced_maps(scene, res):
-    """Visibility maps traced here, one ray per cell centre (the reference of a map's content)."""
     tf, rs, od, _ = scene
-    d = from_sh_frame(cell_directions(res), "y")
-    o = rs.to_internal(rs.offset_origins(tf.vertices, od))
-    hit = rs.occluded_internal(np.ascontiguousarray(np.repeat(o, len(d), axis=0)),
-                               np.ascontiguousarray(np.tile(d, (len(o), 1)), dtype=np.float32))
-    return VisibilityMaps(pack_bits(~hit.reshape(len(o), -1)), res)
+    return traced_maps(rs, tf.vertices, od, res, up="y")
 
 
 def test_sun_smaller_than_one_map_cell(scene):
     tf, rs, od, vis = scene
     spec = "sun-sky:elev=40:az=30"
     cand = find_compact_lights(Lighting(analytic_light(spec, 6, "y"), None, "y", spec))
-    split = LightSplit(cand.lights, cand.full - cand.parts[0], {}, "")
+    split = cand.split_all()
     truth = compact_truth(rs, tf.vertices, tf.normals, tf.albedo, cand.lights, up="y", samples=64, rng=1,
                           origin_dirs=od)
     ms = math.sqrt(float(np.mean(truth ** 2)))
@@ -265,7 +259,7 @@ def test_rotation_turns_the_compact_light(scene):
     tf, _, _, vis = scene
     spec = "sun-sky:elev=40:az=30"
     cand = find_compact_lights(Lighting(analytic_light(spec, 6, "y"), None, "y", spec))
-    split = LightSplit(cand.lights, cand.full - cand.parts[0], {}, "")
+    split = cand.split_all()
     R = rotation_matrix(70, 10, 0)
     got = SplitRelighter(tf.transfer, tf.normals, tf.albedo, split, vis, up="y")(R)
     s = cand.lights[0]

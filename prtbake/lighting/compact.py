@@ -100,6 +100,12 @@ class Candidates:
     regions: list = field(default_factory=list)  # image lights: (pixel ids (k,), excess radiance (k, 3)) each
     shape: tuple = ()  # the probe image's (H, W)
 
+    def split_all(self) -> "LightSplit":
+        """Every candidate out of SH, no decision: what a study or test of the split form itself needs."""
+        residual = self.full - sum(self.parts) if self.parts else self.full.copy()
+        return LightSplit(self.lights, residual, {"split": len(self.lights), "forced": True},
+                          f"light split: all {len(self.lights)} candidate(s), no decision")
+
     def light_image(self, k: int) -> np.ndarray:
         """(H, W, 3) the probe image's pixels of light k alone (its excess over its surroundings)."""
         idx, excess = self.regions[k]

@@ -236,25 +236,19 @@ def regimes(truth_samples: int, quick: bool):
 
 def _cell_rows(tf, rs, od, vis, quick):
     """A sun far smaller than one map cell: the sun term against its next-event truth, by map resolution."""
-    from ..frames import from_sh_frame
     from ..lighting import Lighting, analytic_light
-    from ..lighting.compact import LightSplit, find_compact_lights
-    from ..sunlight import SplitRelighter, compact_truth
-    from ..visibility import VisibilityMaps, cell_directions, pack_bits
+    from ..lighting.compact import find_compact_lights
+    from ..sunlight import SplitRelighter, compact_truth, traced_maps
 
     spec = "sun-sky:elev=40:az=30"
     cand = find_compact_lights(Lighting(analytic_light(spec, 6, "y"), None, "y", spec))
-    split = LightSplit(cand.lights, cand.full - cand.parts[0], {}, "")
+    split = cand.split_all()
     truth = compact_truth(rs, tf.vertices, tf.normals, tf.albedo, cand.lights, up="y", samples=256, rng=1,
                           origin_dirs=od)
     ms = math.sqrt(float(np.mean(truth ** 2)))
     rows = []
-    o = rs.to_internal(rs.offset_origins(tf.vertices, od))
     for res in ((8,) if quick else (8, 16, 32, 64, 90)):
-        d = from_sh_frame(cell_directions(res), "y")
-        hit = rs.occluded_internal(np.ascontiguousarray(np.repeat(o, len(d), axis=0)),
-                                   np.ascontiguousarray(np.tile(d, (len(o), 1)), dtype=np.float32))
-        maps = VisibilityMaps(pack_bits(~hit.reshape(len(o), -1)), res)
+        maps = traced_maps(rs, tf.vertices, od, res, up="y")
         got = SplitRelighter(tf.transfer, tf.normals, tf.albedo, split, maps, up="y").compact_radiance()
         cell = math.degrees(math.sqrt(4 * math.pi) / res)
         rows.append(["cell", "sun 0.27 deg", f"maps {res}x{res} (cell ~{cell:.1f} deg)",
