@@ -242,8 +242,9 @@ def test_sun_smaller_than_one_map_cell(scene):
         # stratified samples average to well below 1e-3
         assert got[top] == pytest.approx(truth[top], rel=1e-3)
         # never more than the unshadowed disk
-        unshadowed = tf.albedo.astype(np.float64) / math.pi * disk_cosine(to_sh_frame(tf.normals, "y") @ cand.lights[0].direction,
-                                                       cand.lights[0].radius)[:, None] * cand.lights[0].irradiance
+        sun = cand.lights[0]
+        cos_sun = disk_cosine(to_sh_frame(tf.normals, "y") @ sun.direction, sun.radius)
+        unshadowed = tf.albedo.astype(np.float64) / math.pi * cos_sun[:, None] * sun.irradiance
         # float32 transfer relights in float32: a few roundings of 2⁻²⁴ each, and n·s from float32
         # normals carries ~3·2⁻²⁴ absolute, times ρE/π ≤ 2.4: 1e-6 covers both
         assert (got <= unshadowed * (1 + 1e-6) + 1e-6).all()

@@ -99,6 +99,7 @@ class Candidates:
     notes: list = field(default_factory=list)
     regions: list = field(default_factory=list)  # image lights: (pixel ids (k,), excess radiance (k, 3)) each
     shape: tuple = ()  # the probe image's (H, W)
+    window: str = "none"  # the window the SH parts carry
 
     def split_all(self) -> "LightSplit":
         """Every candidate out of SH, no decision: what a study or test of the split form itself needs."""
@@ -304,7 +305,7 @@ def find_compact_lights(lighting, *, window: str = "none") -> Candidates:
     SH parts carry (as the lighting's coefficients).
     """
     cached = getattr(lighting, "compact", None)
-    if isinstance(cached, Candidates) and cached.full.shape == np.shape(lighting.coeffs):
+    if isinstance(cached, Candidates) and cached.full.shape == np.shape(lighting.coeffs) and cached.window == window:
         return cached
     n = math.isqrt(np.shape(lighting.coeffs)[0])
     if lighting.image is not None:
@@ -318,6 +319,7 @@ def find_compact_lights(lighting, *, window: str = "none") -> Candidates:
                               ["not an analytic light spec: no compact light known"])
         else:
             cand.full = np.asarray(lighting.coeffs, dtype=np.float64)
+    cand.window = window
     lighting.compact = cand
     return cand
 
