@@ -511,3 +511,61 @@ def test_a_small_mesh_gets_no_proxy(bakes, page):
         time.sleep(0.4)
         assert d.execute_script("return window.prtbakeView.renderPath()") == "forward-half"
         d.execute_script("window.prtbakeView.setSpin(false)")
+
+
+def test_compact_lights_through_the_visibility_maps(page):
+    """Compact lights (scene.json "lights") are added per vertex through the visibility maps on the GPU.
+
+    The reference is Python's: the SH residual relit (:func:`relight`) plus, per light,
+    (ρ/π) E max(0, n·R s) V(R s, a) with V from :meth:`prtbake.visibility.VisibilityMaps.lookup`
+    — compared where each light's disk is wholly above or below the tangent plane (there the
+    disk's clamped cosine is n·R s and the horizon correction 1; both are closed forms the shader
+    shares with prtbake.sunlight).  The GPU reads the maps' bits exactly and gets the weights as
+    float32, so the sum carries the float32 error the SH part has: VIEWER_RADIANCE_RTOL.
+    """
+    from prtbake.frames import sh_frame_matrix
+
+    m = procedural.sphere_on_plane(2, 12)
+    grey = Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], m["albedo"])
+    tf = bake(grey, 4, "shadowed", samples=32, seed=1, workers=2, visibility=24)
+    lighting = resolve_probe(str(SKY), n_bands=4, up="y")
+    P = sh_frame_matrix("y")
+    s1 = P @ (np.array([0.4, 1.0, 0.3]) / np.linalg.norm([0.4, 1.0, 0.3]))
+    s2 = P @ (np.array([-0.7, 0.6, 0.2]) / np.linalg.norm([-0.7, 0.6, 0.2]))
+    lights = [{"direction": s1.tolist(), "radius": 0.0, "irradiance": [2.0, 1.8, 1.5]},
+              {"direction": s2.tolist(), "radius": 0.05, "irradiance": [0.5, 0.6, 0.7]}]
+    residual = np.asarray(lighting.coeffs) * 0.5
+    n_sh = tf.normals @ P.T
+    rho_pi = tf.albedo.astype(np.float64) / np.pi
+    with ViewerServer(tf, lighting, lights=lights, residual=residual) as server:
+        d = page(server, size=(64, 48))
+        for rot in ((0, 0, 0), (73.0, -41.0, 12.0)):
+            d.execute_script("window.prtbakeView.setProbeRotation(...arguments[0])", list(rot))
+            got = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))
+            R = rotation_matrix(*rot)
+            ref = relight(tf.transfer.astype(np.float64), residual, R, on_mismatch="ignore")
+            sh_only = ref.copy()
+            keep = np.ones(len(ref), dtype=bool)
+            sun_terms = []
+            for li in lights:
+                s = R @ np.asarray(li["direction"])
+                c = n_sh @ s
+                a = li["radius"]
+                keep &= np.abs(c) >= np.sin(a)
+                term = rho_pi * (np.maximum(c, 0.0) * tf.visibility.lookup(s, a))[:, None] * li["irradiance"]
+                sun_terms.append(term)
+                ref += term
+            err = float(np.abs(got - ref)[keep].max() / np.abs(ref).max())
+            print(f"rotation {rot}: max |GPU - reference| = {err:.2e} of max |B| on {keep.sum()} vertices")
+            assert keep.sum() > 0.8 * len(ref)
+            assert err <= VIEWER_RADIANCE_RTOL, (rot, err)
+            # the point light casts a shadow: lit vertices with and without it
+            lit = n_sh @ (R @ s1) > 0.2
+            v1 = tf.visibility.lookup(R @ s1, 0.0)[lit]
+            assert (v1 == 0).any() and (v1 == 1).any()
+        state = d.execute_script("return window.prtbakeView.compactLights()")
+        assert state["on"] and state["res"] == 24 and state["lights"][0]["cells"] <= 4
+        np.testing.assert_allclose(state["lights"][0]["now"], R @ s1, atol=1e-12)
+        d.execute_script("window.prtbakeView.setCompactLights(false)")
+        off = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))
+        assert float(np.abs(off - sh_only).max() / np.abs(sh_only).max()) <= VIEWER_RADIANCE_RTOL

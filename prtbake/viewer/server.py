@@ -20,7 +20,18 @@ path                       Content-Type                   body
                                                           RGBA texels: grey (v, 4·⌈c/4⌉), coloured
                                                           (v, 3, 4·⌈c/4⌉) channel-major, zero-padded
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
+``/api/vismap.bin``        application/octet-stream       only with ``lights`` and visibility maps: float32
+                                                          (v, 8) SH-frame normal, 0, albedo/π, 0; then
+                                                          uint32 (v, 4T) the maps' bytes, T = ⌈bytes/16⌉
+                                                          RGBA texels a vertex, zero-padded
 =========================  =============================  ==================================================
+
+``scene.json`` then carries ``visibility`` ({res, texels_per_vertex, url})
+and ``lights``: the compact lights (at most :data:`MAX_COMPACT_LIGHTS`, each
+``{"direction": SH-frame unit [x, y, z], "radius": rad, "irradiance":
+[r, g, b]}``, the form of ``meta["lights"]``) that the page adds through the
+maps (prtbake/viewer/static/vismap.js); the SH light (``light.json``) is
+then the residual the caller gives, without those lights.
 
 All binary payloads are little-endian.  The probe image is area-averaged to
 at most :data:`MAX_PROBE_WIDTH` × W/2 (pixel centres keep their lat-long
@@ -49,7 +60,8 @@ import numpy as np
 from ..errors import PrtbakeError
 
 __all__ = ["ViewerServer", "STATIC_DIR", "MAX_PROBE_WIDTH", "ANALYTIC_PROBE_HEIGHT", "TONEMAPS",
-           "downsample_latlong", "load_modes", "is_loopback", "closed_surface"]
+           "MAX_COMPACT_LIGHTS", "downsample_latlong", "load_modes", "is_loopback", "closed_surface",
+           "check_lights"]
 
 #: The page's files, shipped as package data.
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -59,6 +71,8 @@ MAX_PROBE_WIDTH = 1024
 ANALYTIC_PROBE_HEIGHT = 256
 #: Tone-mapping operators the page implements (those of :mod:`prtbake.image`).
 TONEMAPS = ("aces", "reinhard", "clip")
+#: Compact lights the page's shader adds through the visibility maps (vismap.js MAX_LIGHTS).
+MAX_COMPACT_LIGHTS = 4
 
 _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                   ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml",
@@ -161,6 +175,50 @@ def closed_surface(vertices, faces) -> bool:
     m = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False,
                         validate=False)
     return bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+
+
+def check_lights(lights) -> list:
+    """Compact lights (dicts as ``meta["lights"]``, or objects with ``as_meta()``) checked for the page.
+
+    Returns ``[{"direction": unit [x, y, z], "radius": float, "irradiance": [r, g, b]}]``; a ValueError
+    names what is wrong.
+
+    >>> check_lights([{"direction": [0, 0, 2], "radius": 0.01, "irradiance": [1, 1, 1]}])[0]["direction"]
+    [0.0, 0.0, 1.0]
+    """
+    out = []
+    for k, li in enumerate(lights):
+        d = li.as_meta() if hasattr(li, "as_meta") else li
+        if not isinstance(d, dict) or not {"direction", "radius", "irradiance"} <= set(d):
+            raise ValueError(f"light {k} must have direction, radius and irradiance, got {li!r}")
+        s = np.asarray(d["direction"], dtype=np.float64).ravel()
+        e = np.asarray(d["irradiance"], dtype=np.float64).ravel()
+        r = float(d["radius"])
+        if s.shape != (3,) or not np.isfinite(s).all() or not np.linalg.norm(s) > 0:
+            raise ValueError(f"light {k}: direction must be a non-zero finite 3-vector, got {d['direction']!r}")
+        if not (math.isfinite(r) and 0.0 <= r <= math.pi / 2):
+            raise ValueError(f"light {k}: radius must be between 0 and pi/2 radians, got {d['radius']!r}")
+        if e.shape != (3,) or not np.isfinite(e).all() or (e < 0).any():
+            raise ValueError(f"light {k}: irradiance must be 3 finite values >= 0, got {d['irradiance']!r}")
+        out.append({"direction": (s / np.linalg.norm(s)).tolist(), "radius": r, "irradiance": e.tolist()})
+    if len(out) > MAX_COMPACT_LIGHTS:
+        raise ValueError(f"the viewer draws at most {MAX_COMPACT_LIGHTS} compact lights, got {len(out)}")
+    return out
+
+
+def _vismap_bytes(tf, up: str) -> tuple[bytes, int]:
+    """(/api/vismap.bin, texels per vertex) of a transfer with visibility maps."""
+    from ..frames import to_sh_frame
+
+    v = len(tf.vertices)
+    head = np.zeros((v, 8), dtype="<f4")
+    head[:, :3] = to_sh_frame(np.asarray(tf.normals, dtype=np.float64), up)
+    head[:, 4:7] = np.asarray(tf.albedo, dtype=np.float64) / math.pi
+    bits = tf.visibility.bits
+    T = -(-bits.shape[1] // 16)
+    padded = np.zeros((v, 16 * T), dtype=np.uint8)
+    padded[:, :bits.shape[1]] = bits
+    return head.tobytes() + padded.tobytes(), T  # bytes 4w..4w+3 are word w, little-endian
 
 
 def _texels(c: int) -> int:
@@ -300,6 +358,13 @@ class ViewerServer:
         so the page's one mapping serves every convention.
     static_dir : path, optional
         Serve the page from this folder instead of the package's (tests).
+    lights : sequence, optional
+        Compact lights (:func:`check_lights`) the page adds with sharp shadows
+        through the first transfer's visibility maps (it must have them).
+    residual : (n², 3) array, optional
+        The SH light to relight with instead of the probe's coefficients: the
+        residual once ``lights`` are split out of it.  The background still
+        shows the probe.
 
     Use as a context manager (``with ViewerServer(...) as s: s.url``), or
     :meth:`start` / :meth:`close`.  The socket is bound when the object is
@@ -309,7 +374,7 @@ class ViewerServer:
     def __init__(self, transfer, probe, *, host: str = "127.0.0.1", port: int = 0, n_bands=None,
                  rotation=(0.0, 0.0, 0.0), exposure: float = 0.0, tonemap: str = "aces", camera=None,
                  flip: bool = False, window: str = "none", clamp_negative: bool = False, static_dir=None,
-                 convention: str | None = None):
+                 convention: str | None = None, lights=None, residual=None):
         if isinstance(port, bool) or not isinstance(port, (int, np.integer)):
             raise TypeError(f"port must be an integer, got {type(port).__name__}")
         if not 0 <= int(port) <= 65535:
@@ -335,6 +400,16 @@ class ViewerServer:
         self._static = self._static_files()
         if "/index.html" not in self._static:
             raise FileNotFoundError(f"viewer page not found: {self.static_dir / 'index.html'}")
+        self.lights = check_lights(lights or [])
+        if self.lights and tf0.visibility is None:
+            raise PrtbakeError("compact lights need a transfer baked with visibility maps (bake --visibility)")
+        self.residual = None
+        if residual is not None:
+            res_ = np.asarray(residual, dtype=np.float64)
+            if res_.ndim != 2 or res_.shape[1] != 3 or math.isqrt(res_.shape[0]) ** 2 != res_.shape[0] \
+                    or not np.isfinite(res_).all():
+                raise ValueError(f"residual must be finite (n², 3) SH coefficients, got shape {res_.shape}")
+            self.residual = res_
         self._payloads = self._build_payloads(tf0, up, camera, _angles(rotation), exposure, tonemap)
 
         self._httpd = _HTTPServer((host, int(port)), _Handler)
@@ -361,7 +436,7 @@ class ViewerServer:
     def _build_payloads(self, tf0, up, camera, angles, exposure, tonemap) -> dict:
         from ..render import frame_mesh, world_to_sh
 
-        light = np.asarray(self.lighting.coeffs, dtype=np.float64)
+        light = np.asarray(self.lighting.coeffs if self.residual is None else self.residual, dtype=np.float64)
         nl = math.isqrt(light.shape[0])
         V = np.asarray(tf0.vertices, dtype=np.float64)
         F = np.asarray(tf0.faces, dtype=np.int64)
@@ -380,7 +455,8 @@ class ViewerServer:
             from ..lighting import reconstruct_probe
 
             h = ANALYTIC_PROBE_HEIGHT
-            img = np.maximum(reconstruct_probe(light, h, 2 * h, up=up), 0.0).astype(np.float32)
+            img = np.maximum(reconstruct_probe(np.asarray(self.lighting.coeffs, dtype=np.float64), h, 2 * h, up=up),
+                             0.0).astype(np.float32)
             source_size = None
             kind = "sh-expansion"
         H, W = img.shape[:2]
@@ -408,7 +484,13 @@ class ViewerServer:
             "bounds": {"centre": centre.tolist(), "radius": radius, "lo": lo.tolist(), "hi": hi.tolist()},
             "closed": closed_surface(V, F),
             "rotation": angles, "exposure": exposure, "tonemap": tonemap,
+            "visibility": None, "lights": self.lights,
         }
+        if self.lights:
+            body, T = _vismap_bytes(tf0, up)
+            scene["visibility"] = {"res": tf0.visibility.res, "texels_per_vertex": T, "url": "/api/vismap.bin",
+                                   "layout": "equal-area octahedral bitmask (prtbake.visibility)"}
+            payloads["/api/vismap.bin"] = (body, "application/octet-stream")
         payloads["/api/scene.json"] = (json.dumps(scene).encode(), "application/json")
         payloads["/api/light.json"] = (json.dumps({
             "n_bands": nl, "coeffs": light.ravel().tolist(), "shape": [nl * nl, 3], "up": up,

@@ -83,6 +83,20 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
       st.spin = on === "camera" ? "camera" : on ? "light" : false;
       st.lastSpin = null; syncUI(); schedule();
     },
+    // the compact lights of scene.json (sharp shadows through the visibility maps): on or off
+    // (off: SH alone), and where they are now (R s_k, SH frame) with their cells' count
+    setCompactLights(on) {
+      if (!renderer.vismap) throw new RangeError("this scene has no compact lights with visibility maps");
+      renderer.vismap.setOn(on); invalidate(true);
+    },
+    compactLights() {
+      const vm = renderer.vismap;
+      if (!vm) return null;
+      renderer.vertexRadiance();  // brings the lights' state up to date
+      const last = vm.lastLights();
+      return { on: vm.isOn(), res: vm.res, lights: vm.lights.map((li, k) => ({
+        ...li, now: last ? last.directions[k] : null, cells: last ? last.counts[k] : 0 })) };
+    },
     vertexRadiance: () => renderer.vertexRadiance(),
     frameStats: () => renderer.frameStats(),
     render() { draw(); renderer.finish(); return renderer.frameStats(); },

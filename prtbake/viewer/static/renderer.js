@@ -10,19 +10,23 @@
 // (rotate the light again) and st.dirty (a frame is due).
 //
 // Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
-// the hit buffer (faces, barycentrics), 5 the per-vertex radiance.
+// the hit buffer (faces, barycentrics), 5 the per-vertex radiance, 6 and 7 vismap.js's (the
+// visibility maps and the compact lights' cell weights).
 
 import { cullBackFaces, viewProj } from "./camera.js";
 import { floatTexture, program } from "./gl.js";
 import { buildProxy } from "./lod.js";
+import { createVismapPass } from "./vismap.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
          TONEMAP_IDS } from "./shaders.js";
 
 // The renderer of one scene.  gl, canvas: the context (gl.js createContext) and its canvas; scene,
 // light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
 // (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
-// the float-texture transfer path even where the vertex attributes would do (?transfer=texture).
-export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture }) {
+// the float-texture transfer path even where the vertex attributes would do (?transfer=texture);
+// vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null).
+export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
+                                 vismapBuf = null }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
                lastPath: null, frames: 0, times: [], drawMs: [] };
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
@@ -139,6 +143,16 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   const feedback = gl.createTransformFeedback();
   const fullVao = gl.createVertexArray();
   const resolveProg = program(gl, FULL_VS, RESOLVE_FS);
+  // compact lights through the visibility maps: pass 1 then writes the SH radiance to shBuf, and
+  // vismap.js's pass adds the lights into radianceBuf
+  const vismap = vismapBuf ? createVismapPass(gl, scene, vismapBuf, feedback) : null;
+  let shBuf = null;
+  if (vismap) {
+    shBuf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, shBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, radTex.width * radTex.height * 16, gl.DYNAMIC_COPY);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  }
 
   // -- transfers (one texture per mode) ---------------------------------------------------------
   const modes = scene.modes.map((m, i) => {
@@ -232,7 +246,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     gl.bindVertexArray(m.vao);
     gl.enable(gl.RASTERIZER_DISCARD);
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
-    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, radianceBuf);
+    const withLights = vismap !== null && vismap.isOn();
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, withLights ? shBuf : radianceBuf);
     gl.beginTransformFeedback(gl.POINTS);
     gl.drawArrays(gl.POINTS, 0, nv);
     gl.endTransformFeedback();
@@ -240,6 +255,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
     gl.disable(gl.RASTERIZER_DISCARD);
     gl.bindVertexArray(null);
+    if (withLights) vismap.run(rs.R, shBuf, radianceBuf);
     gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
     gl.activeTexture(gl.TEXTURE5);
     gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
@@ -415,7 +431,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   }
 
   return {
-    nv, nf, nl, modes, proxy, maxTex,
+    nv, nf, nl, modes, proxy, maxTex, vismap,
     draw,                           // one frame now; returns whether back faces were culled
     finish: () => gl.finish(),
     snapshot: () => canvas.toDataURL("image/png"),  // the last frame drawn (in the same task)

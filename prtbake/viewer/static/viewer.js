@@ -25,6 +25,7 @@
 //   camera.js    the pinhole camera: view-projection, orbit, dolly, the culling rule
 //   renderer.js  every GL resource and the passes that draw a frame
 //   controls.js  the panel, the mouse and the frame loop
+//   vismap.js    compact lights through the baked visibility maps (sharp shadows)
 //   api.js       the hook window.prtbakeView
 // They are imported here dynamically, after the hook exists, so that one that fails to load (as
 // shrot.js, the SH rotation) rejects `ready` and shows the error on the page instead of leaving
@@ -56,6 +57,8 @@ async function main() {
   const [scene, light, meshBuf, probeBuf] = await Promise.all([
     fetchJSON("api/scene.json"), fetchJSON("api/light.json"), fetchBytes("api/mesh.bin"), fetchBytes("api/probe.bin")]);
   const transferBufs = await Promise.all(scene.modes.map((m) => fetchBytes(m.url.replace(/^\//, ""))));
+  const vismapBuf = scene.visibility && scene.lights && scene.lights.length
+    ? await fetchBytes(scene.visibility.url.replace(/^\//, "")) : null;
 
   const canvas = document.getElementById("view");
   const gl = createContext(canvas, showError);
@@ -77,7 +80,7 @@ async function main() {
   if (sizeParam && /^\d+x\d+$/.test(sizeParam)) st.fixedSize = sizeParam.split("x").map(Number);
 
   const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st,
-                                    forceTexture: url.searchParams.get("transfer") === "texture" });
+                                    forceTexture: url.searchParams.get("transfer") === "texture", vismapBuf });
   const panel = createPanel({ doc: document, st, renderer });
   const loop = createLoop({ st, renderer, panel });
   const api = createApi({ st, scene, renderer, loop, panel, sh });
