@@ -276,21 +276,12 @@ def save_transfer(path, result: TransferFile) -> Path:
     return path
 
 
-def _pack_vec4(flat: np.ndarray) -> list:
-    """(v, k) → list of (v, 4) float32 blocks, the last zero-padded."""
+def _pack_vec4(flat: np.ndarray, dtype=np.float32) -> list:
+    """(v, k) → list of (v, 4) ``dtype`` blocks, the last zero-padded."""
     v, k = flat.shape
     n = -(-k // 4)
-    padded = np.zeros((v, 4 * n), dtype=np.float32)
+    padded = np.zeros((v, 4 * n), dtype=dtype)
     padded[:, :k] = flat
-    return [np.ascontiguousarray(padded[:, 4 * i: 4 * i + 4]) for i in range(n)]
-
-
-def _pack_bytes4(bits: np.ndarray) -> list:
-    """(v, k) uint8 → list of (v, 4) uint8 blocks, the last zero-padded."""
-    v, k = bits.shape
-    n = -(-k // 4)
-    padded = np.zeros((v, 4 * n), dtype=np.uint8)
-    padded[:, :k] = bits
     return [np.ascontiguousarray(padded[:, 4 * i: 4 * i + 4]) for i in range(n)]
 
 
@@ -309,7 +300,7 @@ def _glb_bytes(a: dict) -> bytes:
     vis = a.get("visibility")
     vis_names = []
     if vis is not None:
-        vb = _pack_bytes4(vis.bits)
+        vb = _pack_vec4(vis.bits, np.uint8)
         vis_names = [f"_VISIBILITY{i}" for i in range(len(vb))]
         attrs.update(zip(vis_names, vb))
     meta = dict(a["meta"])

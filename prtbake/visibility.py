@@ -40,7 +40,7 @@ import numpy as np
 from .errors import PrtbakeError
 
 __all__ = ["LAYOUT", "MIN_RES", "MAX_RES", "MAX_DISK_POINTS", "octa_encode", "octa_decode", "cell_directions",
-           "cell_spacing", "wrap_cell", "disk_points", "bilinear_weights", "map_bytes", "pack_bits", "cell_weights",
+           "cell_spacing", "wrap_cell", "disk_points", "sunflower", "bilinear_weights", "map_bytes", "pack_bits", "cell_weights",
            "VisibilityMaps", "from_meta"]
 
 #: ``meta["visibility"]["layout"]``: the equal-area octahedral map (the only layout)
@@ -191,15 +191,26 @@ def disk_points(direction, radius: float, res: int) -> np.ndarray:
 
     K = ⌈π (2 radius / spacing)²⌉ clipped to [1, :data:`MAX_DISK_POINTS`]
     (spacing: :func:`cell_spacing`), so neighbouring points are at most about
-    half a cell apart until the cap; point i sits at the angle
-    radius·√((i + ½)/K) from the centre, turned by i times the golden angle.
+    half a cell apart until the cap (:func:`sunflower`).
 
     >>> disk_points([0.0, 0.0, 1.0], 0.0, 32).tolist()
     [[0.0, 0.0, 1.0]]
     """
-    s = _unit(direction)
     r = _check_radius(radius)
     k = int(min(MAX_DISK_POINTS, max(1, math.ceil(math.pi * (2.0 * r / cell_spacing(_check_res(res))) ** 2))))
+    return sunflower(direction, r, k)
+
+
+def sunflower(direction, radius: float, k: int) -> np.ndarray:
+    """(k, 3) unit directions evenly over the disk of half-angle ``radius`` about ``direction``.
+
+    Point i sits at the angle radius·√((i + ½)/k) from the centre, turned by
+    i times the golden angle (Vogel's sunflower); k = 1 is the centre.
+
+    >>> sunflower([0.0, 0.0, 1.0], 0.1, 5).shape
+    (5, 3)
+    """
+    s = _unit(direction)
     if k == 1:
         return s[None].copy()
     a = np.array([1.0, 0.0, 0.0]) if abs(s[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -207,7 +218,7 @@ def disk_points(direction, radius: float, res: int) -> np.ndarray:
     t /= np.linalg.norm(t)
     b = np.cross(s, t)
     i = np.arange(k)
-    rho = r * np.sqrt((i + 0.5) / k)
+    rho = float(radius) * np.sqrt((i + 0.5) / k)
     th = i * (math.pi * (3.0 - math.sqrt(5.0)))
     return (np.cos(rho)[:, None] * s
             + np.sin(rho)[:, None] * (np.cos(th)[:, None] * t + np.sin(th)[:, None] * b))

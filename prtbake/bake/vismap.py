@@ -4,12 +4,17 @@ A vertex's map (:mod:`prtbake.visibility`) has a bit per cell of the
 equal-area octahedral map in the SH frame.  The pass traces, from the same
 ray origins as the direct pass, one ray towards each cell's centre (turned
 into the world frame by Pᵀ, docs/conventions.md) whose direction is above
-the vertex's tangent plane; cells below it are stored as occluded (the
-surface hides them, and their light has n·s ≤ 0 anyway), which halves the
-rays.  Nothing is random, so a chunk's bits depend only on its vertices:
+the vertex's tangent plane; cells below it are stored as occluded without a
+ray (the surface hides them, and a light there has n·s ≤ 0 anyway), which
+halves the rays.  Every such cell is traced: a coarse-to-fine variant that
+traces every other cell and fills in where its neighbours agree takes 36 %
+of the rays with the same sun-shadow error on the demo scene and the bunny,
+but loses occluders under about three cells wide (docs/visibility.md).
+
+Nothing is random, so a chunk's bits depend only on its vertices:
 bit-identical for any worker count and on the Dask route.  Rays go to
-Embree grouped per vertex (the fast order) in blocks of
-:data:`VISMAP_BLOCK_RAYS`, so memory is O(block), whatever the resolution.
+Embree grouped per vertex (the fast order) in blocks of at most
+:data:`VISMAP_BLOCK_RAYS`, so memory is O(block) whatever the resolution.
 """
 
 from __future__ import annotations
@@ -38,31 +43,37 @@ class VismapResult(NamedTuple):
     stats: Stats
 
 
+def _trace(plan: Plan, ids: np.ndarray, world32: np.ndarray, mask: np.ndarray, vis: np.ndarray,
+           stats: Stats) -> None:
+    """Trace the cells ``mask`` (K, m) of the vertices ``ids`` and write their bits into ``vis`` (K, m)."""
+    m = mask.shape[1]
+    per_vertex = mask.sum(axis=1)
+    rows = max(1, VISMAP_BLOCK_RAYS // max(1, m))
+    flat_vis = vis.reshape(-1)
+    for s in range(0, len(ids), rows):
+        flat = np.flatnonzero(mask[s:s + rows])  # row-major: grouped per vertex
+        if len(flat) == 0:
+            continue
+        o = np.repeat(plan.origins32[ids[s:s + rows]], per_vertex[s:s + rows], axis=0)
+        d = np.take(world32, flat % m, axis=0)
+        t0 = time.perf_counter()
+        occ = plan.scene.occluded_internal(o, d)
+        stats.ray_seconds += time.perf_counter() - t0
+        stats.rays += len(o)
+        flat_vis[s * m + flat] = ~occ
+
+
 def vismap_chunk(plan: Plan, k: int) -> VismapResult:
     """The visibility maps of chunk k at ``plan.st.visibility`` cells per side."""
     t_start = time.perf_counter()
     res = plan.st.visibility
     ids = chunk_ids(plan, k)
-    world = (cell_directions(res) @ plan.P).astype(np.float32)  # d_world = Pᵀ d_sh, as rows
-    normals = plan.frames[ids][:, :, 2]
-    above = normals @ world.T.astype(np.float64) > 0  # (K, m)
+    world = cell_directions(res) @ plan.P  # d_world = Pᵀ d_sh, as rows
+    world32 = np.ascontiguousarray(world, dtype=np.float32)
+    above = plan.frames[ids][:, :, 2] @ world.T > 0  # (K, m): the normal is the frame's third column
     vis = np.zeros(above.shape, dtype=bool)
     stats = Stats()
-    per_vertex = above.sum(axis=1)
-    rows = max(1, VISMAP_BLOCK_RAYS // max(1, above.shape[1]))
-    for s in range(0, len(ids), rows):
-        blk = slice(s, s + rows)
-        a = above[blk]
-        vi, cj = np.nonzero(a)  # row-major: grouped per vertex
-        if len(vi) == 0:
-            continue
-        o = np.repeat(plan.origins32[ids[blk]], per_vertex[blk], axis=0)
-        d = np.ascontiguousarray(world[cj])
-        t0 = time.perf_counter()
-        occ = plan.scene.occluded_internal(np.ascontiguousarray(o), d)
-        stats.ray_seconds += time.perf_counter() - t0
-        stats.rays += len(o)
-        vis[s + vi, cj] = ~occ
+    _trace(plan, ids, world32, above, vis, stats)
     bits = pack_bits(vis)  # (K, map_bytes(res))
     stats.busy_seconds = time.perf_counter() - t_start
     return VismapResult(ids, bits, stats)

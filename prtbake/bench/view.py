@@ -22,6 +22,14 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
   it shows the background through the holes, so it is a what-if, not the default.
 
+* ``light + sun turning``: the light turns every frame with a compact light (a sun of 0.267°)
+  added through the bake's visibility maps (``--visibility``, default auto; bench view bakes them),
+  the shader's map lookup for each vertex every frame — what dragging a sharp-shadowed sun costs; the
+  other cases run with the compact light switched off (``setCompactLights(false)``), so ``light
+  turning`` is its SH-only peer in the same run.  The sun is added on top of the probe's own SH (the
+  split that takes it out of the probe is :mod:`prtbake.lighting.compact`'s), which changes the
+  picture, not the work.
+
 Each case is measured for both transfer paths the page has (vertex attributes, its default up to
 16 texels a vertex; the float texture it falls back to above that, forced with
 ``?transfer=texture``), interleaved, ``--repeats`` times; the median is printed with its ratio to
@@ -47,6 +55,8 @@ HELP = "frame rate of the WebGL2 viewer in headless Chromium (software) for the 
 
 #: the viewer's frame-rate target
 TARGET_FPS = 30.0
+#: the compact light of the "light + sun turning" case: the sun's angular radius, 0.267° in radians
+SUN_RADIUS = 0.00466
 #: the browser tests' Chromium flags (and a few that keep a fresh profile quiet)
 CHROMIUM_ARGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--no-first-run", "--disable-component-update", "--disable-sync")
@@ -70,6 +80,9 @@ def add_arguments(p):
     p.add_argument("--seconds", type=float, default=2.0, help="measured seconds per case (default 2)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats; the median is printed (default 3)")
     p.add_argument("--exposure", type=float, default=0.0, help="the page's exposure in stops (default 0)")
+    p.add_argument("--visibility", default="auto", metavar="auto|N|off",
+                   help="visibility maps baked with the mesh for the 'light + sun turning' case (default auto; "
+                        "off: no sun case)")
     p.add_argument("--screenshot", default=None, metavar="FILE.png", help="also save a screenshot of the page")
     p.add_argument("--rotate", default="60,15,0", metavar="YAW,PITCH,ROLL",
                    help="light rotation for --screenshot (default 60,15,0)")
@@ -183,11 +196,24 @@ def run(args) -> int:
         if not mesh.is_file():
             raise FileNotFoundError(f"mesh not found: {mesh} (give --mesh or --transfer)")
         t0 = time.perf_counter()
-        tf = bake(mesh, args.bands, "shadowed", samples=args.samples, seed=0)
-        what = f"{mesh.name} baked at {args.bands} bands, {args.samples} samples in {time.perf_counter() - t0:.1f} s"
+        from ..commands.bake import parse_visibility
+
+        vis = parse_visibility(args.visibility, "shadowed")
+        tf = bake(mesh, args.bands, "shadowed", samples=args.samples, seed=0, visibility=vis)
+        what = f"{mesh.name} baked at {args.bands} bands, {args.samples} samples" + (
+            f", {tf.visibility.res}² visibility maps" if tf.visibility is not None else "") + \
+            f" in {time.perf_counter() - t0:.1f} s"
     driver, profile = start_chromium(window)
     try:
-        with ViewerServer(tf, probe, exposure=args.exposure, window=args.window) as server:
+        lights = []
+        if tf.visibility is not None and args.visibility != "off":
+            import numpy as np
+
+            from ..frames import to_sh_frame
+
+            s = to_sh_frame(np.array([0.5, 0.8, 0.3]) / np.linalg.norm([0.5, 0.8, 0.3]), tf.up)
+            lights = [{"direction": s.tolist(), "radius": SUN_RADIUS, "irradiance": [3.0, 2.9, 2.7]}]
+        with ViewerServer(tf, probe, exposure=args.exposure, window=args.window, lights=lights) as server:
             base = f"{server.url}?size={w}x{h}"
             load_page(driver, base)
             info = driver.execute_script("return window.prtbakeView.glInfo()")
@@ -211,9 +237,14 @@ def run(args) -> int:
                         cases[2:2] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
                                       ("orbit, coarse", "camera", None, {"half": False, "mesh": True})]
                         cases.append(("orbit full + cull", "camera", True, False))
+                    if lights:
+                        cases.insert(1, ("light + sun turning", "light", None, True))
                     for case, spin, cull, lod in cases:
                         driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
                                               "window.prtbakeView.setLod(arguments[1])", cull, lod)
+                        if lights:
+                            driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
+                                                  case == "light + sun turning")
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
                     driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
             print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
@@ -231,6 +262,14 @@ def run(args) -> int:
             print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
                   f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
+            if lights:
+                sun = statistics.median(x[0] for x in results[("light + sun turning", "attributes")])
+                ratios = [a[0] / b[0] for a, b in zip(results[("light + sun turning", "attributes")],
+                                                      results[("light turning", "attributes")], strict=True)]
+                print(f"default path, light + sun turning every frame ({tf.visibility.res}² maps): {sun:.1f} fps = "
+                      f"{sun / TARGET_FPS:.2f} x the {TARGET_FPS:.0f} fps target ("
+                      f"{'meets' if sun >= TARGET_FPS else 'misses'} it); {statistics.median(ratios):.2f} x the "
+                      f"SH-only frame rate (median of paired repeats)")
             orbit = statistics.median(x[0] for x in results[("camera orbiting", "attributes")])
             print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")

@@ -108,7 +108,7 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
     return v
 
 
-def _visibility(text: str, mode: str):
+def parse_visibility(text: str, mode: str):
     """``--visibility auto|N|off`` checked: "auto", "off" or the resolution."""
     from ..visibility import MAX_RES, MIN_RES
 
@@ -188,7 +188,7 @@ def run(args) -> int:
 
     if args.refine not in REFINE_MODES:
         raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
-    visibility = _visibility(args.visibility, args.mode)
+    visibility = parse_visibility(args.visibility, args.mode)
     if visibility != "off" and args.refine == "auto":
         raise PrtbakeError("--visibility cannot be combined with --refine auto (the refined mesh's maps are not "
                            "baked); bake the refined mesh again with --visibility")

@@ -52,19 +52,6 @@ def add_arguments(p):
     p.add_argument("--suns", type=int, default=None, help="light directions (default 8; quick 2)")
 
 
-def sunflower(direction: np.ndarray, radius: float, k: int) -> np.ndarray:
-    """(k, 3) unit directions evenly over the disk of half-angle ``radius`` about unit ``direction``."""
-    s = np.asarray(direction, dtype=np.float64)
-    a = np.array([1.0, 0.0, 0.0]) if abs(s[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    t = np.cross(s, a)
-    t /= np.linalg.norm(t)
-    b = np.cross(s, t)
-    i = np.arange(k)
-    rho = radius * np.sqrt((i + 0.5) / k)
-    th = i * (math.pi * (3.0 - math.sqrt(5.0)))
-    return np.cos(rho)[:, None] * s + np.sin(rho)[:, None] * (np.cos(th)[:, None] * t + np.sin(th)[:, None] * b)
-
-
 def sun_directions(n: int, up: str, seed: int = 0) -> np.ndarray:
     """(n, 3) world directions above the horizon, elevations spread from 8° to 75°, seeded azimuths."""
     rng = np.random.default_rng(seed)
@@ -93,6 +80,8 @@ class Truth:
 
     def visible(self, direction: np.ndarray, radius: float) -> np.ndarray:
         """(n,) the fraction of :data:`TRUTH_RAYS` rays over the disk that escape, per subset vertex."""
+        from ..visibility import sunflower
+
         d = sunflower(direction, radius, TRUTH_RAYS).astype(np.float32)
         n = len(self.u)
         o = np.repeat(self.plan.origins32[self.u], len(d), axis=0)

@@ -1,7 +1,8 @@
 // gl.js: the small WebGL2 helpers every pass uses; no state of its own.
 //
-// Owns: compiling and linking a program with its uniform locations (program), and creating a
-// nearest-filtered, edge-clamped 2-D texture on a given texture unit (floatTexture).  Which unit
+// Owns: compiling and linking a program with its uniform locations (program), creating a
+// nearest-filtered, edge-clamped 2-D texture on a given texture unit (floatTexture), and running a
+// per-vertex pass whose output is captured by transform feedback (capturePoints).  Which unit
 // holds which texture is the renderer's business (renderer.js lists them).
 
 function compile(gl, type, src) {
@@ -40,6 +41,21 @@ export function floatTexture(gl, unitIndex, internal, format, width, height, dat
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
   return t;
+}
+
+// Draw `count` points with the bound program and vertex array, nothing rasterised, the varyings
+// captured by transform feedback `feedback` into the buffer `out`.
+export function capturePoints(gl, feedback, out, count) {
+  gl.enable(gl.RASTERIZER_DISCARD);
+  gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
+  gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, out);
+  gl.beginTransformFeedback(gl.POINTS);
+  gl.drawArrays(gl.POINTS, 0, count);
+  gl.endTransformFeedback();
+  gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
+  gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
+  gl.disable(gl.RASTERIZER_DISCARD);
+  gl.bindVertexArray(null);
 }
 
 // The canvas's WebGL2 context as the page draws it: no multisampling (one sample per pixel, like

@@ -14,7 +14,7 @@
 // visibility maps and the compact lights' cell weights).
 
 import { cullBackFaces, viewProj } from "./camera.js";
-import { floatTexture, program } from "./gl.js";
+import { capturePoints, floatTexture, program } from "./gl.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
@@ -244,17 +244,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniform1i(m.prog.u.uColoured, m.coloured ? 1 : 0);
     }
     gl.bindVertexArray(m.vao);
-    gl.enable(gl.RASTERIZER_DISCARD);
-    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
     const withLights = vismap !== null && vismap.isOn();
-    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, withLights ? shBuf : radianceBuf);
-    gl.beginTransformFeedback(gl.POINTS);
-    gl.drawArrays(gl.POINTS, 0, nv);
-    gl.endTransformFeedback();
-    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
-    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
-    gl.disable(gl.RASTERIZER_DISCARD);
-    gl.bindVertexArray(null);
+    capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, nv);
     if (withLights) vismap.run(rs.R, shBuf, radianceBuf);
     gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
     gl.activeTexture(gl.TEXTURE5);

@@ -14,7 +14,7 @@
 //
 // Texture units: 6 the maps, 7 the lights' cell weights.
 
-import { floatTexture, program } from "./gl.js";
+import { capturePoints, floatTexture, program } from "./gl.js";
 
 export const MAX_LIGHTS = 4;
 // the most disk points per light (prtbake.visibility.MAX_DISK_POINTS), so at most 4x that many cells
@@ -242,16 +242,7 @@ export function createVismapPass(gl, scene, buf, feedback) {
     gl.uniform1fv(U.uRadius, Float32Array.from({ length: MAX_LIGHTS }, (_, k) => (lights[k] ? lights[k].radius : 0)));
     gl.uniform3fv(U.uE, pad(lights.map((li) => li.irradiance), MAX_LIGHTS, 3));
     gl.bindVertexArray(vaoFor(inBuf));
-    gl.enable(gl.RASTERIZER_DISCARD);
-    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, feedback);
-    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, outBuf);
-    gl.beginTransformFeedback(gl.POINTS);
-    gl.drawArrays(gl.POINTS, 0, nv);
-    gl.endTransformFeedback();
-    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
-    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
-    gl.disable(gl.RASTERIZER_DISCARD);
-    gl.bindVertexArray(null);
+    capturePoints(gl, feedback, outBuf, nv);
   }
 
   return {
