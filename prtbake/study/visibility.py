@@ -4,8 +4,11 @@ For each mesh (the demo scene, ``scenes/sphere.toml``, and the bunny of the
 shared data when present) and each map resolution N the study
 
 * times the bake with ``visibility=N`` against the default shadowed bake,
-  interleaved in pairs in the same run (:func:`prtbake.bench.interleaved`:
-  the machine is shared, so only the ratio of the medians is quoted);
+  interleaved in pairs in the same run (:func:`prtbake.bench.interleaved`),
+  in wall time and in this process's CPU time (all its threads): where other
+  work shares the cores, the wall ratio moves with that work's load from one
+  pair to the next while the CPU ratio measures the bakes' own work, so the
+  pick uses the median CPU ratio of the pairs;
 * measures the shadow error of the maps for compact lights of two radii
   (the real sun, 0.267°, and a 3° disk) from several directions: on a
   vertex subset, the truth is the visible fraction of the light's disk
@@ -26,6 +29,8 @@ the resolution it picks: the lowest error among the resolutions within
 from __future__ import annotations
 
 import math
+import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,6 +47,22 @@ TARGET_BYTES = 1024
 TARGET_BAKE_RATIO = 4.0
 #: rays per vertex of the directly traced truth (sunflower points over the disk)
 TRUTH_RAYS = 256
+
+
+class Row(NamedTuple):
+    """One mesh, resolution and light radius of the study (a row of visibility.csv)."""
+
+    mesh: str
+    vertices: int
+    res: int
+    bytes_per_vertex: int
+    bake_cpu_ratio: float  # median over the pairs of CPU(maps) / CPU(default bake)
+    bake_wall_ratio: float  # the same in wall time
+    base_seconds: float  # median wall seconds of the default bake
+    maps_seconds: float  # and of the bake with maps
+    light_radius_deg: float
+    rel_error: float  # ‖cos·(V_map − V_true)‖ / ‖cos·V_true‖ over the subset and the light directions
+    gross_fraction: float  # lit vertices whose V is off by more than ½
 
 
 def add_arguments(p):
@@ -123,8 +144,8 @@ def _parse_res(text, quick):
     return vals
 
 
-def measure(sm, resolutions, n_vertices: int, repeats: int, n_suns: int, log=print):
-    """Rows (mesh, vertices, res, bytes, bake_ratio, base_s, maps_s, radius_deg, rel_error, gross) for one mesh."""
+def measure(sm, resolutions, n_vertices: int, repeats: int, n_suns: int, log=print) -> list:
+    """The :class:`Row` s of one mesh: each resolution, each light radius."""
     from ..bake import bake
     from ..bench import interleaved
     from ..frames import sh_frame_matrix
@@ -138,56 +159,67 @@ def measure(sm, resolutions, n_vertices: int, repeats: int, n_suns: int, log=pri
     rows = []
     for res in resolutions:
         held = {}
+        cpu = {"base": [], "maps": []}
+
+        def timed(key, **kw):
+            c0 = time.process_time()
+            tf = bake(mesh, seed=0, **kw)
+            cpu[key].append(time.process_time() - c0)
+            return tf
 
         def with_maps(res=res):
-            held["tf"] = bake(mesh, seed=0, visibility=res)
+            held["tf"] = timed("maps", visibility=res)
 
-        t_base, t_maps = interleaved(lambda: bake(mesh, seed=0), with_maps, repeats, alternate=True)
-        ratio = float(np.median(t_maps / t_base))
+        t_base, t_maps = interleaved(lambda: timed("base"), with_maps, repeats, alternate=True)
+        # the first call of each is interleaved's untimed warm-up
+        cpu_ratio = float(np.median(np.array(cpu["maps"][1:]) / np.array(cpu["base"][1:])))
+        wall_ratio = float(np.median(t_maps / t_base))
         maps = held["tf"].visibility
         for radius in RADII:
             err, gross = shadow_errors(maps, truth, suns, radius, P)
-            rows.append((sm.name, mesh.n_vertices, res, map_bytes(res), ratio, float(np.median(t_base)),
-                         float(np.median(t_maps)), math.degrees(radius), err, gross))
-        log(f"  {sm.name} N={res}: {map_bytes(res)} B/vertex, bake x{ratio:.2f}, sun error "
-            f"{rows[-2][8]:.3f}, 3-degree light error {rows[-1][8]:.3f}")
+            rows.append(Row(sm.name, mesh.n_vertices, res, map_bytes(res), cpu_ratio, wall_ratio,
+                            float(np.median(t_base)), float(np.median(t_maps)), math.degrees(radius), err, gross))
+        log(f"  {sm.name} N={res}: {map_bytes(res)} B/vertex, bake x{cpu_ratio:.2f} CPU (x{wall_ratio:.2f} wall), "
+            f"sun error {rows[-2].rel_error:.3f}, 3-degree light error {rows[-1].rel_error:.3f}")
     return rows
+
+
+def _is_sun(r: Row) -> bool:
+    return abs(r.light_radius_deg - math.degrees(RADII[0])) < 1e-9
 
 
 def pick(rows) -> int | None:
     """The resolution with the lowest sun error (worst over the meshes) within both targets on every mesh."""
     by_res: dict = {}
     for r in rows:
-        by_res.setdefault(r[2], []).append(r)
-    ok = {}
-    for res, rr in by_res.items():
-        if all(r[3] <= TARGET_BYTES and r[4] <= TARGET_BAKE_RATIO for r in rr):
-            ok[res] = max(r[8] for r in rr if abs(r[7] - math.degrees(RADII[0])) < 1e-9)
+        by_res.setdefault(r.res, []).append(r)
+    ok = {res: max(r.rel_error for r in rr if _is_sun(r)) for res, rr in by_res.items()
+          if all(r.bytes_per_vertex <= TARGET_BYTES and r.bake_cpu_ratio <= TARGET_BAKE_RATIO for r in rr)}
     return min(ok, key=lambda k: (ok[k], k)) if ok else None
 
 
 def chart(rows, path, chosen):
     plt = kit.pyplot(NAME)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    meshes = sorted({r[0] for r in rows})
-    markers = {0: "o", 1: "s"}
+    meshes = sorted({r.mesh for r in rows})
     for mi, name in enumerate(meshes):
         for ri, radius in enumerate(RADII):
-            rr = sorted((r for r in rows if r[0] == name and abs(r[7] - math.degrees(radius)) < 1e-9),
-                        key=lambda r: r[2])
+            rr = sorted((r for r in rows if r.mesh == name and abs(r.light_radius_deg - math.degrees(radius)) < 1e-9),
+                        key=lambda r: r.res)
             if not rr:
                 continue
-            lab = f"{name}, {math.degrees(radius):.3g}° light"
-            ls = "-" if ri == 0 else "--"
-            axes[0].plot([r[3] for r in rr], [r[8] for r in rr], ls, marker=markers[mi % 2], label=lab)
-            axes[1].plot([r[4] for r in rr], [r[8] for r in rr], ls, marker=markers[mi % 2], label=lab)
-            for r in rr:
-                axes[0].annotate(str(r[2]), (r[3], r[8]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            style = dict(ls="-" if ri == 0 else "--", marker="os"[mi % 2],
+                         label=f"{name}, {math.degrees(radius):.3g}° light")
+            for ax, x in ((axes[0], [r.bytes_per_vertex for r in rr]), (axes[1], [r.bake_cpu_ratio for r in rr])):
+                ax.plot(x, [r.rel_error for r in rr], **style)
+                if ri == 0:
+                    for xi, r in zip(x, rr):
+                        ax.annotate(str(r.res), (xi, r.rel_error), fontsize=7, xytext=(3, 3), textcoords="offset points")
     axes[0].axvline(TARGET_BYTES, color="grey", lw=0.8, ls=":")
     axes[0].set_xscale("log")
-    axes[0].set_xlabel("storage per vertex (bytes, labels: N)")
+    axes[0].set_xlabel("storage per vertex (bytes; labels: N)")
     axes[1].axvline(TARGET_BAKE_RATIO, color="grey", lw=0.8, ls=":")
-    axes[1].set_xlabel("bake time / default shadowed bake (median of pairs)")
+    axes[1].set_xlabel("bake CPU time / default shadowed bake (median of pairs)")
     for ax in axes:
         ax.set_yscale("log")
         ax.set_ylabel("relative L2 error of max(0, n.s) V")
@@ -219,23 +251,23 @@ def run(args) -> int:
     from ..bake import AUTO_VISIBILITY_RES
 
     chosen = pick(rows)
-    header = ["mesh", "vertices", "res", "bytes_per_vertex", "bake_ratio", "base_seconds", "maps_seconds",
-              "light_radius_deg", "rel_error", "gross_fraction"]
-    kit.write_csv(out / "visibility.csv", header, rows)
+    kit.write_csv(out / "visibility.csv", list(Row._fields), rows)
     chart(rows, out / "visibility.png", chosen)
     lines = ["# Visibility maps: storage and bake cost against the shadow error", "",
              f"Meshes: {'; '.join(sm.source for sm in meshes)}. {n_suns} light directions (elevations 8-75°), "
              f"error on {n_vertices} vertices per mesh against {TRUTH_RAYS} traced rays per vertex over the "
-             f"light's disk; bake times are medians of {repeats} interleaved pairs with the default shadowed bake "
-             "(256 samples, 4 bands) on this machine's shared cores: quote the ratios only.", "",
-             "| mesh | N | bytes/vertex | bake ratio | light radius (°) | rel. error | gross |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r[0]} | {r[2]} | {r[3]} | {kit.fmt(r[4])} | {kit.fmt(r[7])} | {kit.fmt(r[8])} | {kit.fmt(r[9])} |"
-              for r in rows]
+             f"light's disk; bake costs are medians of {repeats} interleaved pairs with the default shadowed bake "
+             "(256 samples, 4 bands) on this machine's shared cores, in this process's CPU time and in wall "
+             "time: quote the ratios only.", "",
+             "| mesh | N | bytes/vertex | bake ratio (CPU) | (wall) | light radius (°) | rel. error | gross |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r.mesh} | {r.res} | {r.bytes_per_vertex} | {kit.fmt(r.bake_cpu_ratio)} | "
+              f"{kit.fmt(r.bake_wall_ratio)} | {kit.fmt(r.light_radius_deg)} | {kit.fmt(r.rel_error)} | "
+              f"{kit.fmt(r.gross_fraction)} |" for r in rows]
     lines += ["", f"Picked for `--visibility auto`: N = {chosen} (lowest sun error within {TARGET_BYTES} bytes per "
-                  f"vertex and {TARGET_BAKE_RATIO:g}x the default bake on every mesh); the baker's "
+                  f"vertex and {TARGET_BAKE_RATIO:g}x the default bake's CPU time on every mesh); the baker's "
                   f"AUTO_VISIBILITY_RES is {AUTO_VISIBILITY_RES}."]
     kit.write_text(out / "visibility.md", "\n".join(lines) + "\n")
-    print("\n".join(lines[-1:]))
+    print(lines[-1])
     print(f"wrote visibility.csv, visibility.png and visibility.md in {out}")
     return 0
