@@ -461,3 +461,38 @@ def test_the_demo_prints_a_view_command_that_serves(tmp_path, capsys):
     argv = shlex.split(lines[0], comments=True)
     assert argv[3:5] == ["view", str(tmp_path / "demo" / "transfer.npz")]
     _serve_and_interrupt(argv[3:] + ["--port", "0", "--no-browser"])
+
+
+def test_compact_lights_payload_and_checks(bakes):
+    """``lights=`` needs visibility maps; with them scene.json lists the lights and /api/vismap.bin holds
+    the normals, albedo and the maps' bytes as the page reads them."""
+    from prtbake.frames import to_sh_frame
+
+    lights = [{"direction": [0.0, 0.0, 2.0], "radius": 0.01, "irradiance": [1.0, 2.0, 3.0]}]
+    with pytest.raises(PrtbakeError, match="bake --visibility"):
+        ViewerServer(bakes["shadowed"], str(SKY), lights=lights)
+    tf = bake(bakes["mesh"], 3, "shadowed", samples=16, seed=0, workers=1, visibility=10)
+    for bad, msg in (([{"direction": [0, 0, 0], "radius": 0.1, "irradiance": [1, 1, 1]}], "direction"),
+                     ([{"direction": [0, 0, 1], "radius": 2.0, "irradiance": [1, 1, 1]}], "radius"),
+                     ([{"direction": [0, 0, 1], "radius": 0.1, "irradiance": [1, -1, 1]}], "irradiance"),
+                     (lights * 5, "at most 4")):
+        with pytest.raises(ValueError, match=msg):
+            ViewerServer(tf, str(SKY), lights=bad)
+    residual = np.full((9, 3), 0.25)
+    with ViewerServer(tf, str(SKY), lights=lights, residual=residual) as server:
+        scene = json.loads(_get(server, "/api/scene.json")[2])
+        assert scene["lights"] == [{"direction": [0.0, 0.0, 1.0], "radius": 0.01, "irradiance": [1.0, 2.0, 3.0]}]
+        assert scene["visibility"]["res"] == 10 and scene["visibility"]["texels_per_vertex"] == 1  # 13 bytes
+        light = json.loads(_get(server, "/api/light.json")[2])
+        assert np.array_equal(np.reshape(light["coeffs"], (9, 3)), residual)
+        status, _, body = _get(server, "/api/vismap.bin")
+        v = len(tf.vertices)
+        assert status == 200 and len(body) == v * 32 + v * 16
+        head = np.frombuffer(body[:v * 32], dtype="<f4").reshape(v, 8)
+        np.testing.assert_array_equal(head[:, :3], to_sh_frame(tf.normals, "y").astype(np.float32))
+        np.testing.assert_array_equal(head[:, 4:7], (tf.albedo / np.pi).astype(np.float32))
+        maps = np.frombuffer(body[v * 32:], dtype=np.uint8).reshape(v, 16)
+        assert np.array_equal(maps[:, :13], tf.visibility.bits) and not maps[:, 13:].any()
+    with ViewerServer(tf, str(SKY)) as server:  # no lights: no payload, the viewer as before
+        assert json.loads(_get(server, "/api/scene.json")[2])["lights"] == []
+        assert _get(server, "/api/vismap.bin")[0] == 404
