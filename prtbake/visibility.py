@@ -256,6 +256,9 @@ def cell_weights(res: int, direction, radius: float):
     return u[keep], wsum[keep]
 
 
+_BYTE_VALUES = np.arange(256, dtype=np.int64)
+
+
 @dataclass
 class VisibilityMaps:
     """Per-vertex visibility over the sphere, as equal-area octahedral bitmasks in the SH frame.
@@ -311,7 +314,16 @@ class VisibilityMaps:
         [1.0, 1.0]
         """
         cells, w = cell_weights(self.res, direction, radius)
-        return self.cells(cells, index).astype(np.float64) @ w
+        rows = self.bits if index is None else self.bits[np.asarray(index)]
+        # per byte of the map that the light's cells fall in, a 256-entry table of the weighted sum of
+        # its bits: one gather a byte instead of a float array of every cell of every vertex
+        byte, shift = cells >> 3, 7 - (cells & 7)
+        out = np.zeros(rows.shape[0])
+        for b in np.unique(byte):
+            sel = byte == b
+            table = ((_BYTE_VALUES[:, None] >> shift[sel][None, :]) & 1) @ w[sel]  # (256,)
+            out += table[rows[:, b]]
+        return out
 
     def lookup_many(self, directions, radii, index=None) -> np.ndarray:
         """(v, k) float64: :meth:`lookup` for k lights, ``directions`` (k, 3) and ``radii`` (k,) rad."""

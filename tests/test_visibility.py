@@ -142,7 +142,9 @@ def test_weights_sum_to_one_and_lookup_is_their_product():
         cells, w = cell_weights(res, s, r)
         # ≤ 4·64 non-negative float64 terms summed: 1e-12 relative
         assert w.min() > 0 and abs(w.sum() - 1.0) < 1e-12
-        np.testing.assert_allclose(m.lookup(s, r), vis[:, cells].astype(float) @ w, rtol=0, atol=1e-15)
+        # the same terms summed in another order (per byte of the map): at most 256 terms in [0, 1],
+        # so 256 ulps of 1 (6e-14) bound the difference
+        np.testing.assert_allclose(m.lookup(s, r), vis[:, cells].astype(float) @ w, rtol=0, atol=6e-14)
         np.testing.assert_array_equal(m.lookup(s, r, index=[3, 1]), m.lookup(s, r)[[3, 1]])
     many = m.lookup_many(_sphere_dirs(3, 8), [0.0, 0.05, 0.3])
     assert many.shape == (7, 3) and many.min() >= 0 and many.max() <= 1
