@@ -433,7 +433,8 @@ def transfer_visibility(tf, *, samples: int = RAY_VISIBILITY_SAMPLES):
     return RayVisibility(RayScene(tf.vertices, tf.faces), tf.vertices, tf.normals, up=tf.up, samples=samples)
 
 
-def split_for_transfer(tf, lighting, *, tol: float | None = None, window: str = "none", visibility=None):
+def split_for_transfer(tf, lighting, *, tol: float | None = None, window: str = "none", visibility=None,
+                       max_lights: int | None = None):
     """:func:`prtbake.lighting.compact.split_lighting` for a transfer file, the error measured with its visibility."""
     from .bake.settings import DEFAULT_TOL
     from .lighting.compact import split_lighting
@@ -441,7 +442,7 @@ def split_for_transfer(tf, lighting, *, tol: float | None = None, window: str = 
     vis = transfer_visibility(tf) if visibility is None else visibility
     return split_lighting(lighting, tf.transfer, tol=DEFAULT_TOL if tol is None else tol, window=window,
                           visibility=vis, normals_sh=to_sh_frame(np.asarray(tf.normals, dtype=np.float64), tf.up),
-                          albedo=tf.albedo)
+                          albedo=tf.albedo, max_lights=max_lights)
 
 
 def relighter_for_transfer(tf, split, visibility=None) -> SplitRelighter:

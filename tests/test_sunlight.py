@@ -331,3 +331,21 @@ def test_bake_with_probe_writes_the_lights(tmp_path):
     assert np.allclose(light["irradiance"], 2 * math.pi)
     assert light["radius"] == pytest.approx(math.radians(0.2665))
     assert meta["light_split"]["frame"] == "sh"
+
+
+def test_viewer_gets_the_split_lights_and_residual(scene):
+    import argparse
+
+    from prtbake.commands.view import _split
+
+    tf = scene[0]
+    maps = _traced_maps(scene, 16)
+    with_maps = type(tf)(**{**tf.__dict__, "visibility": maps, "meta": {**tf.meta, "visibility": maps.meta}})
+    spec = "sun-sky:elev=40:az=30"
+    lit = Lighting(analytic_light(spec, 6, "y"), None, "y", spec)
+    lights, residual = _split(argparse.Namespace(no_split=False, window="none"), with_maps, lit)
+    (sun,) = lights
+    assert sun.radius == pytest.approx(math.radians(0.2665))
+    assert np.allclose(residual, sun_and_sky(sun.direction, 6, sun_rgb=(0.0, 0.0, 0.0)), atol=1e-12)
+    assert _split(argparse.Namespace(no_split=True, window="none"), with_maps, lit) == (None, None)
+    assert _split(argparse.Namespace(no_split=False, window="none"), tf, lit) == (None, None)  # no maps

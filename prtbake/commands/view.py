@@ -64,6 +64,20 @@ def _has_desktop() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def _split(args, tf, lighting):
+    """(compact lights, residual SH) the page draws: split when the transfer has visibility maps (not --no-split)."""
+    if args.no_split or tf.visibility is None:
+        return None, None
+    from ..sunlight import split_for_transfer
+    from ..viewer.server import MAX_COMPACT_LIGHTS
+
+    decision = split_for_transfer(tf, lighting, window=args.window, max_lights=MAX_COMPACT_LIGHTS)
+    print(f"prtbake: note: {decision.message}", file=sys.stderr)
+    if not decision.lights:
+        return None, None
+    return list(decision.lights), decision.residual
+
+
 def run(args) -> int:
     from ..render import frame_mesh
     from ..viewer.server import ViewerServer, is_loopback, load_modes
@@ -93,9 +107,11 @@ def run(args) -> int:
     nl = args.bands or max(t.n_bands for _, t in modes)
     args.bands = nl
     lighting, _ = lighting_for(args, tf)
+    lights, residual = _split(args, tf, lighting)
     try:
         server = ViewerServer([t for _, t in modes], lighting, host=args.host, port=args.port, rotation=angles,
-                              exposure=args.exposure, tonemap=args.tonemap, camera=cam)
+                              exposure=args.exposure, tonemap=args.tonemap, camera=cam, lights=lights,
+                              residual=residual)
     except OSError as exc:
         raise OSError(f"cannot listen on {args.host}:{args.port} ({exc.strerror or exc})") from None
     if not is_loopback(server.host):

@@ -345,7 +345,7 @@ def _relit_error(T: np.ndarray, light: np.ndarray, n: int) -> tuple[float, bool]
 
 
 def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none", visibility=None,
-                   normals_sh=None, albedo=None) -> LightSplit:
+                   normals_sh=None, albedo=None, max_lights: int | None = None) -> LightSplit:
     """Split out the compact lights that SH cannot hold to ``tol`` for this ``transfer``.
 
     Parameters
@@ -379,6 +379,10 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     T = np.asarray(transfer, dtype=np.float64)
     n = math.isqrt(T.shape[-1])
     cand = find_compact_lights(lighting, window=window)
+    if max_lights is not None and len(cand.lights) > max_lights:
+        cand = Candidates(cand.lights[:max_lights], cand.parts[:max_lights], cand.full, cand.source,
+                          cand.notes + [f"only the {max_lights} brightest compact lights considered"],
+                          cand.regions[:max_lights], cand.shape, cand.window)
     full = np.zeros((n * n, 3))
     k = min(n * n, cand.full.shape[0])
     full[:k] = cand.full[:k]
