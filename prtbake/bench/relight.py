@@ -22,8 +22,11 @@ def add_arguments(p):
     p.add_argument("--bands", type=int, default=4, help="n_bands (default 4)")
     p.add_argument("--repeats", type=int, default=15, help="timed repeats; the median is reported (default 15)")
     p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8)")
-    p.add_argument("--split-res", type=int, default=32,
-                   help="visibility-map resolution of the split case (SH + one sun; default 32, bake's auto)")
+    from ..bake.settings import AUTO_VISIBILITY_RES
+
+    p.add_argument("--split-res", type=int, default=AUTO_VISIBILITY_RES,
+                   help=f"visibility-map resolution of the split case (SH + one sun; default {AUTO_VISIBILITY_RES}, "
+                        "the bake's auto)")
 
 
 def _paired(copy, fn, repeats):
