@@ -6,10 +6,9 @@ ray origins as the direct pass, one ray towards each cell's centre (turned
 into the world frame by Pᵀ, docs/conventions.md) whose direction is above
 the vertex's tangent plane; cells below it are stored as occluded without a
 ray (the surface hides them, and a light there has n·s ≤ 0 anyway), which
-halves the rays.  Every such cell is traced: a coarse-to-fine variant that
-traces every other cell and fills in where its neighbours agree takes 36 %
-of the rays with the same sun-shadow error on the demo scene and the bunny,
-but loses occluders under about three cells wide (docs/visibility.md).
+halves the rays.  Every such cell is traced: filling cells in from traced
+neighbours would lose the occluders that fit between those
+(docs/visibility.md).
 
 Nothing is random, so a chunk's bits depend only on its vertices:
 bit-identical for any worker count and on the Dask route.  Rays go to
