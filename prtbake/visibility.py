@@ -40,8 +40,8 @@ import numpy as np
 from .errors import PrtbakeError
 
 __all__ = ["LAYOUT", "MIN_RES", "MAX_RES", "MAX_DISK_POINTS", "octa_encode", "octa_decode", "cell_directions",
-           "cell_spacing", "wrap_cell", "disk_points", "sunflower", "bilinear_weights", "map_bytes", "pack_bits", "cell_weights",
-           "VisibilityMaps", "from_meta"]
+           "cell_spacing", "wrap_cell", "disk_points", "sunflower", "bilinear_weights", "map_bytes", "pack_bits",
+           "cell_weights", "VisibilityMaps", "from_meta"]
 
 #: ``meta["visibility"]["layout"]``: the equal-area octahedral map (the only layout)
 LAYOUT = "octahedral"
@@ -49,8 +49,9 @@ LAYOUT = "octahedral"
 #: is the largest map within 1 KB per vertex
 MIN_RES = 4
 MAX_RES = 90
-#: the most points a light's disk is sampled with (:func:`disk_points`): a softbox of 0.3 rad at the
-#: finest map has ~180 cells' worth of disk, which 64 bilinear points still cover with no gaps
+#: the most points a light's disk is sampled with (:func:`disk_points`): a softbox of 0.3 rad on the
+#: finest map covers 182 cells, and 64 points then sit 1.7 cell spacings apart, each reading the four
+#: cells around it
 MAX_DISK_POINTS = 64
 
 

@@ -214,7 +214,8 @@ def chart(rows, path, chosen):
                 ax.plot(x, [r.rel_error for r in rr], **style)
                 if ri == 0:
                     for xi, r in zip(x, rr):
-                        ax.annotate(str(r.res), (xi, r.rel_error), fontsize=7, xytext=(3, 3), textcoords="offset points")
+                        ax.annotate(str(r.res), (xi, r.rel_error), fontsize=7, xytext=(3, 3),
+                                    textcoords="offset points")
     axes[0].axvline(TARGET_BYTES, color="grey", lw=0.8, ls=":")
     axes[0].set_xscale("log")
     axes[0].set_xlabel("storage per vertex (bytes; labels: N)")
