@@ -216,7 +216,8 @@ def run(args) -> int:
     if args.probe is not None:
         if bands != "auto" and args.refine == "off":
             if compress is None:
-                log(f"--probe only informs --bands auto, --refine auto and --compress; baking {bands} bands as asked")
+                log(f"--probe informs --bands auto, --refine auto, --compress and meta['lights'] (its compact "
+                    f"lights); baking {bands} bands as asked")
         else:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
