@@ -138,6 +138,7 @@ class GroundTruthCheck:
     samples: int
     noise: float = 0.0  # the truth's own relative noise (RMS standard error of its luminance), taken out of rel_rmse
     bounces: int = 0
+    relit: str = "SH"  # what was compared: "SH", or "SH + sun" with the compact lights split out
 
     @property
     def passed(self) -> bool:
@@ -146,7 +147,7 @@ class GroundTruthCheck:
     def summary(self) -> str:
         flag = "ok  " if self.passed else "FAIL"
         light = "direct light" if not self.bounces else f"{self.bounces} bounce{'s' * (self.bounces > 1)}"
-        return (f"{flag} {self.name}: SH vs per-pixel ground truth ({self.samples} samples/pixel, {light}), "
+        return (f"{flag} {self.name}: {self.relit} vs per-pixel ground truth ({self.samples} samples/pixel, {light}), "
                 f"relative RMSE of luminance {self.rel_rmse:.3f} (bound {self.bound:g}; the truth's own noise "
                 f"{self.noise:.3f}, taken out)")
 
@@ -171,8 +172,9 @@ def ground_truth_check(sr: SceneRender, *, rng: int = 0) -> GroundTruthCheck:
     # the scene's own light transport, not the bake's: a bake that lost its bounces must fail
     bounces = (DEFAULT_BOUNCES if b["bounces"] is None else int(b["bounces"])) if b["mode"] == "interreflected" else 0
     pt = pixel_truth(sr, samples=r["gt_samples"], seed=rng, bounces=bounces)
+    relit = "SH + sun" if sr.light_split is not None and sr.light_split.lights else "SH"
     return GroundTruthCheck(f"{scene.name}__{sr.views[0]}", relative_rmse(sr.images[0], pt), float(r["gt_rel_rmse"]),
-                            int(r["gt_samples"]), pt.relative_noise, pt.bounces)
+                            int(r["gt_samples"]), pt.relative_noise, pt.bounces, relit)
 
 
 @dataclass
@@ -221,7 +223,7 @@ def _write_failure(folder: Path, name: str, image, reference, exposure, method) 
 
 
 def regress(scene_files, *, golden=None, update: bool = False, failures=None, workers: int | None = None,
-            log=print, progress: bool = False, render_kwargs: dict | None = None) -> RegressResult:
+            log=print, progress: bool = False, render_kwargs: dict | None = None, split: bool = False) -> RegressResult:
     """Render every scene of ``scene_files`` and compare (or, with ``update``, rewrite) its goldens.
 
     Parameters
@@ -238,7 +240,13 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
         ``regress-failures/`` in the working directory).
     render_kwargs : dict, optional
         Passed to :func:`prtbake.pipeline.render_scene` (tests perturb the render with it).
+    split : bool
+        Bake visibility maps and relight with the compact lights split out of
+        SH (:mod:`prtbake.sunlight`): only the ground-truth check runs (the
+        goldens hold SH images), against the scene's SH bound.
     """
+    if split and update:
+        raise PrtbakeError("regress --split checks against the ground truth only: it cannot --update the goldens")
     from .image import read_exr, write_exr
     from .scenes import load_scene
 
@@ -254,11 +262,13 @@ def regress(scene_files, *, golden=None, update: bool = False, failures=None, wo
         golden.mkdir(parents=True, exist_ok=True)
     for sf in scene_files:
         scene = load_scene(sf)
-        sr = render_scene(scene, workers=workers, progress=progress, **(render_kwargs or {}))
+        sr = render_scene(scene, workers=workers, progress=progress, **{**(render_kwargs or {}), "split": split})
         tm = sr.timings
         log(f"{scene.name}: bake {tm['bake']:.2f} s, relight {(tm['lighting'] + tm['relight']) * 1e3:.1f} ms, "
             f"render {tm['render']:.2f} s")
-        for view, img in zip(sr.views, sr.images):
+        if split and sr.light_split is not None:
+            log(f"{scene.name}: {sr.light_split.message}")
+        for view, img in zip([] if split else sr.views, sr.images):
             name = f"{scene.name}__{view}"
             gpath = golden / f"{name}.exr"
             if update:

@@ -349,3 +349,12 @@ def test_viewer_gets_the_split_lights_and_residual(scene):
     assert np.allclose(residual, sun_and_sky(sun.direction, 6, sun_rgb=(0.0, 0.0, 0.0)), atol=1e-12)
     assert _split(argparse.Namespace(no_split=True, window="none"), with_maps, lit) == (None, None)
     assert _split(argparse.Namespace(no_split=False, window="none"), tf, lit) == (None, None)  # no maps
+
+
+def test_regress_split_checks_the_split_against_the_truth(tmp_path, capsys):
+    assert main(["regress", "--split", "--scene", "sphere", "--failures", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "sphere: light split: 1 compact light(s)" in out
+    assert "ok   sphere__rot0: SH + sun vs per-pixel ground truth" in out
+    assert main(["regress", "--split", "--update", "--scene", "sphere", "--golden", str(tmp_path)]) == 2
+    assert "cannot --update" in capsys.readouterr().err

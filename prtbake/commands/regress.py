@@ -26,6 +26,9 @@ def register(sub):
     p.add_argument("--regenerate-assets", action="store_true",
                    help="first rewrite the scenes' procedural meshes and probes (python -m prtbake.procedural)")
     p.add_argument("--progress", action="store_true", help="show the bake progress bars")
+    p.add_argument("--split", action="store_true",
+                   help="bake visibility maps and split the probes' compact lights out of SH; only the "
+                        "ground-truth checks run (the goldens hold SH images)")
     p.set_defaults(func=run)
 
 
@@ -51,7 +54,7 @@ def run(args) -> int:
     if not files:
         raise PrtbakeError(f"no scene files (*.toml) in {folder}")
     res = regress(files, golden=args.golden, update=args.update, failures=args.failures, workers=args.workers,
-                  progress=args.progress)
+                  progress=args.progress, split=args.split)
     if args.update:
         print(f"updated {len(res.updated)} golden images")
         return 0
