@@ -50,7 +50,8 @@ def run(args) -> int:
             raise FileNotFoundError(f"output folder does not exist: {Path(p).parent}")
     tf = load_transfer(args.transfer)
     lighting, R = lighting_for(args, tf)
-    rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+    rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up, split=not args.no_split,
+                                    window=args.window)
     if tf.textured:  # a texture bake's transfer lacks the receiver's albedo: the vertex's own, here
         rad = (rad * tf.receiver_albedo()).astype(rad.dtype)
     for n in notes:
