@@ -557,3 +557,11 @@ def test_glb_gives_other_readers_the_factors_and_the_untextured_colours(tmp_path
     np.testing.assert_allclose(k1["pbrMetallicRoughness"]["baseColorFactor"], [1.0, 0.8, 0.6, 1.0], atol=0.5 / 255)
     # and prtbake reads the exact multiplier back, not the 8-bit factor
     np.testing.assert_allclose(load_transfer(tmp_path / "t.glb").texturing.base, tx.base, rtol=2.0**-24, atol=0)
+
+
+def test_texture_bake_refuses_visibility_maps():
+    from prtbake.errors import PrtbakeError
+
+    mesh, _ = _scene()
+    with pytest.raises(PrtbakeError, match="--visibility"):
+        bake(mesh, albedo="texture", visibility="auto", n_bands=2, samples=16, workers=1)
