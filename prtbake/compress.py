@@ -9,7 +9,11 @@ c coefficients, then G's, then B's) is stored as
   vectors (orthonormal in the metric's weighted coordinates, see 1.);
 * per vertex, its cluster id k(v) and P weights w_{v,p},
 
-so x_v ≈ μ_k + Σ_p w_{v,p} b_{k,p}, everything in float32.  A coloured
+so x_v ≈ μ_k + Σ_p w_{v,p} b_{k,p}, in float32.  The weights are stored
+as 16-bit (or 8-bit) integer codes times a float32 step per cluster and
+basis vector (``weight_bits``; 32 keeps them float32): they are most of the
+bytes, and 16-bit codes cost no measurable relit error (docs/compression.md).
+Relighting works on the decoded float32 weights, made once at load.  A coloured
 transfer may first be divided by its per-vertex albedo (``albedo``): for a
 diffuse bake its three channels then differ only through interreflection,
 and the albedo is stored as a float16 factor that relighting multiplies
@@ -91,6 +95,9 @@ __all__ = [
     "SizeChoice",
     "compress",
     "compress_to_tolerance",
+    "quantise_weights",
+    "DEFAULT_WEIGHT_BITS",
+    "WEIGHT_BITS",
     "cluster_grid",
     "stored_bytes",
     "default_lights",
@@ -120,6 +127,14 @@ _GROUPS = 16
 _ROWS = 131072
 #: meta["compression"]["method"] of a CPCA file
 METHOD = "cpca"
+#: bits per stored weight: integer codes with a step per cluster and basis vector, or float32
+WEIGHT_BITS = (8, 16, 32)
+#: the default: 16-bit codes halve the weights' bytes at a relit error far below any tolerance asked
+DEFAULT_WEIGHT_BITS = 16
+
+
+def _code_dtype(bits: int):
+    return {8: np.int8, 16: np.int16}[bits]
 
 
 def _id_dtype(K: int):
@@ -146,6 +161,12 @@ class CompressedTransfer:
         cluster has no variance left).
     channels : int
         1 for a grey transfer (v, c), 3 for a coloured one (v, 3, c).
+    weight_bits : {32, 16, 8}
+        How the weights are stored: float32, or signed integer codes of this
+        many bits times ``weight_step``.
+    weight_step : (K, P) float32, optional
+        With integer codes: the step of each cluster's basis vector.  Every
+        weight is then exactly code × step (rounded to float32 once).
     scale : (v, 3) float16, optional
         Per-vertex, per-channel factor of a coloured transfer (its albedo):
         the clusters hold the transfer divided by it, and relighting
@@ -158,6 +179,8 @@ class CompressedTransfer:
     basis: np.ndarray
     channels: int = 1
     scale: np.ndarray | None = None
+    weight_bits: int = 32
+    weight_step: np.ndarray | None = None
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
     _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
@@ -191,9 +214,22 @@ class CompressedTransfer:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the stored arrays (ids, weights, means, basis)."""
+        """Bytes of the stored arrays (ids, weight codes and steps, means, basis, albedo factor)."""
         extra = 0 if self.scale is None else self.scale.nbytes
-        return int(self.cluster.nbytes + self.weights.nbytes + self.means.nbytes + self.basis.nbytes + extra)
+        if self.weight_step is not None:
+            extra += self.weight_step.nbytes
+        weights = self.weights.size * self.weight_bits // 8
+        return int(self.cluster.nbytes + weights + self.means.nbytes + self.basis.nbytes + extra)
+
+    def weight_codes(self) -> np.ndarray:
+        """(v, P) the stored weights: int8/int16 codes (weight = code × step of its cluster), or float32."""
+        if self.weight_bits == 32:
+            return self.weights
+        step = self.weight_step.astype(np.float64)[self.cluster]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = np.where(step > 0, self.weights / np.where(step > 0, step, 1.0), 0.0)
+        # each weight is float32(code × step): dividing back is within 2⁻²³ × 2¹⁵ of the code, far from ½
+        return np.rint(q).astype(_code_dtype(self.weight_bits))
 
     def validate(self, name: str = "compressed transfer") -> "CompressedTransfer":
         """Check shapes, dtypes, cluster ids and finiteness; return self."""
@@ -218,6 +254,17 @@ class CompressedTransfer:
                                f"{self.cluster.shape}")
         if v and int(self.cluster.max()) >= K:
             raise PrtbakeError(f"{name}: cluster id {int(self.cluster.max())} is out of range for {K} clusters")
+        if self.weight_bits not in WEIGHT_BITS:
+            raise PrtbakeError(f"{name}: weight_bits must be one of {WEIGHT_BITS}, got {self.weight_bits}")
+        if self.weight_bits == 32 and self.weight_step is not None:
+            raise PrtbakeError(f"{name}: float32 weights take no weight_step")
+        if self.weight_bits < 32:
+            st = self.weight_step
+            if st is None or st.shape != (K, P) or st.dtype != np.float32:
+                raise PrtbakeError(f"{name}: {self.weight_bits}-bit weights need a ({K}, {P}) float32 weight_step, "
+                                   f"got {None if st is None else (st.dtype, st.shape)}")
+            if not (np.isfinite(st).all() and (st >= 0).all()):
+                raise PrtbakeError(f"{name}: weight_step must be finite and >= 0")
         if self.scale is not None:
             if self.channels != 3 or self.scale.shape != (v, 3) or self.scale.dtype != np.float16:
                 raise PrtbakeError(f"{name}: scale must be ({v}, 3) float16 of a coloured transfer, got "
@@ -349,18 +396,50 @@ class CompressedTransfer:
         as compressing with ``pca`` directly)."""
         if not 0 <= pca <= self.n_pca:
             raise ValueError(f"pca must be between 0 and {self.n_pca}, got {pca}")
-        return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]),
+        step = None if self.weight_step is None else np.ascontiguousarray(self.weight_step[:, :pca])
+        return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]), weight_step=step,
                        basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _scratch=None,
                        _scratch_lock=threading.Lock())
 
 
-def stored_bytes(v: int, K: int, P: int, m: int) -> int:
-    """Bytes of a CPCA form: ids + v·P weights + K·(P+1)·m float32 (mean and basis).
+def stored_bytes(v: int, K: int, P: int, m: int, weight_bits: int = 32) -> int:
+    """Bytes of a CPCA form: ids + v·P weights (+ K·P float32 steps for integer codes) + K·(P+1)·m float32.
 
     >>> stored_bytes(1000, 16, 4, 16)
     22120
+    >>> stored_bytes(1000, 16, 4, 16, weight_bits=16)
+    14376
     """
-    return int(v * np.dtype(_id_dtype(K)).itemsize + 4 * (v * P + K * (P + 1) * m))
+    steps = 0 if weight_bits == 32 else 4 * K * P
+    return int(v * np.dtype(_id_dtype(K)).itemsize + v * P * weight_bits // 8 + steps + 4 * K * (P + 1) * m)
+
+
+def quantise_weights(ct: "CompressedTransfer", weight_bits: int) -> "CompressedTransfer":
+    """``ct`` with its float32 weights rounded to ``weight_bits``-bit codes: a step per cluster and basis
+    vector, max |weight| / (2^(bits-1) − 1), so each code uses the full range.
+
+    Rounding to the nearest code moves each weight by at most half a step, in
+    the metric's weighted space where the basis is orthonormal: a vertex's
+    weighted transfer error grows by at most √(Σ_p step_p²) / 2.
+    """
+    if weight_bits not in WEIGHT_BITS:
+        raise ValueError(f"weight_bits must be one of {WEIGHT_BITS}, got {weight_bits!r}")
+    if ct.weight_bits != 32:
+        raise ValueError("the weights are already quantised")
+    if weight_bits == 32:
+        return ct
+    K, P = ct.n_clusters, ct.n_pca
+    top = np.zeros((K, P), dtype=np.float64)
+    if P:
+        np.maximum.at(top, ct.cluster.astype(np.intp), np.abs(ct.weights.astype(np.float64)))
+    step = (top / (2 ** (weight_bits - 1) - 1)).astype(np.float32)
+    s = step.astype(np.float64)[ct.cluster]
+    lim = 2 ** (weight_bits - 1) - 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        codes = np.clip(np.rint(np.where(s > 0, ct.weights / np.where(s > 0, s, 1.0), 0.0)), -lim, lim)
+    weights = (codes * s).astype(np.float32)
+    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _scratch=None,
+                   _scratch_lock=threading.Lock())
 
 
 # ----------------------------------------------------------------------------
@@ -561,7 +640,7 @@ def band_metric(lights, channels: int = 1) -> np.ndarray:
 
 
 def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, refine: int = REFINE,
-             albedo=None, notes: list | None = None) -> CompressedTransfer:
+             albedo=None, weight_bits: int = 32, notes: list | None = None) -> CompressedTransfer:
     """CPCA of a transfer: ``clusters`` clusters of ``pca`` principal directions each.
 
     Parameters
@@ -587,6 +666,9 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
         transfer): the clusters then hold T_k / ρ_k, which for a diffuse
         bake differs between channels only through interreflection, and
         the (float16, at least 2⁻¹⁴) albedo is stored to multiply back.
+    weight_bits : {32, 16, 8}
+        Store the weights as float32 or as integer codes of this many bits
+        (:func:`quantise_weights`).
     notes : list, optional
         Receives one-line notes about what was adjusted.
 
@@ -616,6 +698,8 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
         raise ValueError(f"pca must be an integer between 0 and {m} (the values per vertex), got {pca!r}")
     if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
         raise ValueError(f"refine must be an integer >= 0, got {refine!r}")
+    if weight_bits not in WEIGHT_BITS:
+        raise ValueError(f"weight_bits must be one of {WEIGHT_BITS}, got {weight_bits!r}")
     w = np.ones(m) if metric is None else np.asarray(metric, dtype=np.float64)
     if w.shape != (m,) or not (np.isfinite(w).all() and (w > 0).all()):
         raise ValueError(f"metric must be ({m},) positive finite weights, got shape {w.shape}")
@@ -646,8 +730,9 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
                     rows = members[a:b]
                     d = (X[rows].astype(np.float64) - means[k]) * w
                     weights[rows] = (d @ Bw.T).astype(np.float32)
-    return CompressedTransfer(cluster=ids.astype(_id_dtype(K_eff)), weights=weights, means=means, basis=stored,
-                              channels=ch, scale=scale)
+    ct = CompressedTransfer(cluster=ids.astype(_id_dtype(K_eff)), weights=weights, means=means, basis=stored,
+                            channels=ch, scale=scale)
+    return quantise_weights(ct, weight_bits)
 
 
 #: an albedo below this (float16's smallest normal number) is stored as 0: the channel's transfer,
@@ -751,7 +836,8 @@ class SizeChoice:
 
     ``met`` is False when no candidate reached the tolerance; then the most
     accurate candidate is the choice and ``note`` says what was reached.
-    ``grid`` holds (K asked, K kept, P, bytes, error) for every candidate.
+    ``grid`` holds (K asked, K kept, P, bytes, error, refined, weight bits)
+    for every candidate.
     """
 
     compressed: CompressedTransfer
@@ -776,7 +862,8 @@ def cluster_grid(v: int, max_clusters: int = 256) -> list:
 
 
 def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, metric=None,
-                          refine: int = REFINE, albedo=None, clusters=None, max_clusters: int = 256) -> SizeChoice:
+                          refine: int = REFINE, albedo=None, clusters=None, max_clusters: int = 256,
+                          weight_bits=32) -> SizeChoice:
     """The smallest stored CPCA form whose worst relit error over ``lights`` is at most ``tol``.
 
     Two passes.  First every K of ``clusters`` (default :func:`cluster_grid`)
@@ -798,6 +885,11 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         SH-frame light coefficients (already rotated).
     metric, refine, seed, albedo
         As :func:`compress`.
+    weight_bits : int or sequence of int
+        The weight storage of :func:`compress`, or several to choose from:
+        every (K, P) is then a candidate at each width, with its own bytes
+        and error (the clustering is shared, only the weights' rounding
+        differs).
     """
     from .relight import relight
 
@@ -812,35 +904,47 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
     full = 4 * v * m
     ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
     extra = 0 if albedo is None else 6 * v  # the float16 albedo factor
-    grid = []  # (K asked, K kept, P, bytes, error, refined)
+    widths = sorted({int(weight_bits)} if isinstance(weight_bits, (int, np.integer)) else {int(b) for b in weight_bits})
+    if not widths or any(b not in WEIGHT_BITS for b in widths):
+        raise ValueError(f"weight_bits must be among {WEIGHT_BITS}, got {weight_bits!r}")
+    grid = []  # (K asked, K kept, P, bytes, error, refined, weight bits)
     for K in ks:
-        P_max = 0  # the largest P whose size is still below the uncompressed transfer's
-        while P_max < m and stored_bytes(v, K, P_max + 1, m) + extra < full:
+        P_max = 0  # the largest P whose size is still below the uncompressed transfer's at the narrowest weights
+        while P_max < m and stored_bytes(v, K, P_max + 1, m, widths[0]) + extra < full:
             P_max += 1
-        if stored_bytes(v, K, 0, m) + extra >= full:
+        if stored_bytes(v, K, 0, m, widths[0]) + extra >= full:
             continue
-        ct = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo)
-        errs = _errors_by_pca(ct, refs, lights)
-        grid.extend((K, ct.n_clusters, P, stored_bytes(v, ct.n_clusters, P, m) + extra, float(errs[P]), False)
-                    for P in range(P_max + 1))
+        base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo)
+        for bits in widths:
+            # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
+            errs = _errors_by_pca(quantise_weights(base, bits), refs, lights)
+            grid.extend((K, base.n_clusters, P, stored_bytes(v, base.n_clusters, P, m, bits) + extra,
+                         float(errs[P]), False, bits)
+                        for P in range(P_max + 1) if stored_bytes(v, K, P, m, bits) + extra < full)
     if not grid:
         raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
+    refined = {}  # (K, P) -> the refined float32 compression, shared by every weight width
+
+    def final(K, P, bits):
+        if (K, P) not in refined:
+            refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
+        ct = quantise_weights(refined[(K, P)], bits)
+        e = float(_errors_by_pca(ct, refs, lights)[P])
+        grid.append((K, ct.n_clusters, P, ct.nbytes, e, True, bits))
+        return ct, e
+
     choice = None
-    for K, _, P, nb, e, _ in sorted(grid, key=lambda g: (g[3], g[4])):
+    for K, _, P, nb, e, _, bits in sorted(grid, key=lambda g: (g[3], g[4])):
         if e > REFINE_REACH * tol:
             continue
-        ct = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
-        e_ref = float(_errors_by_pca(ct, refs, lights)[P])
-        grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
+        ct, e_ref = final(K, P, bits)
         if e_ref <= tol:
             choice = SizeChoice(ct, K, P, e_ref, ct.nbytes, True, None, tuple(grid))
             break
     if choice is not None:
         return choice
-    K, _, P, nb, e, _ = min(grid, key=lambda g: (g[4], g[3]))
-    ct = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
-    e_ref = float(_errors_by_pca(ct, refs, lights)[P])
-    grid.append((K, ct.n_clusters, P, ct.nbytes, e_ref, True))
+    K, _, P, nb, e, _, bits = min(grid, key=lambda g: (g[4], g[3]))
+    ct, e_ref = final(K, P, bits)
     note = (f"no clusters × pca smaller than the uncompressed transfer reaches --tol {tol:g}: the most accurate "
             f"tried, {ct.n_clusters} clusters × {P} pca ({ct.nbytes / full:.1%} of the bytes), has relit error "
             f"{e_ref:.3g}")
@@ -893,7 +997,8 @@ class CompressedTransferFile(TransferFile):
 
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
-                           seed: int = 0, refine: int = REFINE, factor_albedo: bool = True):
+                           seed: int = 0, refine: int = REFINE, factor_albedo: bool = True,
+                           weight_bits=None):
     """Compress a loaded :class:`prtbake.transfer.TransferFile`: explicit (clusters, pca) or the smallest
     size meeting ``tol``.
 
@@ -901,7 +1006,9 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     :func:`default_lights`) give the metric (:func:`band_metric`) and the
     relit error that is reported, and that ``tol`` must meet.  A coloured
     transfer is divided by the file's albedo before clustering
-    (``factor_albedo``; :func:`compress`'s ``albedo``).
+    (``factor_albedo``; :func:`compress`'s ``albedo``).  ``weight_bits``
+    (default :data:`DEFAULT_WEIGHT_BITS` for an explicit size; with ``tol``,
+    the smallest of 8 and 16 bits meeting it) is how the weights are stored.
 
     Returns
     -------
@@ -922,19 +1029,22 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     albedo = tf.albedo if ch == 3 and factor_albedo else None
     notes: list = []
     if tol is None:
-        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, albedo=albedo, notes=notes)
+        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, albedo=albedo,
+                      weight_bits=DEFAULT_WEIGHT_BITS if weight_bits is None else weight_bits, notes=notes)
         from .relight import relight
 
         err = max(relit_error(relight(T, L, on_mismatch="ignore"), ct.relight(L, on_mismatch="ignore"))
                   for L in lights)
         met = None
     else:
-        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine, albedo=albedo)
+        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine, albedo=albedo,
+                                       weight_bits=(8, 16) if weight_bits is None else weight_bits)
         ct, err, met = choice.compressed, choice.error, choice.met
         if choice.note:
             notes.append(choice.note)
     meta = dict(tf.meta)
     meta["compression"] = {"method": METHOD, "clusters": ct.n_clusters, "pca": ct.n_pca, "channels": ct.channels,
+                           "weight_bits": ct.weight_bits,
                            "albedo_factored": ct.scale is not None, "stored_bytes": ct.nbytes, "uncompressed_bytes": 4 * int(np.prod(ct.shape)),
                            "seed": int(seed), "refine": int(refine), "metric": [float(x) for x in metric],
                            "lights": light_label or f"{len(lights)} given lights", "relit_error": float(err),
@@ -959,8 +1069,9 @@ def save_compressed(path, ctf) -> None:
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
     ct = ctf.transfer
     meta = json.dumps(ctf.meta, sort_keys=True, allow_nan=False)
-    arrays = {"cpca_cluster": ct.cluster, "cpca_weights": ct.weights, "cpca_means": ct.means,
+    arrays = {"cpca_cluster": ct.cluster, "cpca_weights": ct.weight_codes(), "cpca_means": ct.means,
               "cpca_basis": ct.basis,
+              **({} if ct.weight_step is None else {"cpca_weight_step": ct.weight_step}),
               **({} if ct.scale is None else {"cpca_scale": ct.scale}),
               "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
               "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
@@ -982,9 +1093,26 @@ def load_compressed(path, z):
     info = meta.get("compression")
     if not isinstance(info, dict) or info.get("method") != METHOD:
         raise PrtbakeError(f"{path}: meta compression is not {METHOD!r}")
-    ct = CompressedTransfer(cluster=z["cpca_cluster"], weights=z["cpca_weights"], means=z["cpca_means"],
+    codes, step = z["cpca_weights"], z["cpca_weight_step"] if "cpca_weight_step" in z.files else None
+    bits = int(info.get("weight_bits", 32))
+    if bits not in WEIGHT_BITS or codes.dtype != (np.float32 if bits == 32 else _code_dtype(bits)):
+        raise PrtbakeError(f"{path}: cpca_weights are {codes.dtype}, not the {bits}-bit weights the meta names")
+    cluster = z["cpca_cluster"]
+    weights = codes
+    if bits < 32:
+        K = z["cpca_means"].shape[0]
+        if step is None or step.dtype != np.float32 or codes.ndim != 2 or step.shape != (K, codes.shape[1]) \
+                or cluster.shape != codes.shape[:1] or cluster.dtype.kind != "u":
+            raise PrtbakeError(f"{path}: {bits}-bit cpca_weights need ({K}, P) float32 cpca_weight_step and "
+                               "(v,) unsigned cluster ids")
+        if cluster.size and int(cluster.max()) >= K:
+            raise PrtbakeError(f"{path}: cluster id {int(cluster.max())} is out of range for {K} clusters")
+        # the same float64 product and one rounding as quantise_weights: the same float32 weights
+        weights = (codes.astype(np.float64) * step.astype(np.float64)[cluster]).astype(np.float32)
+    ct = CompressedTransfer(cluster=cluster, weights=weights, means=z["cpca_means"],
                             basis=z["cpca_basis"], channels=int(info.get("channels", 1)),
-                            scale=z["cpca_scale"] if "cpca_scale" in z.files else None)
+                            scale=z["cpca_scale"] if "cpca_scale" in z.files else None,
+                            weight_bits=bits, weight_step=step if bits < 32 else None)
     ctf = CompressedTransferFile(transfer=ct, meta=meta, **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")

@@ -265,11 +265,20 @@ def test_compress_command_and_relight_render_read_the_result(tmp_path, capsys):
     T = _clustered(rng, K=2, P=2, per=50, m=16, spread=1.0)
     src, out = tmp_path / "t.npz", tmp_path / "t.cpca.npz"
     save_transfer(src, _file(T))
-    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2"]) == 0
+    # float32 weights: the planes are exact, float32 rounding only
+    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2", "--weight-bits", "32"]) == 0
     said = capsys.readouterr().out
-    assert "2 clusters x 2 pca" in said and "relit error" in said
+    assert "2 clusters x 2 pca (32-bit weights)" in said and "relit error" in said
     meta = json.loads(str(np.load(out)["meta"]))
     assert meta["compression"]["tol"] is None and meta["compression"]["relit_error"] < 1e-5
+    # the default 16-bit codes move each weight by at most half a step, max |w| / 32767 / 2 = 1.5e-5 of the
+    # cluster's largest weight: with weights of the order of the means here, a relit error of a few 1e-5
+    out16 = tmp_path / "t16.npz"
+    assert main(["compress", str(src), "-o", str(out16), "--clusters", "2", "--pca", "2"]) == 0
+    assert "(16-bit weights)" in capsys.readouterr().out
+    meta16 = json.loads(str(np.load(out16)["meta"]))["compression"]
+    assert meta16["weight_bits"] == 16 and 0 < meta16["relit_error"] < 1e-4
+    assert np.load(out16)["cpca_weights"].dtype == np.int16
     r1, r2 = tmp_path / "r1.npz", tmp_path / "r2.npz"
     assert main(["relight", str(src), "--probe", "sun-sky", "-o", str(r1), "--rotate", "30"]) == 0
     assert main(["relight", str(out), "--probe", "sun-sky", "-o", str(r2), "--rotate", "30"]) == 0

@@ -44,6 +44,9 @@ def add_compress_arguments(p):
     p.add_argument("--seed", type=int, default=0, help="k-means++ seed (default 0)")
     p.add_argument("--refine", type=int, default=None, metavar="N",
                    help="CPCA refinement iterations after k-means (default 8; 0: k-means clusters only)")
+    p.add_argument("--weight-bits", type=int, default=None, choices=(8, 16, 32), metavar="{8,16,32}",
+                   help="store the per-vertex weights as 8- or 16-bit codes with a step per cluster, or float32 "
+                        "(default 16 with --clusters/--pca; with --tol, whichever of 8 and 16 is smaller)")
 
 
 def check_compress_arguments(clusters, pca, tol, seed, refine):
@@ -67,7 +70,7 @@ def check_compress_arguments(clusters, pca, tol, seed, refine):
 
 
 def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False,
-                      probe_convention=None, log=print):
+                      probe_convention=None, weight_bits=None, log=print):
     """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
     from ..compress import REFINE, TURNS, CompressedTransferFile, compress_transfer_file, save_compressed, turned
 
@@ -85,12 +88,14 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
     if pca is not None and pca > values:
         raise PrtbakeError(f"--pca {pca} is more than the {values} values per vertex")
     ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
-                                        seed=seed, refine=REFINE if refine is None else refine)
+                                        seed=seed, refine=REFINE if refine is None else refine,
+                                        weight_bits=weight_bits)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     save_compressed(out, ctf)
     c = ctf.meta["compression"]
-    log(f"compressed {ctf.transfer.n_vertices} vertices to {c['clusters']} clusters x {c['pca']} pca: "
+    log(f"compressed {ctf.transfer.n_vertices} vertices to {c['clusters']} clusters x {c['pca']} pca "
+        f"({c['weight_bits']}-bit weights): "
         f"{c['stored_bytes'] / 1e6:.3g} MB of {c['uncompressed_bytes'] / 1e6:.3g} MB "
         f"({c['stored_bytes'] / c['uncompressed_bytes']:.1%}), relit error {c['relit_error']:.3g} "
         f"(worst over {c['lights']})")
@@ -110,5 +115,5 @@ def run(args) -> int:
     tf = load_transfer(args.transfer)
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
-                      probe_convention=args.probe_convention)
+                      probe_convention=args.probe_convention, weight_bits=args.weight_bits)
     return 0
