@@ -8,8 +8,8 @@ import pytest
 
 from prtbake.cli import main
 from prtbake.compress import (CompressedTransfer, CompressedTransferFile, band_metric, cluster_grid, compress,
-                              compress_to_tolerance, compress_transfer_file, default_lights, relit_error,
-                              save_compressed, stored_bytes)
+                              compress_to_tolerance, compress_transfer_file, default_lights, quantise_weights,
+                              relit_error, save_compressed, stored_bytes)
 from prtbake.errors import PrtbakeError
 from prtbake.relight import BandMismatchWarning, relight, relight_transfer, rotation_matrix
 from prtbake.transfer import TransferFile, load_transfer, mesh_hash, save_transfer
@@ -99,6 +99,74 @@ def test_stored_bytes_counts_ids_weights_means_and_basis():
     ct = compress(np.random.default_rng(6).normal(size=(500, 16)).astype(np.float32), 20, 3)
     assert ct.nbytes == stored_bytes(500, ct.n_clusters, 3, 16)
     assert cluster_grid(1) == [1] and cluster_grid(300)[-1] == 256
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_weight_codes_are_within_half_a_step_and_counted_in_the_bytes(bits):
+    rng = np.random.default_rng(21)
+    T = rng.normal(size=(600, 16)).astype(np.float32)
+    f32 = compress(T, 5, 4)
+    q = compress(T, 5, 4, weight_bits=bits)
+    assert np.array_equal(q.cluster, f32.cluster) and np.array_equal(q.basis, f32.basis)
+    lim = 2 ** (bits - 1) - 1
+    step = q.weight_step[q.cluster]
+    # the step is the cluster's largest |weight| over the code range, so no code is clipped; rounding to the
+    # nearest code moves a weight by at most half a step (plus float32's 2⁻²⁴ of the weight, in the float32
+    # step and the one rounding of code × step)
+    top = np.zeros((5, 4))
+    np.maximum.at(top, f32.cluster.astype(np.intp), np.abs(f32.weights))
+    assert np.allclose(q.weight_step, top / lim, rtol=2**-23, atol=0)
+    assert (np.abs(q.weights - f32.weights) <= 0.5 * step + 2**-22 * np.abs(f32.weights)).all()
+    codes = q.weight_codes()
+    assert codes.dtype == (np.int8 if bits == 8 else np.int16) and np.abs(codes.astype(int)).max() == lim
+    # every weight is code × step, rounded once to float32
+    assert np.array_equal(q.weights, (codes.astype(np.float64) * step).astype(np.float32))
+    assert q.nbytes == stored_bytes(600, 5, 4, 16, bits) == 600 + 600 * 4 * bits // 8 + 4 * 5 * 4 + 4 * 5 * 5 * 16
+    assert q.nbytes < f32.nbytes
+    # nested like the float32 weights (of one clustering: k-means alone): the steps are per basis vector
+    q0 = compress(T, 5, 4, weight_bits=bits, refine=0)
+    assert np.array_equal(q0.truncated(2).weights, compress(T, 5, 2, weight_bits=bits, refine=0).weights)
+    with pytest.raises(ValueError, match="weight_bits"):
+        compress(T, 5, 4, weight_bits=12)
+    with pytest.raises(ValueError, match="already quantised"):
+        quantise_weights(q, 8)
+
+
+def test_weight_codes_round_trip_through_the_file(tmp_path):
+    rng = np.random.default_rng(22)
+    tf = _file(rng.normal(size=(80, 3, 16)))
+    for bits, dtype in ((8, np.int8), (16, np.int16), (32, np.float32)):
+        ctf, _ = compress_transfer_file(tf, clusters=4, pca=3, weight_bits=bits)
+        p = tmp_path / f"c{bits}.npz"
+        save_compressed(p, ctf)
+        with np.load(p) as z:
+            assert z["cpca_weights"].dtype == dtype and ("cpca_weight_step" in z.files) == (bits < 32)
+        back = load_transfer(p)
+        assert back.transfer.weight_bits == bits and back.meta["compression"]["weight_bits"] == bits
+        # the loaded weights are the same float32 values: the same relight, bit for bit
+        assert np.array_equal(back.transfer.weights, ctf.transfer.weights)
+        L = rng.normal(size=(16, 3))
+        assert np.array_equal(back.relight(L), ctf.transfer.relight(L))
+        assert ctf.meta["compression"]["stored_bytes"] == ctf.transfer.nbytes
+    # a step array that does not fit the clusters is refused, naming it
+    with np.load(tmp_path / "c16.npz") as z:
+        d = dict(z)
+    d["cpca_weight_step"] = d["cpca_weight_step"][:, :1].copy()
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(PrtbakeError, match="cpca_weight_step"):
+        load_transfer(tmp_path / "bad.npz")
+
+
+def test_tolerance_chooses_among_weight_widths():
+    X = _clustered(np.random.default_rng(23), K=4, P=2, per=200)
+    X += np.random.default_rng(24).normal(size=X.shape).astype(np.float32) * 1e-3
+    choice = compress_to_tolerance(X, 0.01, default_lights(4), weight_bits=(8, 16))
+    assert choice.met and choice.error <= 0.01
+    assert {g[6] for g in choice.grid} == {8, 16}
+    refined = [g for g in choice.grid if g[5]]
+    assert choice.bytes == min(g[3] for g in refined if g[4] <= 0.01)
+    # at 1 % the 8-bit codes (steps of 1/127 of a cluster's largest weight) are good enough and smaller
+    assert choice.compressed.weight_bits == 8
 
 
 # ----------------------------------------------------------------------------
