@@ -1,6 +1,7 @@
 """Compressed transfer: relit error against stored bytes for clustered PCA and its simpler rivals.
 
 For each transfer (the Stanford bunny, grey and with a coloured albedo baked
+interreflected; the armadillo (43k vertices) with the same coloured albedo,
 interreflected; the demo scene ``scenes/sphere.toml``'s mesh; all at 4
 bands) and each real probe (Grace Cathedral and Kerner from
 ``../shared/data/probes``; without that folder the demo's sky probe and the
@@ -9,8 +10,11 @@ analytic studio light), the methods are
 * **cpca** — :func:`prtbake.compress.compress` at K × P on a grid, with the
   metric ``prtbake compress`` uses without ``--probe`` (the analytic
   lights', not the test probes'), a coloured transfer divided by its albedo
-  as ``prtbake compress`` does (the float16 factor counted in the bytes);
-* **pca** — the same with K = 1 (plain PCA);
+  as ``prtbake compress`` does (the float16 factor counted in the bytes),
+  with the weights stored three ways: float32 (**cpca**), 16-bit codes
+  (**cpca16**) and 8-bit codes (**cpca8**) with a step per cluster and basis
+  vector (:func:`prtbake.compress.quantise_weights`; the same clustering);
+* **pca**, **pca16**, **pca8** — the same with K = 1 (plain PCA);
 * **float16** — every value rounded to half precision;
 * **uint8** — 8-bit codes per value with a per-cluster, per-coefficient
   offset and scale (64 k-means clusters; ids, codes and the float32 ranges
@@ -73,6 +77,14 @@ def _transfers(quick: bool, samples: int):
     from ..mesh import Mesh, load_mesh
     from ..scenes import load_scene
 
+    def coloured(m):
+        # a smooth coloured albedo field, baked with two bounces, so that the channels differ per vertex
+        p = (m.vertices - m.vertices.min(axis=0)) / np.ptp(m.vertices, axis=0).max()
+        albedo = 0.5 + 0.3 * np.sin(2 * np.pi * np.stack([2 * p[:, 0] + p[:, 1], 3 * p[:, 1],
+                                                          2 * p[:, 2] + p[:, 0]], axis=1))
+        mc = Mesh.from_arrays(m.vertices, m.faces, m.normals, albedo, up=m.up)
+        return bake(mc, 4, mode="interreflected", samples=samples)
+
     out = []
     scene = load_scene(_repo() / "scenes" / "sphere.toml")
     mesh = load_mesh(scene.mesh, up=scene.up)
@@ -85,13 +97,13 @@ def _transfers(quick: bool, samples: int):
         m = load_mesh(bunny)
         r = bake(m, 4, samples=samples)
         out.append(("bunny grey", r.transfer, m.up, r.albedo))
-        # a smooth coloured albedo field, baked with two bounces, so that the channels differ per vertex
-        p = (m.vertices - m.vertices.min(axis=0)) / np.ptp(m.vertices, axis=0).max()
-        albedo = 0.5 + 0.3 * np.sin(2 * np.pi * np.stack([2 * p[:, 0] + p[:, 1], 3 * p[:, 1],
-                                                          2 * p[:, 2] + p[:, 0]], axis=1))
-        mc = Mesh.from_arrays(m.vertices, m.faces, m.normals, albedo, up=m.up)
-        r = bake(mc, 4, mode="interreflected", samples=samples)
+        r = coloured(m)
         out.append(("bunny RGB interreflected", r.transfer, m.up, r.albedo))
+    armadillo = _data_dir() / "meshes" / "armadillo.obj"
+    if not quick and armadillo.is_file():
+        m = load_mesh(armadillo)
+        r = coloured(m)
+        out.append(("armadillo RGB interreflected", r.transfer, m.up, r.albedo))
     return out
 
 
@@ -149,13 +161,13 @@ def _sizes(quick: bool, v: int, m: int):
         return [(1, 1), (1, 2), (8, 1), (8, 2)]
     pca = [(1, P) for P in (1, 2, 3, 4, 6, 8, 12) if P < m]
     if m > 16:  # coloured: the slowest to cluster, so a coarser grid reaching further in P
-        return pca + [(K, P) for K in (16, 64, 256) for P in (2, 4, 5, 6, 8, 12) if K < v]
+        return pca + [(K, P) for K in (16, 64, 256) for P in (2, 4, 6, 8, 10, 12) if K < v]
     # the K from 16 up and the P up to 8 that --tol tries, so that its pick can be held to the curve
     return pca + [(K, P) for K in (16, 32, 64, 128, 256) for P in range(1, 9) if K < v]
 
 
 def _measure(label, T, up, albedo, probes, quick, rows):
-    from ..compress import band_metric, compress, default_lights, relit_error
+    from ..compress import band_metric, compress, default_lights, quantise_weights, relit_error
     from ..relight import relight
 
     v = T.shape[0]
@@ -176,17 +188,21 @@ def _measure(label, T, up, albedo, probes, quick, rows):
     albedo = albedo if T.ndim == 3 else None  # as prtbake compress: a coloured transfer is divided by it
     for K, P in _sizes(quick, v, m):
         t0 = time.perf_counter()
-        ct = compress(T, K, P, metric=metric, albedo=albedo)
+        ct32 = compress(T, K, P, metric=metric, albedo=albedo)
         dt = time.perf_counter() - t0
-        t_ms = _time_ms(lambda: ct.relight(lights[probes[0][0]][1]))
-        record("pca" if K == 1 else "cpca", f"K={ct.n_clusters} P={P}", ct.nbytes,
-               lambda L, ct=ct: ct.relight(L), t_ms)
-        errs = []
-        for r in rows[-len(lights):]:
-            r["compress_s"] = dt
-            errs.append(f"{r['relit_error']:.4f}")
-        print(f"  {label}: {rows[-1]['method']} {rows[-1]['size']}: {ct.nbytes / full:.3f} of the bytes, "
-              f"errors {', '.join(errs)} ({dt:.1f} s)", flush=True)
+        t_ms = _time_ms(lambda: ct32.relight(lights[probes[0][0]][1]))
+        for bits in (32, 16, 8):
+            ct = quantise_weights(ct32, bits)
+            method = ("pca" if K == 1 else "cpca") + ("" if bits == 32 else str(bits))
+            # relighting reads the decoded float32 weights: the same time at every width
+            record(method, f"K={ct.n_clusters} P={P}", ct.nbytes, lambda L, ct=ct: ct.relight(L), t_ms)
+            errs = []
+            for r in rows[-len(lights):]:
+                r["compress_s"] = dt
+                r["weight_bits"] = bits
+                errs.append(f"{r['relit_error']:.4f}")
+            print(f"  {label}: {method} {rows[-1]['size']}: {ct.nbytes / full:.3f} of the bytes, "
+                  f"errors {', '.join(errs)} ({dt:.1f} s)", flush=True)
     T16 = T.astype(np.float16).astype(np.float32)
     record("float16", "half", 2 * v * m, lambda L: relight(T16, L), math.nan)
     T8, nb8 = _uint8(T, 8 if quick else 64)
@@ -212,23 +228,28 @@ def _tol_check(label, T, up, albedo, probes, quick, rows, tol_rows):
         t0 = time.perf_counter()
         tl = turned(L, TURNS, 0)
         choice = compress_to_tolerance(T, tol, tl, metric=band_metric(tl, ch), albedo=albedo if ch == 3 else None,
-                                       clusters=[1, 4, 8] if quick else None)
+                                       clusters=[1, 4, 8] if quick else None, weight_bits=(8, 16))
         dt = time.perf_counter() - t0
         err = max(relit_error(r, choice.compressed.relight(Li)) for r, Li in zip(refs, study_lights))
         # the measured curve: every CPCA/PCA size of the study grid, under the study's rotations
-        curve = [r for r in rows if r["transfer"] == label and r["probe"] == name and r["method"] in ("cpca", "pca")]
+        curve = [r for r in rows if r["transfer"] == label and r["probe"] == name and _is_cpca(r["method"])]
         meeting = [r for r in curve if r["relit_error"] <= tol]
         best = min(meeting, key=lambda r: r["bytes"]) if meeting else None
         tol_rows.append(dict(transfer=label, probe=name, tol=tol, picked=f"K={choice.compressed.n_clusters} "
-                             f"P={choice.pca}", picked_bytes_ratio=choice.bytes / full, met=choice.met,
+                             f"P={choice.pca} {choice.compressed.weight_bits}-bit", picked_bytes_ratio=choice.bytes / full, met=choice.met,
                              error_own_lights=choice.error, error_study_lights=err,
-                             curve_best=best["size"] if best else "none",
+                             curve_best=f"{best['size']} {best['weight_bits']}-bit" if best else "none",
                              curve_best_bytes_ratio=best["bytes_ratio"] if best else math.nan,
                              picked_over_curve=(choice.bytes / best["bytes"]) if best else math.nan,
                              seconds=dt))
         print(f"  {label}: --tol {tol}: {tol_rows[-1]['picked']} at {choice.bytes / full:.3f} of the bytes "
               f"(error {choice.error:.4f}, {err:.4f} under {ROTATIONS - 1} other rotations); curve's best "
               f"{tol_rows[-1]['curve_best']} ({dt:.0f} s)", flush=True)
+
+
+def _is_cpca(method: str) -> bool:
+    """A CPCA or plain-PCA row at any weight width."""
+    return method.rstrip("0123456789") in ("cpca", "pca")
 
 
 def _chart(path, rows, labels):
@@ -241,8 +262,8 @@ def _chart(path, rows, labels):
     from ..io import atomic_output
 
     fig, axes = plt.subplots(1, len(labels), figsize=(5.2 * len(labels), 4.4), squeeze=False)
-    styles = {"cpca": ("o", "C0"), "pca": ("s", "C1"), "float16": ("^", "C2"), "uint8": ("v", "C3"),
-              "bands": ("D", "C4")}
+    styles = {"cpca": ("o", "C0"), "cpca16": ("o", "C5"), "cpca8": ("o", "C6"), "pca": ("s", "C1"),
+              "pca8": ("s", "C7"), "float16": ("^", "C2"), "uint8": ("v", "C3"), "bands": ("D", "C4")}
     for ax, label in zip(axes[0], labels):
         mine = [r for r in rows if r["transfer"] == label]
         for method, (mk, col) in styles.items():
@@ -250,7 +271,7 @@ def _chart(path, rows, labels):
                                                  and q["size"] == r["size"]))
                           for r in mine if r["method"] == method), key=lambda t: t[0])
             pts = sorted(set(pts))
-            if method == "cpca":  # the lower envelope over K: the best error at each size
+            if method.startswith("cpca"):  # the lower envelope over K: the best error at each size
                 env, best = [], math.inf
                 for x, y in pts:
                     if y < best:
@@ -313,15 +334,15 @@ def _summary(rows, tol_rows, labels) -> list:
              "|---|---|---|---:|---|---|"]
     for label in labels:
         sizes = _worst_by_size(rows, label)
-        cp = [r for (meth, _), r in sizes.items() if meth in ("cpca", "pca")]
+        cp = [r for (meth, _), r in sizes.items() if _is_cpca(meth)]
         ok = [r for r in cp if r["relit_error"] <= TARGET_ERROR]
         best = min(ok, key=lambda r: r["bytes"]) if ok else None
         small = [r for r in cp if r["bytes_ratio"] <= TARGET_BYTES]
         bs = min(small, key=lambda r: r["relit_error"]) if small else None
         f16 = sizes[("float16", "half")]
         u8 = next(r for (meth, _), r in sizes.items() if meth == "uint8")
-        ok_txt = f"{best['size']} ({best['bytes_ratio']:.3f})" if best else "none on the grid"
-        bs_txt = f"{bs['relit_error']:.4f} ({bs['size']}, {bs['bytes_ratio']:.3f})" if bs else "—"
+        ok_txt = f"{best['method']} {best['size']} ({best['bytes_ratio']:.3f})" if best else "none on the grid"
+        bs_txt = f"{bs['relit_error']:.4f} ({bs['method']} {bs['size']}, {bs['bytes_ratio']:.3f})" if bs else "—"
         t_txt = f"{best['full_relight_ms']:.2f} / {best['relight_ms']:.2f}" if best else "—"
         lines.append(f"| {label} ({cp[0]['vertices']} v) | {ok_txt} | {bs_txt} | {f16['relit_error']:.2e} | "
                      f"{u8['relit_error']:.4f} ({u8['bytes_ratio']:.3f}) | {t_txt} |")
