@@ -18,7 +18,9 @@ path                       Content-Type                   body
 ``/api/mesh.bin``          application/octet-stream       float32 positions (v, 3), then uint32 faces (f, 3)
 ``/api/transfer/K.bin``    application/octet-stream       mode K's transfer, float32, per vertex ``texels``
                                                           RGBA texels: grey (v, 4·⌈c/4⌉), coloured
-                                                          (v, 3, 4·⌈c/4⌉) channel-major, zero-padded
+                                                          (v, 3, 4·⌈c/4⌉) channel-major, zero-padded; a
+                                                          compressed file's clusters, weights and bases
+                                                          (:mod:`prtbake.viewer.cpca`)
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
 =========================  =============================  ==================================================
 
@@ -393,7 +395,13 @@ class ViewerServer:
                           "coloured": bool(tf.coloured), "texels_per_channel": _texels(c),
                           "bounces": tf.meta.get("bounces"), "samples": tf.meta.get("samples"),
                           "source": str(tf.meta.get("source")), "url": f"/api/transfer/{k}.bin"})
-            payloads[f"/api/transfer/{k}.bin"] = (_transfer_bytes(tf), "application/octet-stream")
+            if hasattr(tf, "compressed"):  # a clustered-PCA file: its own form, relit by the page's cpca.js
+                from .cpca import cpca_payload
+
+                modes[-1]["compressed"], body = cpca_payload(tf.compressed)
+            else:
+                body = _transfer_bytes(tf)
+            payloads[f"/api/transfer/{k}.bin"] = (body, "application/octet-stream")
         scene = {
             "format": "prtbake-viewer", "version": 1,
             "n_vertices": int(len(V)), "n_faces": int(len(F)), "up": up, "P": P.ravel().tolist(),

@@ -10,9 +10,11 @@
 // (rotate the light again) and st.dirty (a frame is due).
 //
 // Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
-// the hit buffer (faces, barycentrics), 5 the per-vertex radiance.
+// the hit buffer (faces, barycentrics), 5 the per-vertex radiance, 6 a compressed mode's per-cluster
+// projections (cpca.js).
 
 import { cullBackFaces, viewProj } from "./camera.js";
+import { createCpcaMode } from "./cpca.js";
 import { floatTexture, program } from "./gl.js";
 import { buildProxy } from "./lod.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
@@ -142,6 +144,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
 
   // -- transfers (one texture per mode) ---------------------------------------------------------
   const modes = scene.modes.map((m, i) => {
+    if (m.compressed) return createCpcaMode(gl, m, transferBufs[i], nv, maxTex);  // clusters, weights, bases
     const K = m.texels_per_channel;
     const per = (m.coloured ? 3 : 1) * K;
     const texels = nv * per;
@@ -204,7 +207,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     for (let ch = 0; ch < 3; ++ch) {
       for (let i = 0; i < cUse; ++i) data[(ch * stride) * 4 + i] = Lr[i * 3 + ch];
     }
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.project(Lr, cUse);
+    } else if (m.path === "attributes") {
       rs.lightUniform = data;
     } else {
       gl.activeTexture(gl.TEXTURE1);
@@ -218,7 +223,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   function radiancePass() {
     const m = modes[st.mode];
     gl.useProgram(m.prog.p);
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.bind();
+    } else if (m.path === "attributes") {
       gl.uniform4fv(m.prog.u.uL, rs.lightUniform);
     } else {
       gl.activeTexture(gl.TEXTURE0);

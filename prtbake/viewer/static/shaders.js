@@ -9,7 +9,7 @@
 export const TONEMAP_IDS = { aces: 0, reinhard: 1, clip: 2 };
 
 // The end of both PRT vertex shaders: the radiance is the captured varying, nothing is rasterised.
-const PRT_END = `  vRadiance = vec4(b, 0.0);
+export const PRT_END = `  vRadiance = vec4(b, 0.0);
   gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
   gl_PointSize = 1.0;
 }`;
