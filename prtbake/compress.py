@@ -106,6 +106,7 @@ __all__ = [
     "relit_error",
     "save_compressed",
     "load_compressed",
+    "compressed_from_arrays",
 ]
 
 #: rows per block of the k-means distances, the covariance and the weights
@@ -1056,17 +1057,24 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
 
 
 def save_compressed(path, ctf) -> None:
-    """Write a CompressedTransferFile to ``path`` (``.npz``) atomically."""
+    """Write a CompressedTransferFile to ``path`` (``.npz``, or ``.glb``: :mod:`prtbake.compress_glb`) atomically."""
     from pathlib import Path
 
     from .io import atomic_output
 
     path = Path(path)
-    if path.suffix.lower() != ".npz":
-        raise PrtbakeError(f"a compressed transfer is written as .npz, got {path}")
+    if path.suffix.lower() not in (".npz", ".glb"):
+        raise PrtbakeError(f"a compressed transfer is written as .npz or .glb, got {path}")
     ctf.validate()
     if ctf.meta.get("mesh_hash") != mesh_hash(ctf.vertices, ctf.faces):
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
+    if path.suffix.lower() == ".glb":
+        from .compress_glb import compressed_glb_bytes
+
+        data = compressed_glb_bytes(ctf)
+        with atomic_output(path) as tmp:
+            Path(tmp).write_bytes(data)
+        return
     ct = ctf.transfer
     meta = json.dumps(ctf.meta, sort_keys=True, allow_nan=False)
     arrays = {"cpca_cluster": ct.cluster, "cpca_weights": ct.weight_codes(), "cpca_means": ct.means,
@@ -1084,6 +1092,32 @@ def save_compressed(path, ctf) -> None:
             np.savez_compressed(fh, meta=np.array(meta), **arrays)
 
 
+def compressed_from_arrays(path, info: dict, *, cluster, codes, step, means, basis, scale) -> CompressedTransfer:
+    """A :class:`CompressedTransfer` from its stored arrays (a file's; ``info`` its meta's ``compression``).
+
+    The weight codes are decoded as :func:`quantise_weights` made them (the
+    float64 product code × step, rounded once to float32), so a file gives
+    back the same float32 weights it was written from.  The arrays are not
+    yet validated (the caller's :meth:`CompressedTransferFile.validate` does).
+    """
+    bits = int(info.get("weight_bits", 32))
+    if bits not in WEIGHT_BITS or codes.dtype != (np.float32 if bits == 32 else _code_dtype(bits)):
+        raise PrtbakeError(f"{path}: the weights are {codes.dtype}, not the {bits}-bit weights the meta names")
+    weights = codes
+    if bits < 32:
+        K = means.shape[0]
+        if step is None or step.dtype != np.float32 or codes.ndim != 2 or step.shape != (K, codes.shape[1]) \
+                or cluster.shape != codes.shape[:1] or cluster.dtype.kind != "u":
+            raise PrtbakeError(f"{path}: {bits}-bit weights need a ({K}, P) float32 cpca_weight_step and "
+                               "(v,) unsigned cluster ids")
+        if cluster.size and int(cluster.max()) >= K:
+            raise PrtbakeError(f"{path}: cluster id {int(cluster.max())} is out of range for {K} clusters")
+        weights = (codes.astype(np.float64) * step.astype(np.float64)[cluster]).astype(np.float32)
+    return CompressedTransfer(cluster=cluster, weights=weights, means=means, basis=basis,
+                              channels=int(info.get("channels", 1)), scale=scale, weight_bits=bits,
+                              weight_step=step if bits < 32 else None)
+
+
 def load_compressed(path, z):
     """A CompressedTransferFile from an open ``.npz`` ``z`` (called by :func:`prtbake.transfer.load_transfer`)."""
     missing = [k for k in (*_KEYS, *_MESH_KEYS, "meta") if k not in z.files]
@@ -1093,26 +1127,10 @@ def load_compressed(path, z):
     info = meta.get("compression")
     if not isinstance(info, dict) or info.get("method") != METHOD:
         raise PrtbakeError(f"{path}: meta compression is not {METHOD!r}")
-    codes, step = z["cpca_weights"], z["cpca_weight_step"] if "cpca_weight_step" in z.files else None
-    bits = int(info.get("weight_bits", 32))
-    if bits not in WEIGHT_BITS or codes.dtype != (np.float32 if bits == 32 else _code_dtype(bits)):
-        raise PrtbakeError(f"{path}: cpca_weights are {codes.dtype}, not the {bits}-bit weights the meta names")
-    cluster = z["cpca_cluster"]
-    weights = codes
-    if bits < 32:
-        K = z["cpca_means"].shape[0]
-        if step is None or step.dtype != np.float32 or codes.ndim != 2 or step.shape != (K, codes.shape[1]) \
-                or cluster.shape != codes.shape[:1] or cluster.dtype.kind != "u":
-            raise PrtbakeError(f"{path}: {bits}-bit cpca_weights need ({K}, P) float32 cpca_weight_step and "
-                               "(v,) unsigned cluster ids")
-        if cluster.size and int(cluster.max()) >= K:
-            raise PrtbakeError(f"{path}: cluster id {int(cluster.max())} is out of range for {K} clusters")
-        # the same float64 product and one rounding as quantise_weights: the same float32 weights
-        weights = (codes.astype(np.float64) * step.astype(np.float64)[cluster]).astype(np.float32)
-    ct = CompressedTransfer(cluster=cluster, weights=weights, means=z["cpca_means"],
-                            basis=z["cpca_basis"], channels=int(info.get("channels", 1)),
-                            scale=z["cpca_scale"] if "cpca_scale" in z.files else None,
-                            weight_bits=bits, weight_step=step if bits < 32 else None)
+    ct = compressed_from_arrays(path, info, cluster=z["cpca_cluster"], codes=z["cpca_weights"],
+                                step=z["cpca_weight_step"] if "cpca_weight_step" in z.files else None,
+                                means=z["cpca_means"], basis=z["cpca_basis"],
+                                scale=z["cpca_scale"] if "cpca_scale" in z.files else None)
     ctf = CompressedTransferFile(transfer=ct, meta=meta, **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")

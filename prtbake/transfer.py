@@ -344,6 +344,10 @@ def _load_glb(path: Path) -> TransferFile:
     if meta is None:
         raise _fail(path, "not a prtbake transfer .glb (no extras.prtbake)")
     meta = validate_meta(meta, path)
+    if "compression" in meta:  # a CPCA .glb (prtbake.compress_glb), relit from its compressed form
+        from .compress_glb import load_compressed_glb
+
+        return load_compressed_glb(path, scene, meta)
     geoms = list(scene.geometry.values())
     if len(geoms) != 1:
         raise _fail(path, f"expected one mesh, found {len(geoms)}")

@@ -157,6 +157,33 @@ def test_weight_codes_round_trip_through_the_file(tmp_path):
         load_transfer(tmp_path / "bad.npz")
 
 
+@pytest.mark.parametrize("bits", [8, 16, 32])
+def test_glb_carries_the_compressed_form_and_loads_back(tmp_path, bits):
+    import trimesh
+
+    rng = np.random.default_rng(25)
+    tf = _file(rng.normal(size=(90, 3, 16)))
+    ctf, _ = compress_transfer_file(tf, clusters=5, pca=6, weight_bits=bits)
+    p = tmp_path / "c.glb"
+    save_compressed(p, ctf)
+    # what another glTF reader sees: the attributes, and the per-cluster buffer beside the meta
+    prim = trimesh.load(p, process=False, force="scene")
+    attrs = list(prim.geometry.values())[0].vertex_attributes
+    assert {"_CPCA_CLUSTER", "_CPCA_WEIGHTS0", "_CPCA_WEIGHTS1", "_CPCA_SCALE", "_ALBEDO"} <= set(attrs)
+    assert attrs["_CPCA_WEIGHTS0"].dtype == {8: np.int8, 16: np.int16, 32: np.float32}[bits]
+    assert "prtbake_cpca" in prim.metadata
+    back = load_transfer(p)
+    assert isinstance(back, CompressedTransferFile)
+    a, b = back.compressed, ctf.compressed
+    for name in ("cluster", "weights", "means", "basis", "scale"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.cluster.dtype == b.cluster.dtype and a.nbytes == b.nbytes and a.weight_bits == bits
+    # positions are float32 in a glb (as a transfer .glb): the relight does not depend on them
+    L = rng.normal(size=(16, 3))
+    assert np.array_equal(relight_transfer(back, L, up="y"), b.relight(L))
+    assert np.allclose(back.vertices, ctf.vertices, rtol=2**-23, atol=0)
+
+
 def test_tolerance_chooses_among_weight_widths():
     X = _clustered(np.random.default_rng(23), K=4, P=2, per=200)
     X += np.random.default_rng(24).normal(size=X.shape).astype(np.float32) * 1e-3

@@ -26,7 +26,8 @@ def register(sub):
                                    "and P weights, per cluster a mean and P basis vectors; relight and render "
                                    "read the result directly.  See docs/compression.md.")
     p.add_argument("transfer", metavar="TRANSFER", help="transfer file from `prtbake bake` (.npz or .glb)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="compressed transfer (.npz)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.npz",
+                   help="compressed transfer (.npz, or .glb: attributes plus a per-cluster buffer)")
     add_compress_arguments(p)
     p.add_argument("--probe", default=None, metavar="FILE|SPEC",
                    help="the light the transfer will be relit with (as for relight): the metric and --tol's "
@@ -108,8 +109,8 @@ def run(args) -> int:
 
     check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine)
     out = Path(args.output)
-    if out.suffix.lower() != ".npz":
-        raise PrtbakeError(f"-o must end in .npz, got {args.output!r}")
+    if out.suffix.lower() not in (".npz", ".glb"):
+        raise PrtbakeError(f"-o must end in .npz or .glb, got {args.output!r}")
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
