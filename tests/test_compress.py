@@ -184,6 +184,21 @@ def test_glb_carries_the_compressed_form_and_loads_back(tmp_path, bits):
     assert np.allclose(back.vertices, ctf.vertices, rtol=2**-23, atol=0)
 
 
+def test_bench_compress_times_a_real_file_against_its_decompression(tmp_path, capsys):
+    rng = np.random.default_rng(26)
+    tf = _file(rng.normal(size=(200, 3, 16)))
+    ctf, _ = compress_transfer_file(tf, clusters=4, pca=3)
+    p = tmp_path / "c.glb"
+    save_compressed(p, ctf)
+    assert main(["bench", "compress", "--transfer", str(p), "--repeats", "1", "--batch", "2"]) == 0
+    said = capsys.readouterr().out
+    assert "200 vertices, (200, 3, 16), 4 clusters x 3 pca, 16-bit weights" in said
+    assert "single-rotation speed-up:" in said and "batch of 2" in said
+    save_transfer(tmp_path / "plain.npz", tf)
+    assert main(["bench", "compress", "--transfer", str(tmp_path / "plain.npz"), "--repeats", "1"]) == 2
+    assert "not a compressed transfer" in capsys.readouterr().err
+
+
 def test_tolerance_chooses_among_weight_widths():
     X = _clustered(np.random.default_rng(23), K=4, P=2, per=200)
     X += np.random.default_rng(24).normal(size=X.shape).astype(np.float32) * 1e-3
@@ -397,6 +412,7 @@ def test_compress_command_and_relight_render_read_the_result(tmp_path, capsys):
     (["--tol", "-1"], "--tol must be a positive number"),
     (["--clusters", "0", "--pca", "1"], "--clusters must be >= 1"),
     (["--clusters", "2", "--pca", "17"], "--pca 17 is more than the 16 values"),
+    (["--clusters", "2", "--pca", "1", "--weight-bits", "12"], "--weight-bits must be 8, 16 or 32"),
 ])
 def test_compress_command_errors_are_one_line(tmp_path, capsys, argv, message):
     src, out = tmp_path / "t.npz", tmp_path / "o.npz"

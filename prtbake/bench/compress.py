@@ -6,7 +6,10 @@ processes.  The compressed form is random (the time does not depend on the
 values, only on v, K, P and how the cluster ids are laid out over the
 vertices): ids drawn at random are the worst case for the gather back into
 vertex order, ids in runs of consecutive vertices the best.  A coloured
-form carries its float16 albedo factor, as ``prtbake compress`` writes it.  Target: one
+form carries its float16 albedo factor, as ``prtbake compress`` writes it.
+``--transfer FILE`` times a real compressed file instead (its cluster ids as
+the compressor laid them over the mesh's vertices) against its own
+decompression, relit as an uncompressed transfer.  Target: one
 rotation from the compressed form is at least 3× faster than from the
 uncompressed transfer.
 """
@@ -28,12 +31,41 @@ def add_arguments(p):
     p.add_argument("--pca", type=int, nargs="+", default=[4, 8], help="basis vectors P (default 4 8)")
     p.add_argument("--repeats", type=int, default=15, help="timed pairs; medians are reported (default 15)")
     p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8)")
+    p.add_argument("--transfer", default=None, metavar="FILE",
+                   help="a compressed file from `prtbake compress`: time it against its decompression instead")
 
 
 def _pairs(base, fn, repeats):
     """Median times of ``base`` and ``fn`` and the median of their per-pair ratios, interleaved."""
     tb, tf = interleaved(base, fn, repeats)
     return float(np.median(tb)), float(np.median(tf)), float(np.median(tb / tf))
+
+
+def _real(args, R, Rs) -> int:
+    """One compressed file against its own decompression (float32, as a bake stores it)."""
+    from ..compress import CompressedTransferFile
+    from ..errors import PrtbakeError
+    from ..relight import relight
+    from ..transfer import load_transfer
+
+    ctf = load_transfer(args.transfer)
+    if not isinstance(ctf, CompressedTransferFile):
+        raise PrtbakeError(f"--transfer {args.transfer}: not a compressed transfer (make one with prtbake compress)")
+    ct = ctf.compressed
+    T = ct.decompress()
+    c = ct.n_coeffs
+    L = np.random.default_rng(0).normal(size=(c, 3))  # a light of the file's own bands
+    print(f"compress: {args.transfer}: {ct.n_vertices} vertices, {ct.shape}, {ct.n_clusters} clusters x {ct.n_pca} "
+          f"pca, {ct.weight_bits}-bit weights; median of {args.repeats} interleaved pairs")
+    print(f"{'case':44s} {'bytes':>15s} {'full ms':>8s} {'cpca ms':>8s} {'speed-up':>8s}")
+    worst = np.inf
+    for sub, rot, k in (("one rotation", R, 1), (f"batch of {args.batch}", Rs, args.batch)):
+        tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), lambda rot=rot: ct.relight(L, rot), args.repeats)
+        if k == 1:
+            worst = ratio
+        print(f"{sub:44s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB {tb * 1e3:8.2f} {tc * 1e3:8.2f} {ratio:7.2f}x")
+    print(f"single-rotation speed-up: {worst:.2f}x ({'meets' if worst >= 3 else 'misses'} the >= 3x target)")
+    return 0
 
 
 def run(args) -> int:
@@ -50,6 +82,8 @@ def run(args) -> int:
     L = rng.normal(size=(c, 3))
     R = rotation_matrix(30.0, 20.0, 10.0)
     Rs = np.stack([rotation_matrix(360.0 * k / args.batch, 15.0, 0.0) for k in range(args.batch)])
+    if args.transfer is not None:
+        return _real(args, R, Rs)
     ids_dtype = np.uint8 if K <= 256 else np.uint16
     layouts = {"random ids": rng.integers(0, K, v).astype(ids_dtype),
                "ids in runs": (np.arange(v) * K // v).astype(ids_dtype)}

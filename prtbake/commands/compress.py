@@ -45,13 +45,15 @@ def add_compress_arguments(p):
     p.add_argument("--seed", type=int, default=0, help="k-means++ seed (default 0)")
     p.add_argument("--refine", type=int, default=None, metavar="N",
                    help="CPCA refinement iterations after k-means (default 8; 0: k-means clusters only)")
-    p.add_argument("--weight-bits", type=int, default=None, choices=(8, 16, 32), metavar="{8,16,32}",
+    p.add_argument("--weight-bits", type=int, default=None, metavar="{8,16,32}",
                    help="store the per-vertex weights as 8- or 16-bit codes with a step per cluster, or float32 "
                         "(default 16 with --clusters/--pca; with --tol, whichever of 8 and 16 is smaller)")
 
 
-def check_compress_arguments(clusters, pca, tol, seed, refine):
+def check_compress_arguments(clusters, pca, tol, seed, refine, weight_bits=None):
     """Range checks of the compression options, with messages naming the flag."""
+    if weight_bits is not None and weight_bits not in (8, 16, 32):
+        raise PrtbakeError(f"--weight-bits must be 8, 16 or 32, got {weight_bits}")
     if (clusters is None) != (pca is None):
         raise PrtbakeError("--clusters and --pca go together")
     if tol is not None and clusters is not None:
@@ -107,7 +109,7 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
 def run(args) -> int:
     from ..transfer import load_transfer
 
-    check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine)
+    check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine, args.weight_bits)
     out = Path(args.output)
     if out.suffix.lower() not in (".npz", ".glb"):
         raise PrtbakeError(f"-o must end in .npz or .glb, got {args.output!r}")
