@@ -24,7 +24,7 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 
 Each case is measured for both transfer paths the page has (vertex attributes, its default up to
 16 texels a vertex; the float texture it falls back to above that, forced with
-``?transfer=texture``), interleaved, ``--repeats`` times; the median is printed with its ratio to
+``?transfer=texture``; a compressed ``--transfer`` has its one path, ``cpca``), interleaved, ``--repeats`` times; the median is printed with its ratio to
 the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is the largest ratio.
 The cores are shared with other work: quote the median, and rerun at a quiet moment.
 
@@ -199,15 +199,19 @@ def run(args) -> int:
                 f"{proxy['triangles']} triangles ({proxy['clusters']} vertices, a {proxy['grid']}^3 grid, "
                 f"built in {proxy['ms']:.0f} ms at load)" if proxy else "none (a small mesh)"))
             results = {}
+            # a compressed file has one path, its own (clusters, weights and bases: viewer/static/cpca.js)
+            paths = ((("cpca", base),) if hasattr(tf, "compressed") else
+                     (("attributes", base), ("texture", base + "&transfer=texture")))
+            default = paths[0][0]
             for _ in range(args.repeats):
-                for path, url in (("attributes", base), ("texture", base + "&transfer=texture")):
+                for path, url in paths:
                     load_page(driver, url)
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
                     cases = [("light turning", "light", None, True), ("camera orbiting", "camera", None, True),
                              ("orbit, full res", "camera", None, False)]
-                    if path == "attributes":
+                    if path == default:
                         cases[2:2] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
                                       ("orbit, coarse", "camera", None, {"half": False, "mesh": True})]
                         cases.append(("orbit full + cull", "camera", True, False))
@@ -227,11 +231,11 @@ def run(args) -> int:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"CPU ms/frame: user + system time of every browser process per frame drawn "
                   f"({os.cpu_count()} cores, load average {load:.1f} at the end)")
-            worst = statistics.median(x[0] for x in results[("light turning", "attributes")])
+            worst = statistics.median(x[0] for x in results[("light turning", default)])
             print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
                   f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
-            orbit = statistics.median(x[0] for x in results[("camera orbiting", "attributes")])
+            orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
             print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
             if args.screenshot:
