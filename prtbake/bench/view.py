@@ -22,11 +22,15 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   itself only for a closed mesh seen from outside (exact there); on an open mesh such as the bunny
   it shows the background through the holes, so it is a what-if, not the default.
 
-Each case is measured for both transfer paths the page has (vertex attributes, its default up to
-16 texels a vertex; the float texture it falls back to above that, forced with
-``?transfer=texture``; a compressed ``--transfer`` has its one path, ``cpca``), interleaved, ``--repeats`` times; the median is printed with its ratio to
+Each case is measured for the transfer path the page takes by itself (vertex attributes up to 16
+texels a vertex, i.e. up to 8 bands grey or 4 bands coloured; the float texture above that, such as
+a coloured 8-band bake) and, when that is the attribute path, for the texture path too, forced with
+``?transfer=texture``; interleaved, ``--repeats`` times; the median is printed with its ratio to
 the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is the largest ratio.
 The cores are shared with other work: quote the median, and rerun at a quiet moment.
+
+A compressed ``--transfer`` (``prtbake compress``) has one path, ``cpca``: the page holds the
+clusters, weights and bases and projects the light per frame (``viewer/static/cpca.js``).
 
 ``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
 ``--browser-size``, the light turned by ``--rotate``: that is how docs/figures/viewer.png is made
@@ -198,11 +202,14 @@ def run(args) -> int:
             print("coarse proxy while the camera moves: " + (
                 f"{proxy['triangles']} triangles ({proxy['clusters']} vertices, a {proxy['grid']}^3 grid, "
                 f"built in {proxy['ms']:.0f} ms at load)" if proxy else "none (a small mesh)"))
+            # the page's own choice first (attributes up to 16 texels a vertex, the texture above: a coloured
+            # 8-band bake), then the texture path forced, when that is another path
+            default = driver.execute_script("return window.prtbakeView.transferPath()")
+            paths = [(default, base)] + ([("texture", base + "&transfer=texture")] if default != "texture" else [])
+            print(f"transfer path the page takes: {default}")
+            if default == "cpca":  # a compressed file: its one path, whatever the query asks
+                paths = paths[:1]
             results = {}
-            # a compressed file has one path, its own (clusters, weights and bases: viewer/static/cpca.js)
-            paths = ((("cpca", base),) if hasattr(tf, "compressed") else
-                     (("attributes", base), ("texture", base + "&transfer=texture")))
-            default = paths[0][0]
             for _ in range(args.repeats):
                 for path, url in paths:
                     load_page(driver, url)

@@ -11,12 +11,13 @@
 // vertex (pass 1, transform feedback as the uncompressed modes): B = (G[k][0] + sum_p code_p G[k][p])
 // times the vertex's albedo factor — the same sum as CompressedTransfer.relight.
 //
-// Texture unit 6 holds the projection table.
+// Texture unit 8 holds the projection table (the renderer's passes and the other modules' keep to
+// the units below it).
 
 import { floatTexture, program } from "./gl.js";
 import { PRT_END, PRT_FS } from "./shaders.js";
 
-const TEX_UNIT = 6;
+const TEX_UNIT = 8;
 const ARRAYS = { u8: Uint8Array, u16: Uint16Array, u32: Uint32Array, i8: Int8Array, i16: Int16Array, f32: Float32Array };
 
 // The vertex shader for P weights: attribute 0 the cluster id, 1.. the weights four at a time (the

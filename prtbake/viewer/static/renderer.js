@@ -10,8 +10,7 @@
 // (rotate the light again) and st.dirty (a frame is due).
 //
 // Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
-// the hit buffer (faces, barycentrics), 5 the per-vertex radiance, 6 a compressed mode's per-cluster
-// projections (cpca.js).
+// the hit buffer (faces, barycentrics), 5 the per-vertex radiance.
 
 import { cullBackFaces, viewProj } from "./camera.js";
 import { createCpcaMode } from "./cpca.js";
