@@ -109,7 +109,7 @@ def load_compressed_glb(path: Path, scene, meta: dict):
     P = int(layout.get("pca", -1))
     dtype = np.dtype(layout.get("weight_type", "float32"))
     codes = np.concatenate([np.asarray(attrs[n]).reshape(v, -1) for n in layout["weights"]], axis=1) \
-        if layout["weights"] else np.zeros((v, 0))
+        if layout["weights"] else np.zeros((v, 0), dtype=dtype)
     if not 0 <= P <= codes.shape[1] or codes.dtype != dtype:
         raise PrtbakeError(f"{path}: the weight attributes are {codes.dtype} {codes.shape}, not {P} of {dtype}")
     ids = np.asarray(attrs[layout["cluster"]], dtype=np.float64).reshape(-1)

@@ -157,20 +157,22 @@ def test_weight_codes_round_trip_through_the_file(tmp_path):
         load_transfer(tmp_path / "bad.npz")
 
 
-@pytest.mark.parametrize("bits", [8, 16, 32])
-def test_glb_carries_the_compressed_form_and_loads_back(tmp_path, bits):
+@pytest.mark.parametrize("bits, pca", [(8, 6), (16, 6), (32, 6), (16, 0)])
+def test_glb_carries_the_compressed_form_and_loads_back(tmp_path, bits, pca):
     import trimesh
 
     rng = np.random.default_rng(25)
     tf = _file(rng.normal(size=(90, 3, 16)))
-    ctf, _ = compress_transfer_file(tf, clusters=5, pca=6, weight_bits=bits)
+    ctf, _ = compress_transfer_file(tf, clusters=5, pca=pca, weight_bits=bits)
     p = tmp_path / "c.glb"
     save_compressed(p, ctf)
     # what another glTF reader sees: the attributes, and the per-cluster buffer beside the meta
     prim = trimesh.load(p, process=False, force="scene")
     attrs = list(prim.geometry.values())[0].vertex_attributes
-    assert {"_CPCA_CLUSTER", "_CPCA_WEIGHTS0", "_CPCA_WEIGHTS1", "_CPCA_SCALE", "_ALBEDO"} <= set(attrs)
-    assert attrs["_CPCA_WEIGHTS0"].dtype == {8: np.int8, 16: np.int16, 32: np.float32}[bits]
+    assert {"_CPCA_CLUSTER", "_CPCA_SCALE", "_ALBEDO"} <= set(attrs)
+    if pca:
+        assert {"_CPCA_WEIGHTS0", "_CPCA_WEIGHTS1"} <= set(attrs)
+        assert attrs["_CPCA_WEIGHTS0"].dtype == {8: np.int8, 16: np.int16, 32: np.float32}[bits]
     assert "prtbake_cpca" in prim.metadata
     back = load_transfer(p)
     assert isinstance(back, CompressedTransferFile)
