@@ -428,8 +428,8 @@ def test_compress_command_errors_are_one_line(tmp_path, capsys, argv, message):
 def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_path, capsys):
     src = tmp_path / "t.npz"
     save_transfer(src, _file(np.random.default_rng(21).normal(size=(20, 16))))
-    assert main(["compress", str(src), "-o", str(tmp_path / "o.glb"), "--clusters", "2", "--pca", "1"]) == 2
-    assert "-o must end in .npz" in capsys.readouterr().err
+    assert main(["compress", str(src), "-o", str(tmp_path / "o.png"), "--clusters", "2", "--pca", "1"]) == 2
+    assert "-o must end in .npz or .glb" in capsys.readouterr().err
     once = tmp_path / "once.npz"
     assert main(["compress", str(src), "-o", str(once), "--clusters", "2", "--pca", "1"]) == 0
     assert main(["compress", str(once), "-o", str(tmp_path / "twice.npz"), "--clusters", "2", "--pca", "1"]) == 2
@@ -441,14 +441,15 @@ def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_pa
     assert keep.read_bytes() == b"old"
 
 
-def test_view_refuses_a_compressed_transfer_with_one_line(tmp_path, capsys):
+def test_view_serves_a_compressed_transfer_as_clusters_weights_and_bases(tmp_path):
+    from test_view import _serve_and_interrupt
+
     src, out = tmp_path / "t.npz", tmp_path / "c.npz"
     save_transfer(src, _file(np.random.default_rng(22).normal(size=(20, 16))))
     assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "1"]) == 0
-    capsys.readouterr()
-    # refused after loading, before anything is served
-    assert main(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"]) == 2
-    assert "the viewer does not read a compressed transfer yet" in capsys.readouterr().err
+    scene, _, _ = _serve_and_interrupt(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"])
+    c = scene["modes"][0]["compressed"]
+    assert (c["clusters"], c["pca"], c["channels"], c["weight_type"], c["id_type"]) == (2, 1, 1, "i16", "u8")
 
 
 def test_bake_compress_writes_both_forms(tmp_path, capsys):

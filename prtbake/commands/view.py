@@ -81,8 +81,6 @@ def run(args) -> int:
     eye = parse_vector(args.eye, "--eye") if args.eye else None
     target = parse_vector(args.target, "--target") if args.target else None
     modes = load_modes(args.transfer)
-    if any("compression" in m.meta for _, m in modes):
-        raise PrtbakeError("the viewer does not read a compressed transfer yet: view the uncompressed bake")
     tf = modes[0][1]
     up = args.up or tf.up
     tf.check_up(up)
