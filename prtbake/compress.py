@@ -107,6 +107,7 @@ __all__ = [
     "save_compressed",
     "load_compressed",
     "compressed_from_arrays",
+    "sort_vertices_by_cluster",
 ]
 
 #: rows per block of the k-means distances, the covariance and the weights
@@ -279,7 +280,7 @@ class CompressedTransfer:
 
     # -- relighting ---------------------------------------------------------
     def _order(self):
-        """(inverse order, cluster groups, offsets, weights in cluster order, float32 scale): made once.
+        """(inverse order or None, cluster groups, offsets, weights in cluster order, float32 scale): made once.
 
         Relighting works on the weights sorted by cluster, where each cluster
         is one contiguous (n_k, P + 1) @ (P + 1, 3) product, and then gathers
@@ -291,6 +292,10 @@ class CompressedTransfer:
             order = np.argsort(self.cluster, kind="stable")
             inverse = np.zeros(self.n_vertices, dtype=np.intp)
             inverse[order] = np.arange(self.n_vertices)
+            if self.n_vertices < 2 or bool((self.cluster[1:] >= self.cluster[:-1]).all()):
+                # the vertices are already in cluster order (a file written with sort_vertices): the
+                # products write the result in vertex order, with no gather
+                inverse = None
             counts = np.bincount(self.cluster, minlength=self.n_clusters)
             offsets = np.concatenate([[0], np.cumsum(counts)])
             # one (P + 1)-column block per vertex, the leading 1 picking up the mean's projection
@@ -345,6 +350,10 @@ class CompressedTransfer:
         not depend on the thread count.
         """
         v = self.n_vertices
+        if self._order()[0] is None:  # in cluster order already: the products write the result itself
+            out = np.zeros((v, 3), dtype=np.float32)
+            self._products_and_gather(G, out, None)
+            return out
         # the cluster-order scratch is kept between relights: faulting in 12 bytes a vertex of fresh pages
         # doubled the time of a relight of 10⁶ vertices (``prtbake bench relight``); a concurrent relight of
         # the same object finds it taken and uses its own
@@ -377,8 +386,9 @@ class CompressedTransfer:
         with one_blas_thread():
             for _ in thread_map(products, groups):
                 pass
-        for _ in thread_map(gather, range(0, v, _ROWS)):
-            pass
+        if inverse is not None:
+            for _ in thread_map(gather, range(0, v, _ROWS)):
+                pass
 
     def decompress(self, rows=None) -> np.ndarray:
         """The transfer it stands for, (v, c) or (v, 3, c) float32 (``rows``: only those vertices)."""
@@ -999,7 +1009,7 @@ class CompressedTransferFile(TransferFile):
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
                            seed: int = 0, refine: int = REFINE, factor_albedo: bool = True,
-                           weight_bits=None):
+                           weight_bits=None, sort_vertices: bool = False):
     """Compress a loaded :class:`prtbake.transfer.TransferFile`: explicit (clusters, pca) or the smallest
     size meeting ``tol``.
 
@@ -1010,6 +1020,8 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     (``factor_albedo``; :func:`compress`'s ``albedo``).  ``weight_bits``
     (default :data:`DEFAULT_WEIGHT_BITS` for an explicit size; with ``tol``,
     the smallest of 8 and 16 bits meeting it) is how the weights are stored.
+    ``sort_vertices``: store the mesh in cluster order
+    (:func:`sort_vertices_by_cluster`).
 
     Returns
     -------
@@ -1053,7 +1065,40 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     ctf = CompressedTransferFile(transfer=ct, vertices=tf.vertices, faces=tf.faces, normals=tf.normals,
                                  albedo=tf.albedo, vertex_node=tf.vertex_node, vertex_index=tf.vertex_index,
                                  meta=meta).validate()
-    return ctf, notes
+    return (sort_vertices_by_cluster(ctf) if sort_vertices else ctf), notes
+
+
+def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferFile:
+    """The same compressed file with its vertices in cluster order (stable: file order within a cluster).
+
+    Every per-vertex array is permuted and the faces renumbered, so the mesh
+    is the same surface with its vertices listed in another order;
+    ``vertex_node`` and ``vertex_index`` still name each vertex's place in the
+    source file.  Relighting then writes each cluster's product straight into
+    its rows, with no gather back into vertex order (docs/compression.md).
+    The meta's ``mesh_hash`` is that of the permuted mesh;
+    ``compression.source_mesh_hash`` keeps the bake's, and
+    ``compression.vertex_order`` is ``"cluster"``.  A consumer that pairs the
+    relit radiance with the bake's own vertex order (another bake of the mesh,
+    the source mesh) must map it through ``vertex_index``: the viewer refuses
+    to show it beside a bake of the unsorted mesh (the hashes differ).
+    """
+    ct = ctf.compressed
+    order = np.argsort(ct.cluster, kind="stable")
+    inverse = np.zeros(order.size, dtype=np.int64)
+    inverse[order] = np.arange(order.size)
+    sct = CompressedTransfer(cluster=ct.cluster[order], weights=ct.weights[order], means=ct.means, basis=ct.basis,
+                             channels=ct.channels, scale=None if ct.scale is None else ct.scale[order],
+                             weight_bits=ct.weight_bits, weight_step=ct.weight_step)
+    vertices, faces = np.asarray(ctf.vertices)[order], inverse[np.asarray(ctf.faces)]
+    meta = dict(ctf.meta)
+    meta["compression"] = {**meta["compression"], "vertex_order": "cluster",
+                           "source_mesh_hash": meta.get("mesh_hash")}
+    meta["mesh_hash"] = mesh_hash(vertices, faces)
+    return CompressedTransferFile(transfer=sct, vertices=vertices, faces=faces,
+                                  normals=np.asarray(ctf.normals)[order], albedo=np.asarray(ctf.albedo)[order],
+                                  vertex_node=np.asarray(ctf.vertex_node)[order],
+                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta).validate()
 
 
 def save_compressed(path, ctf) -> None:

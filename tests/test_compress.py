@@ -201,6 +201,33 @@ def test_bench_compress_times_a_real_file_against_its_decompression(tmp_path, ca
     assert "not a compressed transfer" in capsys.readouterr().err
 
 
+def test_sorted_vertices_relight_without_a_gather_and_the_same_values(tmp_path, capsys):
+    rng = np.random.default_rng(27)
+    tf = _file(rng.normal(size=(150, 3, 16)))
+    src = tmp_path / "t.npz"
+    save_transfer(src, tf)
+    plain, _ = compress_transfer_file(tf, clusters=6, pca=3)
+    assert main(["compress", str(src), "-o", str(tmp_path / "s.npz"), "--clusters", "6", "--pca", "3",
+                 "--sort-vertices"]) == 0
+    capsys.readouterr()
+    for suffix in ("npz", "glb"):
+        if suffix == "glb":
+            save_compressed(tmp_path / "s.glb", load_transfer(tmp_path / "s.npz"))
+        s = load_transfer(tmp_path / f"s.{suffix}")
+        order = np.argsort(plain.compressed.cluster, kind="stable")
+        assert (np.diff(s.compressed.cluster.astype(int)) >= 0).all()
+        assert s.compressed._order()[0] is None  # relit straight into vertex order
+        # the same surface: every triangle has the same corners, the same vertex map to the source
+        assert np.allclose(s.vertices[s.faces], plain.vertices[plain.faces], rtol=2**-23, atol=0)
+        assert np.array_equal(s.vertex_index, plain.vertex_index[order])
+        assert s.meta["compression"]["vertex_order"] == "cluster"
+        assert s.meta["compression"]["source_mesh_hash"] == plain.meta["mesh_hash"] != s.meta["mesh_hash"]
+        # the same products in the same order, written in place instead of gathered: the same bytes
+        L = rng.normal(size=(16, 3))
+        R = rotation_matrix(20, 30, 40)
+        assert np.array_equal(s.relight(L, R), plain.relight(L, R)[order])
+
+
 def test_tolerance_chooses_among_weight_widths():
     X = _clustered(np.random.default_rng(23), K=4, P=2, per=200)
     X += np.random.default_rng(24).normal(size=X.shape).astype(np.float32) * 1e-3

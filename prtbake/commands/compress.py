@@ -48,6 +48,9 @@ def add_compress_arguments(p):
     p.add_argument("--weight-bits", type=int, default=None, metavar="{8,16,32}",
                    help="store the per-vertex weights as 8- or 16-bit codes with a step per cluster, or float32 "
                         "(default 16 with --clusters/--pca; with --tol, whichever of 8 and 16 is smaller)")
+    p.add_argument("--sort-vertices", action="store_true",
+                   help="store the mesh's vertices in cluster order (vertex_index still maps them to the source): "
+                        "relighting then needs no gather back into vertex order")
 
 
 def check_compress_arguments(clusters, pca, tol, seed, refine, weight_bits=None):
@@ -73,7 +76,7 @@ def check_compress_arguments(clusters, pca, tol, seed, refine, weight_bits=None)
 
 
 def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False,
-                      probe_convention=None, weight_bits=None, log=print):
+                      probe_convention=None, weight_bits=None, sort_vertices=False, log=print):
     """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
     from ..compress import REFINE, TURNS, CompressedTransferFile, compress_transfer_file, save_compressed, turned
 
@@ -92,7 +95,7 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
         raise PrtbakeError(f"--pca {pca} is more than the {values} values per vertex")
     ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
                                         seed=seed, refine=REFINE if refine is None else refine,
-                                        weight_bits=weight_bits)
+                                        weight_bits=weight_bits, sort_vertices=sort_vertices)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     save_compressed(out, ctf)
@@ -118,5 +121,6 @@ def run(args) -> int:
     tf = load_transfer(args.transfer)
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
-                      probe_convention=args.probe_convention, weight_bits=args.weight_bits)
+                      probe_convention=args.probe_convention, weight_bits=args.weight_bits,
+                      sort_vertices=args.sort_vertices)
     return 0
