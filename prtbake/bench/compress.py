@@ -5,7 +5,9 @@ ratio compares two runs that saw the same load from the machine's other
 processes.  The compressed form is random (the time does not depend on the
 values, only on v, K, P and how the cluster ids are laid out over the
 vertices): ids drawn at random are the worst case for the gather back into
-vertex order, ids in runs of consecutive vertices the best.  A coloured
+vertex order; ids in runs of consecutive vertices are sorted, the layout of
+a file written with ``prtbake compress --sort-vertices``, relit with no
+gather at all.  A coloured
 form carries its float16 albedo factor, as ``prtbake compress`` writes it.
 ``--transfer FILE`` times a real compressed file instead (its cluster ids as
 the compressor laid them over the mesh's vertices) against its own
