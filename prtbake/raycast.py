@@ -44,10 +44,11 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["EPS_REL", "RayScene", "Hits"]
+__all__ = ["EPS_REL", "RayScene", "Hits", "FrontHits"]
 
 #: Ray-origin offset as a fraction of the scene's bounding-box diagonal.
 #: Inside the scene the geometry is scaled to a unit diagonal, so coordinates
@@ -103,6 +104,28 @@ class Hits:
         d = np.asarray(dirs, dtype=np.float64)
         t = np.where(self.hit, self.t, np.nan)
         return o + t[:, None] * d
+
+
+class FrontHits(NamedTuple):
+    """Closest hits of a batch of rays as a bounce needs them (:meth:`RayScene.front_hits_internal`).
+
+    Attributes
+    ----------
+    hit : (n,) bool
+        The ray hit a triangle, front or back (it is occluded).
+    good : (h,) int64
+        The rays that hit a front face (as :attr:`Hits.front`), ascending.
+    prim : (h,) int32
+        The triangle each of them hit.
+    u, v : (h,) float32
+        Embree's barycentric coordinates of those hits (see :attr:`Hits.u`).
+    """
+
+    hit: np.ndarray
+    good: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
 
 
 def _check_points(a, name: str) -> np.ndarray:
@@ -294,3 +317,23 @@ class RayScene:
         fn = self.face_normals[np.where(hit, prim, 0)]
         front = hit & (np.einsum("ij,ij->i", fn, d) < 0)
         return Hits(hit=hit, prim=prim, u=u, v=v, t=t, front=front)
+
+    def front_hits_internal(self, origins32: np.ndarray, dirs32: np.ndarray) -> FrontHits:
+        """The closest hits of internal-frame float32 rays, reduced to what a bounce gathers (see :class:`FrontHits`).
+
+        The same hits and front test as :meth:`intersect_internal` with
+        ``dirs_world=None``, with the per-ray work done on the hits only
+        (a ray that hits nothing needs none): at a bake's hit fractions
+        this costs a few per cent over Embree's own call, where building a
+        full :class:`Hits` costs half as much again.  No validation.
+        """
+        n = origins32.shape[0]
+        if n == 0:
+            z = np.zeros(0, dtype=np.int64)
+            return FrontHits(np.zeros(0, bool), z, z.astype(np.int32), z.astype(_F32), z.astype(_F32))
+        r = self._scene.run(origins32, dirs32, query="INTERSECT", output=1)
+        prim = r["primID"]
+        hit = (prim >= 0) & (r["geomID"] >= 0)
+        idx = np.flatnonzero(hit)
+        good = idx[np.einsum("ij,ij->i", self.face_normals[prim[idx]], dirs32[idx]) < 0]
+        return FrontHits(hit=hit, good=good, prim=prim[good].astype(np.int32), u=r["u"][good], v=r["v"][good])

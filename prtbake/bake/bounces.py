@@ -1,13 +1,15 @@
-"""Interreflection: each bounce re-traces the direct pass's rays and gathers the previous bounce at the hits.
+"""Interreflection: each bounce gathers the previous bounce at the hits of the direct pass's rays.
 
 For ``mode="interreflected"`` (Sloan et al.)
 
     T⁽ᵇ⁾_i(p) = (ρ/π) ∫ [ray hits the front of a face at q] T⁽ᵇ⁻¹⁾_i(q) max(0, n·ω) dω,
 
 with T⁽ᵇ⁻¹⁾(q) interpolated barycentrically from the hit triangle's
-vertices; T = T⁽⁰⁾ + … + T⁽ᴷ⁾ for K = ``bounces``.  Each chunk's rays are
-traced again (same seed, same directions, the same batches per vertex as
-its direct pass) with closest-hit queries instead of storing v × S hits.
+vertices; T = T⁽⁰⁾ + … + T⁽ᴷ⁾ for K = ``bounces``.  The hits are the direct
+pass's own rays (same seed, same directions, the same batches per vertex):
+kept from a direct pass traced with closest-hit queries in a
+:class:`~prtbake.bake.hits.HitStore`, or traced again where they were not
+kept (:mod:`prtbake.bake.hits`).
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .plan import Plan, chunk_ids, chunk_rotations
-from .trace import Stats, trace_dirs, trace_origins
+from .hits import HitStore, gather, trace_records
+from .plan import Plan, chunk_ids
+from .trace import Stats
 
 __all__ = ["BounceResult", "bounce_chunk", "interreflect"]
 
@@ -31,49 +34,27 @@ class BounceResult(NamedTuple):
     stats: Stats
 
 
-def bounce_chunk(plan: Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, faces: np.ndarray) -> BounceResult:
+def bounce_chunk(plan: Plan, k: int, nb_of: np.ndarray, prev: np.ndarray, faces: np.ndarray,
+                 store: HitStore | None = None) -> BounceResult:
     """One bounce for chunk k: Σ_k w_k [front hit] T_prev(q_k) / count, (K, C·c) in the SH frame.
 
     ``prev`` is (v, C·c) float32 over all mesh vertices (albedo included);
-    ``nb_of`` the batches each unique vertex used in the direct pass.
+    ``nb_of`` the batches each unique vertex used in the direct pass.  The
+    chunk's hit records come from ``store`` when it holds them, else they
+    are traced again (and offered to ``store``): the same records either way.
     """
     t_start = time.perf_counter()
-    ds = plan.ds
     ids = chunk_ids(plan, k)
-    K = len(ids)
-    M, _ = chunk_rotations(plan, k, ids)
-    M32 = M.astype(np.float32)
     stats = Stats()
-    cc = prev.shape[1]
-    out = np.zeros((K, cc))
-    nbk = nb_of[ids]
-    for b in range(len(ds.batch_slices)):
-        active = np.flatnonzero(nbk > b)
-        if len(active) == 0:
-            break
-        sl = ds.batch_slices[b]
-        dirs, n = trace_dirs(plan, M32[active], sl)
-        if not n:
-            continue
-        o = trace_origins(plan, ids[active], n)
-        t0 = time.perf_counter()
-        hits = plan.scene.intersect_internal(o, dirs)
-        stats.ray_seconds += time.perf_counter() - t0
-        stats.rays += len(o)
-        good = np.flatnonzero(hits.front)
-        if len(good) == 0:
-            continue
-        corners = faces[hits.prim[good]]  # (h, 3) mesh vertex ids
-        u, v = hits.u[good], hits.v[good]
-        w = ds.weight[sl][good % n] / ds.batch_size
-        val = (prev[corners[:, 0]] * ((1.0 - u - v) * w)[:, None]
-               + prev[corners[:, 1]] * (u * w)[:, None]
-               + prev[corners[:, 2]] * (v * w)[:, None])
-        rows = active[good // n]
-        uniq, first = np.unique(rows, return_index=True)
-        out[uniq] += np.add.reduceat(val, first, axis=0)
-    # the estimate divides by the vertex's own number of batches
-    out /= np.maximum(nbk, 1)[:, None]
+    records = store.get(k) if store is not None else None
+    if records is None:
+        # the direct pass's own rays traced again: their time counts, but they are no new rays of the estimate
+        again = Stats()
+        records = trace_records(plan, k, nb_of, again)
+        stats.ray_seconds += again.ray_seconds
+        if store is not None:
+            store.put(k, records)
+    out = gather(plan, records, prev, faces, nb_of[ids])
     stats.busy_seconds = time.perf_counter() - t_start
     return BounceResult(ids, out, stats)
 

@@ -17,6 +17,7 @@ import numpy as np
 from ..mesh import Mesh
 from .auto_samples import PilotResult, auto_pilot
 from .bounces import BounceResult, bounce_chunk
+from .hits import HitStore
 from .plan import Plan, index_plan, make_plan
 from .settings import Settings
 from .trace import DirectResult, direct_chunk
@@ -43,6 +44,7 @@ class PlanInputs:
         self.mesh, self.st, self.rep, self.inverse, self.robust = mesh, st, rep, inverse, bool(robust)
         self._cache = None
         self._lock = threading.Lock()
+        self.hit_store = HitStore()
 
     def __getstate__(self):
         return {"mesh": self.mesh, "st": self.st, "rep": self.rep, "inverse": self.inverse, "robust": self.robust}
@@ -51,6 +53,7 @@ class PlanInputs:
         self.__dict__.update(state)
         self._cache = None
         self._lock = threading.Lock()
+        self.hit_store = HitStore()
 
     def for_workers(self) -> PlanInputs:
         """The same inputs with only what a plan reads from the mesh (positions, faces, normals), to send.
@@ -89,10 +92,18 @@ def chunk_work(inputs: PlanInputs, kind: str, k: int, per_chunk=None, shared=())
     if kind == "pilot":
         return auto_pilot(plan, k)
     if kind == "direct":
-        return direct_chunk(plan, k) if per_chunk is None else direct_chunk(plan, k, *per_chunk)
+        if per_chunk is not None:
+            return direct_chunk(plan, k, *per_chunk)
+        if not plan.st.bounces:
+            return direct_chunk(plan, k)
+        # a fixed-count interreflected bake: one closest-hit pass serves the direct term and every bounce
+        records = []
+        result = direct_chunk(plan, k, records=records)
+        inputs.hit_store.put(k, records)
+        return result
     if kind == "bounce":
         nb_of, prev = shared
-        return bounce_chunk(plan, k, nb_of, prev, faces)
+        return bounce_chunk(plan, k, nb_of, prev, faces, inputs.hit_store)
     raise ValueError(f"kind must be one of {', '.join(CHUNK_KINDS)}, got {kind!r}")
 
 

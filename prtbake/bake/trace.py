@@ -29,7 +29,11 @@ __all__ = ["Stats", "trace_dirs", "trace_origins", "project", "to_sh", "ChunkSta
 
 @dataclass
 class Stats:
-    """Rays traced and seconds spent by chunks (added up over a bake; ``meta["timing"]``)."""
+    """Rays and seconds spent by chunks (added up over a bake; ``meta["rays"]``, ``meta["timing"]``).
+
+    ``rays`` counts each ray of the estimate once: a bounce that traces the
+    direct pass's rays again (:mod:`prtbake.bake.hits`) adds their seconds, not their count.
+    """
 
     rays: int = 0
     ray_seconds: float = 0.0
@@ -128,8 +132,13 @@ def new_state(plan: Plan, k: int) -> ChunkState:
                       nb=np.zeros(K, dtype=np.int64), hit_any=np.zeros(K, dtype=bool), miss_any=np.zeros(K, dtype=bool))
 
 
-def trace_chunk(plan: Plan, state: ChunkState, until: np.ndarray, stats: Stats) -> None:
-    """Trace batches of a chunk until each vertex i has ``until[i]`` batches (resuming from ``state``)."""
+def trace_chunk(plan: Plan, state: ChunkState, until: np.ndarray, stats: Stats, records: list | None = None) -> None:
+    """Trace batches of a chunk until each vertex i has ``until[i]`` batches (resuming from ``state``).
+
+    With ``records`` (a list) the rays take closest-hit queries, and each
+    batch's front hits are appended to it (:func:`prtbake.bake.hits.batch_hits`)
+    for the bounces of an interreflected bake.
+    """
     st, ds = plan.st, plan.ds
     c = ds.WYx.shape[1]
     ids = state.ids
@@ -146,10 +155,17 @@ def trace_chunk(plan: Plan, state: ChunkState, until: np.ndarray, stats: Stats) 
         dirs, n = trace_dirs(plan, state.M32[active], sl)
         if n:
             o = trace_origins(plan, ids[active], n)
-            t0 = time.perf_counter()
-            occ = plan.scene.occluded_internal(o, dirs)
-            stats.ray_seconds += time.perf_counter() - t0
-            stats.rays += len(o)
+            if records is None:
+                t0 = time.perf_counter()
+                occ = plan.scene.occluded_internal(o, dirs)
+                stats.ray_seconds += time.perf_counter() - t0
+                stats.rays += len(o)
+            else:
+                from .hits import batch_hits, traced_hits
+
+                hits = traced_hits(plan, o, dirs, stats)
+                records.append(batch_hits(b, active, n, hits))
+                occ = hits.hit
             occ = occ.reshape(len(active), n)
             est = project(~occ, ds.WYx[sl]) / ds.batch_size
             # the batch's own control variate (its spread then measures the corrected estimate's noise;
@@ -218,12 +234,13 @@ class DirectResult(NamedTuple):
 
 
 def direct_chunk(plan: Plan, k: int, state: ChunkState | None = None,
-                 until: np.ndarray | None = None) -> DirectResult:
+                 until: np.ndarray | None = None, records: list | None = None) -> DirectResult:
     """Unit-albedo shadowed transfer of chunk k.
 
     A fixed-count bake traces every batch; ``samples="auto"`` resumes the
     pilot ``state`` up to ``until`` batches per vertex
-    (:func:`prtbake.bake.auto_samples.auto_allocate`).
+    (:func:`prtbake.bake.auto_samples.auto_allocate`).  ``records``: see
+    :func:`trace_chunk`.
     """
     t_start = time.perf_counter()
     if state is None:
@@ -231,7 +248,7 @@ def direct_chunk(plan: Plan, k: int, state: ChunkState | None = None,
     if until is None:
         until = np.full(len(state.ids), len(plan.ds.batch_slices), dtype=np.int64)
     stats = Stats()
-    trace_chunk(plan, state, until, stats)
+    trace_chunk(plan, state, until, stats, records)
     T, noise = finish_chunk(plan, state)
     stats.busy_seconds = time.perf_counter() - t_start
     return DirectResult(state.ids, T, state.nb * plan.ds.batch_size, stats, noise)
