@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
-from .io import atomic_output
+from .io import atomic_output, write_npz
 
 __all__ = [
     "FORMAT",
@@ -247,7 +247,7 @@ def save_transfer(path, result: TransferFile) -> Path:
         if suffix == ".npz":
             meta = json.dumps(a.pop("meta"), sort_keys=True, allow_nan=False)
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, meta=np.array(meta), **a)
+                write_npz(fh, {"meta": np.array(meta), **a})
         else:
             Path(tmp).write_bytes(_glb_bytes(a))
     return path

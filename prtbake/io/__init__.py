@@ -6,10 +6,13 @@
   code that talks to the OpenEXR binding.  Images (:func:`prtbake.image.read_exr`,
   :func:`prtbake.image.write_exr`) and light probes
   (:func:`prtbake.lighting.read_probe`, :func:`prtbake.lighting.write_probe`)
-  both go through them.
+  both go through them;
+* :mod:`prtbake.io.npz` — :func:`write_npz`, the ``.npz`` writer of transfer
+  files (floats stored, the rest deflated at zlib's fastest level).
 """
 
 from .atomic import atomic_output, write_bytes_atomic
 from .exr import ExrImage, read_exr, rgb_from_channels, write_exr
+from .npz import write_npz
 
-__all__ = ["atomic_output", "write_bytes_atomic", "ExrImage", "read_exr", "write_exr", "rgb_from_channels"]
+__all__ = ["atomic_output", "write_bytes_atomic", "ExrImage", "read_exr", "write_exr", "rgb_from_channels", "write_npz"]
