@@ -14,7 +14,10 @@ run by another Dask worker, resumed from a checkpoint, or a
 ``samples="auto"`` bake, whose direct pass resumes occlusion-traced pilots)
 is traced again by :func:`trace_records`: the same rays in the same
 batches, so the same records bit for bit, and the bake's output does not
-depend on which chunks were kept.
+depend on which chunks were kept.  Once the budget is spent, the direct
+pass's remaining chunks take occlusion queries (the cheaper query; their
+bounces trace again), so a budget of 0 is the route that traces every
+bounce again.
 """
 
 from __future__ import annotations
@@ -78,6 +81,11 @@ class HitStore:
             self._chunks[k] = records
             self.used += size
             return True
+
+    def has_room(self) -> bool:
+        """Some of the budget is left (a direct pass stops collecting records, and takes occlusion queries, once not)."""
+        with self._lock:
+            return self.used < self.budget
 
     def get(self, k: int):
         """Chunk k's records, or None."""

@@ -94,8 +94,8 @@ def chunk_work(inputs: PlanInputs, kind: str, k: int, per_chunk=None, shared=())
     if kind == "direct":
         if per_chunk is not None:
             return direct_chunk(plan, k, *per_chunk)
-        if not plan.st.bounces:
-            return direct_chunk(plan, k)
+        if not plan.st.bounces or not inputs.hit_store.has_room():
+            return direct_chunk(plan, k)  # occlusion queries: nothing more will be kept
         # a fixed-count interreflected bake: one closest-hit pass serves the direct term and every bounce
         records = []
         result = direct_chunk(plan, k, records=records)
