@@ -63,6 +63,7 @@ import io
 import json
 import re
 import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -397,6 +398,66 @@ def _obj_v_records(text: str) -> np.ndarray:
         raise PrtbakeError("OBJ has a v record that is not three numbers") from None
 
 
+def _plain_obj(text: str, path: Path) -> _Part | None:
+    """The one part of an OBJ that holds only ``v x y z`` and triangle ``f a b c`` records (and comments), or None.
+
+    What trimesh makes of such a file with ``process=False`` (checked
+    array for array on the bunny, armadillo, teapot and Cornell box), without
+    importing it: the ``v`` records some face uses, in file order, the faces
+    renumbered to them, no normals, the default albedo, named after the
+    file.  Any other record (``vt``, ``vn``, ``usemtl``, ``g``, a polygon, a
+    ``v`` with colours) returns None, and trimesh reads the file.
+    """
+    v_lines, f_lines = [], []
+    for line in text.splitlines():
+        head = line[:2]
+        if head == "v ":
+            v_lines.append(line)
+        elif head == "f ":
+            f_lines.append(line)
+        elif line.strip() and not line.lstrip().startswith("#"):
+            return None
+    if not f_lines:
+        return None
+    v_body = " ".join(line[2:] for line in v_lines)
+    f_body = " ".join(line[2:] for line in f_lines)
+    if "/" in f_body or len(v_body.split()) != 3 * len(v_lines) or len(f_body.split()) != 3 * len(f_lines):
+        return None
+    with warnings.catch_warnings():
+        # numpy's C text parser; it warns and stops at a token that is not a number
+        warnings.simplefilter("error")
+        try:
+            records = np.fromstring(v_body, dtype=np.float64, sep=" ").reshape(-1, 3)
+            f = np.fromstring(f_body, dtype=np.int64, sep=" ").reshape(-1, 3) - 1
+        except (ValueError, DeprecationWarning):
+            return None
+    if f.min() < 0 or f.max() >= len(records):
+        return None  # trimesh's own message for a face past the records
+    used = np.zeros(len(records), dtype=bool)
+    used[f.ravel()] = True
+    keep = np.flatnonzero(used)
+    renumber = np.cumsum(used) - 1
+    v = records[keep]
+    return _Part(vertices=v, faces=renumber[f], normals=None, albedo=np.full((len(v), 3), DEFAULT_ALBEDO),
+                 vertex_index=_first_equal(records)[keep], name=path.stem)
+
+
+def _first_equal(records: np.ndarray) -> np.ndarray:
+    """(n,) int64: for each row of ``records`` (n, 3), the first row equal to it (float compare, as
+    :func:`_index_by_position` does)."""
+    n = len(records)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort((records[:, 2], records[:, 1], records[:, 0]))  # stable: equal rows stay in file order
+    s = records[order]
+    start = np.ones(n, dtype=bool)
+    start[1:] = (s[1:] != s[:-1]).any(axis=1)
+    group_first = order[np.flatnonzero(start)]
+    out = np.zeros(n, dtype=np.int64)
+    out[order] = group_first[np.cumsum(start) - 1]
+    return out
+
+
 def _index_by_position(records: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """For each position, the first record index with exactly that position (−1 if none)."""
     if len(records) == 0:
@@ -646,8 +707,6 @@ def load_mesh(path, up: str = "y") -> Mesh:
     PrtbakeError
         Unknown format, unreadable file, no triangles, NaN/Inf coordinates.
     """
-    import trimesh
-
     if up not in UP_AXES:
         raise ValueError(f"up must be 'y' or 'z', got {up!r}")
     path = Path(path)
@@ -668,11 +727,18 @@ def load_mesh(path, up: str = "y") -> Mesh:
             if "\t" in text or _NEG_INDEX.search(text):
                 text = fix_obj_text(text)
                 repairs["obj_text_rewritten"] = 1
+            part = _plain_obj(text, path)
+            if part is not None:
+                return _assemble([part], up=up, source=str(path), repairs=repairs)
             v_records = _obj_v_records(text)
+            import trimesh
+
             resolver = trimesh.resolvers.FilePathResolver(str(path))
             loaded = trimesh.load(io.BytesIO(text.encode("utf-8")), file_type="obj", resolver=resolver,
                                   process=False)
         else:
+            import trimesh
+
             loaded = trimesh.load(str(path), process=False)
     except PrtbakeError:
         raise

@@ -286,3 +286,44 @@ def test_gltf_vertex_colours_are_linear(tmp_path):
     t.export(tmp_path / "c.glb")
     m = load_mesh(tmp_path / "c.glb")
     np.testing.assert_allclose(m.albedo, np.array([[255, 0, 0], [0, 128, 0], [0, 0, 64]]) / 255.0, atol=1e-12)
+
+
+_PLAIN_OBJ = """# a tetrahedron with an unused record and two records at one position
+v 0 0 0
+v 1 0 0
+v 9 9 9
+v 0 1 0
+v 0 0 1
+v 1 0 0
+f 1 2 4
+f 1 4 5
+f 1 5 6
+f 2 5 4
+"""
+
+
+@pytest.mark.parametrize("text", [_PLAIN_OBJ, _PLAIN_OBJ.replace("\n", "\r\n"),
+                                  _PLAIN_OBJ.replace("f 2 5 4", "f -5 -2 -3")])
+def test_plain_obj_reads_as_trimesh_does(tmp_path, monkeypatch, text):
+    """An OBJ of v and triangle f records only is read without trimesh, to the same arrays trimesh gives."""
+    import prtbake.mesh as M
+
+    p = tmp_path / "tet.obj"
+    p.write_text(text)
+    fast = load_mesh(p)
+    monkeypatch.setattr(M, "_plain_obj", lambda *a: None)
+    slow = load_mesh(p)
+    for k in ("vertices", "faces", "normals", "albedo", "vertex_node", "vertex_index", "orphan"):
+        a, b = getattr(fast, k), getattr(slow, k)
+        assert a.dtype == b.dtype and np.array_equal(a, b), k
+    assert fast.node_names == slow.node_names and fast.repairs == slow.repairs
+    assert fast.n_vertices == 5 and fast.vertex_index.tolist() == [0, 1, 3, 4, 1]  # record 3 unused; 6 = 2
+
+
+@pytest.mark.parametrize("extra", ["vn 0 0 1\n", "vt 0 0\n", "usemtl red\n", "g part\n", "f 1 2 4 5\n",
+                                   "v 1 2 3 0.5 0.5 0.5\n"])
+def test_other_obj_records_go_to_trimesh(extra):
+    from prtbake.mesh import _plain_obj
+
+    assert _plain_obj(_PLAIN_OBJ + extra, Path("x.obj")) is None
+    assert _plain_obj(_PLAIN_OBJ, Path("x.obj")) is not None

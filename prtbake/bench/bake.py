@@ -16,7 +16,24 @@ For each mesh (the Stanford bunny, armadillo and dragon of ../shared/data, or
    generation, origins, rays, projection, SH rotation) on the first chunks;
 5. with ``--routes``, compares the two ways to use every core on the same
    rays: threads sharing one scene, and processes that each build their own
-   scene (BVH build included), both as bare Embree.
+   scene (BVH build included), both as bare Embree;
+6. with ``--command``, runs the whole ``prtbake bake MESH -o OUT`` in a
+   fresh interpreter at the same settings and prints its wall time against
+   the ``bake()`` call inside it (the meta's ``wall_seconds``, same run):
+   start-up, loading the mesh and writing the file are the difference;
+7. with ``--bounces N``, times ``mode="interreflected"`` with N bounces
+   against the shadowed bake at the same samples, in interleaved triples
+   with the route that traces every bounce again (no kept hits,
+   :mod:`prtbake.bake.hits`).
+
+The ceiling's rays are the bake's own, in the bake's order (its chunks'
+vertices in Morton order, each vertex's rays together, swept in azimuth):
+the order is the baker's choice, so a ceiling in another order would
+measure the order, not the baker.  ``1-core × cores`` assumes two threads
+trace twice as fast as one; the ``thr-ceil`` column measures bare Embree
+on ``workers`` threads sharing the scene instead (what the bake can reach
+on a loaded machine), and ``ratio2`` is the bake against it.  Neither
+ceiling pays the plan's fixed cost (BVH build, Morton sort, frames).
 
 The bake and its ceiling run back to back in one process, so they see the
 same load on the shared cores; repeat with ``--repeats`` for medians.
@@ -31,7 +48,8 @@ from pathlib import Path
 import numpy as np
 
 NAME = "bake"
-HELP = "bake: rays/s and vertices/s of the bake against bare Embree occlusion on the same rays x cores"
+HELP = ("bake: rays/s and vertices/s of the bake against bare Embree occlusion on the same rays x cores; "
+        "--command: the whole command; --bounces N: interreflected against shadowed")
 
 _DEFAULT_MESHES = ("stanford-bunny.obj", "armadillo.obj", "dragon_vrip_res3.ply")
 
@@ -49,6 +67,10 @@ def add_arguments(p):
     p.add_argument("--routes", action="store_true", help="threads sharing one scene vs processes, bare Embree")
     p.add_argument("--one-worker", action="store_true",
                    help="also bake with one worker against the one-core rate (overhead without core contention)")
+    p.add_argument("--command", action="store_true",
+                   help="also time the whole 'prtbake bake' command against its bake() call (same run)")
+    p.add_argument("--bounces", type=int, default=None, metavar="N",
+                   help="also time interreflected with N bounces against shadowed (kept hits and traced again)")
 
 
 def bake_plan(mesh, n_bands, samples):
@@ -84,6 +106,75 @@ def _bare(plan, chunks):
         secs += time.perf_counter() - t0
         rays += len(o)
     return rays, secs
+
+
+def _bare_threads(plan, workers):
+    """Rays/s of bare occlusion of all the bake's rays on ``workers`` threads sharing its scene (chunks dealt round)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    chunks = list(range(plan.n_chunks))
+    parts = [chunks[i::workers] for i in range(workers)]
+    rays = [chunk_rays(plan, k) for k in chunks]  # built before the clock starts, as in _bare
+    run = plan.scene.embree_scene.run
+
+    def trace(part):
+        for k in part:
+            run(*rays[k], query="OCCLUDED")
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(trace, parts))
+    return sum(len(rays[k][0]) for k in chunks) / (time.perf_counter() - t0)
+
+
+def _command(path, n_bands, samples, workers):
+    """(whole-command seconds, its bake() call's seconds from the meta) of ``prtbake bake`` in a fresh interpreter."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "bench.npz"
+        cmd = [sys.executable, "-m", "prtbake", "bake", str(path), "-o", str(out), "--samples", str(samples),
+               "--bands", str(n_bands), "--workers", str(workers)]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        with np.load(out, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+    return wall, meta["timing"]["wall_seconds"]
+
+
+def _bounce_times(mesh, n_bands, samples, workers, bounces, repeats):
+    """(shadowed, interreflected with kept hits, interreflected traced again) (repeats,) seconds, run in triples."""
+    from ..bake import bake
+    from ..bake import hits
+
+    def shadowed():
+        bake(mesh, n_bands=n_bands, samples=samples, workers=workers)
+
+    def kept():
+        bake(mesh, n_bands=n_bands, samples=samples, workers=workers, mode="interreflected", bounces=bounces)
+
+    def again():
+        budget = hits.HIT_STORE_BYTES
+        hits.HIT_STORE_BYTES = 0  # no hit kept: the direct pass takes occlusion queries, each bounce traces again
+        try:
+            kept()
+        finally:
+            hits.HIT_STORE_BYTES = budget
+
+    fns = (shadowed, kept, again)
+    for fn in fns:  # untimed first runs (page faults, thread pools)
+        fn()
+    times = [[], [], []]
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            times[i].append(time.perf_counter() - t0)
+    return [np.array(t) for t in times]
 
 
 def _profile(plan, n_chunks=12):
@@ -202,7 +293,7 @@ def run(args) -> int:
             mesh.orphan = mesh.orphan | ~keep  # bake only the subset (others get zero transfer)
         n_v = int((~mesh.orphan).sum())
         for S, w in [(S, w) for S in sample_list for w in worker_counts]:
-            walls, rates, nonray, ceil1 = [], [], [], []
+            walls, rates, nonray, ceil1, ceil_t = [], [], [], [], []
             rays = 0
             for _ in range(args.repeats):
                 t0 = time.perf_counter()
@@ -217,16 +308,35 @@ def run(args) -> int:
                 if bare_rays != rays:
                     raise RuntimeError(f"ceiling traced {bare_rays} rays, the bake {rays}")
                 ceil1.append(bare_rays / secs)
+                ceil_t.append(_bare_threads(plan, w))
                 rates.append(rays / wall)
-            wall, rate, c1, nr = (float(np.median(x)) for x in (walls, rates, ceil1, nonray))
+            wall, rate, c1, nr, ct = (float(np.median(x)) for x in (walls, rates, ceil1, nonray, ceil_t))
             ceiling = c1 * (cores if w == workers else 1)
-            rows.append((path.name, w, n_v, S, rays, wall, rate, n_v / wall, c1, ceiling, rate / ceiling, nr))
-    print(header.replace("mesh                  ", "mesh               wk"))
-    for name, w, n_v, S, rays, wall, rate, vps, c1, ceiling, ratio, nr in rows:
+            rows.append((path.name, w, n_v, S, rays, wall, rate, n_v / wall, c1, ceiling, rate / ceiling, ct,
+                         rate / ct, nr))
+    print(header.replace("mesh                  ", "mesh               wk") + f" {'thr-ceil':>8} {'ratio2':>6}")
+    for name, w, n_v, S, rays, wall, rate, vps, c1, ceiling, ratio, ct, ratio2, nr in rows:
         print(f"{name:<19}{w:>3} {n_v:>7} {S:>5} {rays:>10} {wall:>7.2f} {rate / 1e6:>8.2f} {vps / 1e3:>7.1f} "
-              f"{c1 / 1e6:>7.2f} {ceiling / 1e6:>8.2f} {ratio:>6.2f} {100 * nr:>7.1f}%")
+              f"{c1 / 1e6:>7.2f} {ceiling / 1e6:>8.2f} {ratio:>6.2f} {100 * nr:>7.1f}% {ct / 1e6:>8.2f} {ratio2:>6.2f}")
     print("wk = bake workers; ratio = bake rays/s / (bare Embree rays/s on one core x cores; x 1 for a "
-          "one-worker row), target >= 0.90; non-ray = 1 - sum(time in Embree) / (wk x wall), target <= 15%")
+          "one-worker row), target >= 0.90; non-ray = 1 - sum(time in Embree) / (wk x wall), target <= 15%; "
+          "thr-ceil = bare Embree on wk threads sharing the scene, ratio2 = bake / thr-ceil")
+    if args.command:
+        for path in paths:
+            for S in sample_list:
+                runs = [_command(path, args.bands, S, workers) for _ in range(args.repeats)]
+                whole = np.array([r[0] for r in runs])
+                inner = np.array([r[1] for r in runs])
+                print(f"command {path.name}, S={S}: whole 'prtbake bake' {np.median(whole):.2f} s, its bake() "
+                      f"{np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} (target <= 1.3)")
+    if args.bounces:
+        for path in paths:
+            mesh = load_mesh(path)
+            for S in sample_list:
+                sh_t, kept_t, again_t = _bounce_times(mesh, args.bands, S, workers, args.bounces, args.repeats)
+                print(f"bounces {path.name}, S={S}, {args.bounces} bounces: shadowed {np.median(sh_t):.2f} s, "
+                      f"interreflected {np.median(kept_t):.2f} s (ratio {np.median(kept_t / sh_t):.2f}, target "
+                      f"<= 2.0), traced again {np.median(again_t):.2f} s (ratio {np.median(again_t / sh_t):.2f})")
     if args.profile and paths:
         mesh = load_mesh(paths[0])
         for S in sample_list:
