@@ -19,7 +19,8 @@ Each concept has a module of its own, in the order a bake runs them:
 ``directions``      the fixed direction set and its control variate (the estimator)
 ``plan``            scene, directions, origins and fixed chunks of a bake; the chunks' turns
 ``trace``           a chunk's direct pass: rays, projection, running sums
-``bounces``         interreflection: re-traced rays gathering the previous bounce
+``hits``            the direct pass's front hits kept for the bounces (or traced again)
+``bounces``         interreflection: gathering the previous bounce at those hits
 ``auto_samples``    ``samples="auto"``: pilot, calibration, allocation
 ``auto_bands``      ``n_bands="auto"``: the band probe and the truncation choice
 ``task``            one chunk's work, picklable: what every runner runs
