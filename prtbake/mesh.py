@@ -432,7 +432,7 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
         except (ValueError, DeprecationWarning):
             return None
     if f.min() < 0 or f.max() >= len(records):
-        return None  # trimesh's own message for a face past the records
+        return None  # negative (relative) indices are rewritten first; trimesh words a face past the records
     used = np.zeros(len(records), dtype=bool)
     used[f.ravel()] = True
     keep = np.flatnonzero(used)
@@ -724,12 +724,13 @@ def load_mesh(path, up: str = "y") -> Mesh:
     try:
         if kind == "obj":
             text = path.read_bytes().decode("utf-8", errors="replace")
+            # a plain OBJ needs no repair (one with negative indices is not plain: f.min() < 0)
+            part = None if "\t" in text else _plain_obj(text, path)
+            if part is not None:
+                return _assemble([part], up=up, source=str(path), repairs=repairs)
             if "\t" in text or _NEG_INDEX.search(text):
                 text = fix_obj_text(text)
                 repairs["obj_text_rewritten"] = 1
-            part = _plain_obj(text, path)
-            if part is not None:
-                return _assemble([part], up=up, source=str(path), repairs=repairs)
             v_records = _obj_v_records(text)
             import trimesh
 

@@ -305,7 +305,8 @@ f 2 5 4
 @pytest.mark.parametrize("text", [_PLAIN_OBJ, _PLAIN_OBJ.replace("\n", "\r\n"),
                                   _PLAIN_OBJ.replace("f 2 5 4", "f -5 -2 -3")])
 def test_plain_obj_reads_as_trimesh_does(tmp_path, monkeypatch, text):
-    """An OBJ of v and triangle f records only is read without trimesh, to the same arrays trimesh gives."""
+    """An OBJ of v and triangle f records only is read without trimesh, to the same arrays trimesh gives
+    (negative indices: rewritten, then read by trimesh)."""
     import prtbake.mesh as M
 
     p = tmp_path / "tet.obj"
