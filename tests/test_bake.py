@@ -661,6 +661,16 @@ def test_bench_bake_runs_on_a_small_mesh(tmp_path, capsys):
     assert "ratio" in out and "ico.ply" in out and "RAYS (Embree)" in out
 
 
+def test_bench_bake_times_the_command_and_the_bounces(tmp_path, capsys):
+    s = trimesh.creation.icosphere(subdivisions=1)
+    p = tmp_path / "ico.ply"
+    s.export(p)
+    assert main(["bench", "bake", "--mesh", str(p), "--samples", "8", "--command", "--bounces", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "thr-ceil" in out and "command ico.ply, S=8: whole 'prtbake bake'" in out
+    assert "bounces ico.ply, S=8, 1 bounces: shadowed" in out and "traced again" in out
+
+
 def _grid(n, origin, e1, e2):
     i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
     v = origin + i.ravel()[:, None] * e1 / n + j.ravel()[:, None] * e2 / n
