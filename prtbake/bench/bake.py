@@ -21,7 +21,13 @@ For each mesh (the Stanford bunny, armadillo and dragon of ../shared/data, or
    fresh interpreter at the same settings and prints its wall time against
    the ``bake()`` call inside it (the meta's ``wall_seconds``, same run):
    start-up, loading the mesh and writing the file are the difference;
-7. with ``--bounces N``, times ``mode="interreflected"`` with N bounces
+7. with ``--orders``, times bare Embree on the bake's rays of the first
+   mesh in other orders (each chunk's rays direction-major: the same rays,
+   so the same per-vertex decorrelation; direction-major in blocks of 8
+   directions; and, as a bound, without the per-vertex turn about the
+   normal), by this thread's CPU time, which a loaded machine disturbs far
+   less than wall time;
+8. with ``--bounces N``, times ``mode="interreflected"`` with N bounces
    against the shadowed bake at the same samples, in interleaved triples
    with the route that traces every bounce again (no kept hits,
    :mod:`prtbake.bake.hits`).
@@ -69,6 +75,8 @@ def add_arguments(p):
                    help="also bake with one worker against the one-core rate (overhead without core contention)")
     p.add_argument("--command", action="store_true",
                    help="also time the whole 'prtbake bake' command against its bake() call (same run)")
+    p.add_argument("--orders", action="store_true",
+                   help="bare Embree on the bake's rays in direction-coherent orders against the bake's (CPU time)")
     p.add_argument("--bounces", type=int, default=None, metavar="N",
                    help="also time interreflected with N bounces against shadowed (kept hits and traced again)")
 
@@ -144,6 +152,38 @@ def _command(path, n_bands, samples, workers):
         with np.load(out, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
     return wall, meta["timing"]["wall_seconds"]
+
+
+def _orders(plan, repeats, block=8):
+    """{order: median thread CPU seconds / the bake order's} for bare occlusion of the bake's rays in other orders."""
+    from ..bake.geometry import rz
+    from ..bake.plan import chunk_ids
+    from ..bake.trace import trace_dirs
+
+    orders = {"bake (vertex-major)": [], "direction-major": [], f"direction-major, blocks of {block}": [],
+              "direction-major, no per-vertex turn (correlated; a bound)": []}
+    for k in range(0, plan.n_chunks, max(1, plan.n_chunks // 24)):
+        o, d = chunk_rays(plan, k)
+        o, d = o.copy(), d.copy()
+        ids = chunk_ids(plan, k)
+        K, n = len(ids), len(o) // max(1, len(ids))
+        dm = np.arange(K * n).reshape(K, n).T.ravel()
+        nb = n - n % block
+        blocks = np.arange(K * n).reshape(K, n)[:, :nb].reshape(K, nb // block, block).transpose(1, 0, 2).ravel()
+        blocks = np.concatenate([blocks, np.arange(K * n).reshape(K, n)[:, nb:].ravel()])
+        d0, _ = trace_dirs(plan, (plan.frames[ids] @ rz(np.zeros(K))).astype(np.float32), plan.ds.batch_slices[0])
+        for name, (oo, dd) in zip(orders, [(o, d), (o[dm], d[dm]), (o[blocks], d[blocks]), (o[dm], d0[dm])]):
+            orders[name].append((np.ascontiguousarray(oo), np.ascontiguousarray(dd)))
+    run = plan.scene.embree_scene.run
+    secs = {name: [] for name in orders}
+    for _ in range(repeats + 1):  # the first round untimed
+        for name, rays in orders.items():
+            t0 = time.thread_time()
+            for oo, dd in rays:
+                run(oo, dd, query="OCCLUDED")
+            secs[name].append(time.thread_time() - t0)
+    base = np.array(secs["bake (vertex-major)"][1:])
+    return {name: float(np.median(np.array(v[1:]) / base)) for name, v in secs.items()}
 
 
 def _bounce_times(mesh, n_bands, samples, workers, bounces, repeats):
@@ -329,6 +369,11 @@ def run(args) -> int:
                 inner = np.array([r[1] for r in runs])
                 print(f"command {path.name}, S={S}: whole 'prtbake bake' {np.median(whole):.2f} s, its bake() "
                       f"{np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} (target <= 1.3)")
+    if args.orders and paths:
+        mesh = load_mesh(paths[0])
+        res = _orders(bake_plan(mesh, args.bands, sample_list[0]), max(args.repeats, 5))
+        print(f"orders on {paths[0].name}, S={sample_list[0]}, bare Embree, CPU time against the bake's order: " +
+              ", ".join(f"{k} {v:.3f}" for k, v in res.items()))
     if args.bounces:
         for path in paths:
             mesh = load_mesh(path)
