@@ -187,7 +187,8 @@ def _orders(plan, repeats, block=8):
 
 
 def _bounce_times(mesh, n_bands, samples, workers, bounces, repeats):
-    """(shadowed, interreflected with kept hits, interreflected traced again) (repeats,) seconds, run in triples."""
+    """Wall and CPU seconds ((repeats,) each) of the shadowed bake, interreflected with kept hits and
+    interreflected traced again, run in triples: ([3 wall arrays], [3 process CPU arrays])."""
     from ..bake import bake
     from ..bake import hits
 
@@ -208,13 +209,14 @@ def _bounce_times(mesh, n_bands, samples, workers, bounces, repeats):
     fns = (shadowed, kept, again)
     for fn in fns:  # untimed first runs (page faults, thread pools)
         fn()
-    times = [[], [], []]
+    times, cpu = [[], [], []], [[], [], []]
     for _ in range(repeats):
         for i, fn in enumerate(fns):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
             times[i].append(time.perf_counter() - t0)
-    return [np.array(t) for t in times]
+            cpu[i].append(time.process_time() - c0)
+    return [np.array(t) for t in times], [np.array(c) for c in cpu]
 
 
 def _profile(plan, n_chunks=12):
@@ -378,10 +380,12 @@ def run(args) -> int:
         for path in paths:
             mesh = load_mesh(path)
             for S in sample_list:
-                sh_t, kept_t, again_t = _bounce_times(mesh, args.bands, S, workers, args.bounces, args.repeats)
+                (sh_t, kept_t, again_t), (sh_c, kept_c, again_c) = _bounce_times(mesh, args.bands, S, workers,
+                                                                                  args.bounces, args.repeats)
                 print(f"bounces {path.name}, S={S}, {args.bounces} bounces: shadowed {np.median(sh_t):.2f} s, "
                       f"interreflected {np.median(kept_t):.2f} s (ratio {np.median(kept_t / sh_t):.2f}, target "
-                      f"<= 2.0), traced again {np.median(again_t):.2f} s (ratio {np.median(again_t / sh_t):.2f})")
+                      f"<= 2.0), traced again {np.median(again_t):.2f} s (ratio {np.median(again_t / sh_t):.2f}); "
+                      f"by CPU time: {np.median(kept_c / sh_c):.2f} and {np.median(again_c / sh_c):.2f}")
     if args.profile and paths:
         mesh = load_mesh(paths[0])
         for S in sample_list:
