@@ -35,8 +35,9 @@ from .trace import Stats, trace_dirs, trace_origins
 __all__ = ["HIT_STORE_BYTES", "BatchHits", "batch_hits", "HitStore", "trace_records", "traced_hits", "gather"]
 
 #: The most bytes of hit records one process keeps for a bake: the bunny
-#: (35k vertices, 256 rays each) needs about 40 MB; a mesh past the budget
-#: keeps the chunks that fit and traces the others again at each bounce.
+#: (35k vertices, 256 rays each, 8.9 M rays) keeps 13 MB, 1.5 bytes a ray; a
+#: mesh past the budget keeps the chunks that fit and traces the others
+#: again at each bounce.
 HIT_STORE_BYTES = 1 << 30
 
 
