@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
-from .io import atomic_output
+from .io import atomic_output, write_npz
 from .visibility import VisibilityMaps, from_meta
 
 __all__ = [
@@ -270,7 +270,7 @@ def save_transfer(path, result: TransferFile) -> Path:
             if vis is not None:  # a key only when baked: files without maps stay byte-identical
                 a["visibility"] = np.ascontiguousarray(vis.bits, dtype=np.uint8)
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, meta=np.array(meta), **a)
+                write_npz(fh, {"meta": np.array(meta), **a})
         else:
             Path(tmp).write_bytes(_glb_bytes(a))
     return path
