@@ -17,6 +17,10 @@ key                 dtype, shape                 meaning
                                                  in the source file (see
                                                  :mod:`prtbake.mesh`)
 ``meta``            JSON string                  see :data:`REQUIRED_META`
+``transfer_matrix`` float32 (v, c, c)            ``mode="glossy"`` only: the transfer
+                                                 matrix M_ij = ∫_{H+} V y_i y_j, SH
+                                                 frame (:mod:`prtbake.bake.glossy`);
+                                                 ``meta["glossy"]`` has the material
 ==================  ===========================  ======================================
 
 ``.glb`` holds the mesh (positions, normals) with the transfer as custom
@@ -149,6 +153,7 @@ class TransferFile:
     vertex_node: np.ndarray
     vertex_index: np.ndarray
     meta: dict = field(default_factory=dict)
+    matrix: np.ndarray | None = None
 
     @property
     def n_bands(self) -> int:
@@ -198,6 +203,11 @@ class TransferFile:
             raise _fail(path, f"faces has shape {self.faces.shape}, expected (f, 3)")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise _fail(path, "faces index vertices out of range")
+        if (self.matrix is not None) != (self.meta.get("mode") == "glossy"):
+            raise _fail(path, "a glossy transfer needs its transfer_matrix, and only a glossy one has one")
+        if self.matrix is not None and (self.matrix.shape != (v, c, c) or not np.isfinite(self.matrix).all()):
+            raise _fail(path, f"transfer_matrix has shape {self.matrix.shape} (or holds NaN or Inf), expected "
+                              f"finite ({v}, {c}, {c})")
         if not np.isfinite(t).all():
             bad = np.flatnonzero(~np.isfinite(t.reshape(v, -1)).all(axis=1))
             raise _fail(path, f"transfer of vertex {int(bad[0])}" + (f" (and {bad.size - 1} more)" if bad.size > 1
@@ -228,6 +238,7 @@ def _arrays(result: TransferFile) -> dict:
         "vertex_node": np.ascontiguousarray(result.vertex_node, dtype=np.int64),
         "vertex_index": np.ascontiguousarray(result.vertex_index, dtype=np.int64),
         "meta": meta,
+        **({} if result.matrix is None else {"matrix": np.ascontiguousarray(result.matrix, dtype=np.float32)}),
     }
 
 
@@ -243,9 +254,13 @@ def save_transfer(path, result: TransferFile) -> Path:
     TransferFile(**a).validate()
     if a["meta"]["mesh_hash"] != mesh_hash(a["vertices"], a["faces"]):
         raise PrtbakeError("result meta mesh_hash does not match its vertices and faces")
+    if suffix == ".glb" and "matrix" in a:
+        raise PrtbakeError(f"{path}: a glossy transfer (its matrix is c² floats a vertex) is saved as .npz only")
     with atomic_output(path) as tmp:
         if suffix == ".npz":
             meta = json.dumps(a.pop("meta"), sort_keys=True, allow_nan=False)
+            if "matrix" in a:
+                a["transfer_matrix"] = a.pop("matrix")
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, meta=np.array(meta), **a)
         else:
@@ -321,6 +336,8 @@ def load_transfer(path) -> TransferFile:
                 if missing:
                     raise _fail(path, f"not a prtbake transfer file (no {', '.join(missing)})")
                 d = {k: z[k] for k in _NPZ_KEYS}
+                if "transfer_matrix" in z.files:
+                    d["matrix"] = z["transfer_matrix"]
         except (ValueError, OSError, EOFError) as exc:
             if isinstance(exc, PrtbakeError):
                 raise

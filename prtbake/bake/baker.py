@@ -44,7 +44,7 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
          sampler: str = DEFAULT_SAMPLER, seed: int = 0, tol: float = DEFAULT_TOL, workers=None,
          progress=False, *, up: str | None = None, robust: bool = False,
          log=None, light=None, scheduler=None, dask_workers=None, checkpoint=None,
-         resume: bool = False, control_variate: bool = True) -> TransferFile:
+         resume: bool = False, control_variate: bool = True, material=None) -> TransferFile:
     """Bake per-vertex SH transfer (the method: :mod:`prtbake.bake` and docs/baking.md).
 
     Parameters
@@ -53,7 +53,9 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         A :class:`prtbake.mesh.Mesh`, or a file for :func:`prtbake.mesh.load_mesh`.
     n_bands : int in [1, MAX_BANDS] or "auto"
         "auto": the fewest bands whose truncation error is at most ``tol``.
-    mode : {"unshadowed", "shadowed", "interreflected"}
+    mode : {"unshadowed", "shadowed", "interreflected", "glossy"}
+        "glossy" also bakes the transfer matrix (:mod:`prtbake.bake.glossy`);
+        fixed ``n_bands`` and ``samples`` only.
     bounces : int, optional
         Indirect bounces (interreflected only; default :data:`DEFAULT_BOUNCES`).
     samples : int in [1, MAX_SAMPLES] or "auto"
@@ -96,6 +98,10 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     control_variate : bool
         Subtract the direction set's known error on an open vertex (default);
         False: the plain Monte-Carlo estimator, for comparisons.
+    material : prtbake.glossy.Material, optional
+        Roughness and metallic of ``mode="glossy"`` (required there, refused
+        elsewhere): the transfer then carries the diffuse albedo
+        (1 − F0)(1 − metallic) ρ (:func:`prtbake.glossy.diffuse_colour`).
 
     Returns
     -------
@@ -108,8 +114,15 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
         mesh = load_mesh(mesh, up=up or "y")
     st = make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, up or mesh.up, control_variate)
     L_auto = light_arg(light, st.n_bands) if (light is not None and st.bands_auto) else None
+    if (material is None) == (st.mode == "glossy"):
+        raise ValueError("mode glossy needs a material (roughness, metallic), and only mode glossy takes one")
     grey = mesh.grey
     rho = mesh.albedo[:, 0] if grey else mesh.albedo  # (v,) or (v, 3)
+    if material is not None:
+        from ..glossy import diffuse_colour
+
+        d = diffuse_colour(mesh.albedo, material.metallic)
+        rho = d[:, 0] if grey else d
     rep, inverse = unique_vertices(mesh)
     live = inverse >= 0
     if resume and checkpoint is None:
@@ -144,11 +157,20 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
                      n_orphans=int((~live).sum()), meta_bands=meta_bands, samples_used=passes.samples_used,
                      calibration=passes.calibration, stats=passes.stats, wall=wall, pass_times=passes.pass_times,
                      workers_used=passes.workers_used, route=passes.route, counts=passes.counts)
+    matrix = None
+    if material is not None:
+        from ..glossy import glossy_meta
+
+        meta["radiometry"] = ("transfer includes the diffuse albedo (1-F0)(1-metallic)rho/pi: diffuse radiance = "
+                              "transfer . L; incident radiance L_in = transfer_matrix L (SH frame)")
+        meta["glossy"] = glossy_meta(material, st.n_bands)
+        matrix = passes.M_unit if passes.M_unit is not None else np.zeros((mesh.n_vertices, n_out**2, n_out**2),
+                                                                          dtype=np.float32)
     return TransferFile(
         transfer=np.ascontiguousarray(T_total, dtype=np.float32),
         vertices=mesh.vertices, faces=mesh.faces, normals=mesh.normals,
         albedo=mesh.albedo.astype(np.float32), vertex_node=mesh.vertex_node, vertex_index=mesh.vertex_index,
-        meta=meta)
+        meta=meta, matrix=matrix)
 
 
 @dataclass
@@ -157,6 +179,7 @@ class _Passes:
 
     T_unit: np.ndarray | None = None  # (v, c) unit-albedo direct transfer, SH frame
     T_total: np.ndarray | None = None  # with the bounces and the albedo (interreflected with bounces), else None
+    M_unit: np.ndarray | None = None  # (v, c, c) float32 glossy transfer matrix, SH frame (mode glossy)
     eps: float | None = None  # the scene's origin offset (None: no rays)
     noise_v: np.ndarray | None = None  # n_bands="auto": the direct pass's noise, unit albedo (decide_bands)
     probe: BandsProbe | None = None  # n_bands="auto", shadowed at a fixed count
@@ -216,8 +239,11 @@ def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray
             if st.samples_auto:
                 alloc = allocate_samples(plan, a_pass, local_plan, inverse, mesh.faces, st.tol, out.stats)
                 per_chunk, out.calibration = alloc.per_chunk, alloc.calibration
-            for _, r in a_pass("direct", "direct", per_chunk):
+            Mu = np.zeros((len(rep), c, c), dtype=np.float32) if st.mode == "glossy" else None
+            for _, r in a_pass("direct", "glossy" if Mu is not None else "direct", per_chunk):
                 Tu[r.ids] = r.T
+                if Mu is not None:
+                    Mu[r.ids] = r.M
                 if r.noise is not None:
                     if noise_u is None:
                         noise_u = np.zeros((len(rep), r.noise.shape[1]))
@@ -231,6 +257,9 @@ def _trace_passes(mesh: Mesh, st: Settings, rep: np.ndarray, inverse: np.ndarray
             out.pass_times.append(time.perf_counter() - t0)
             out.T_unit = np.zeros((V, c))
             out.T_unit[live] = Tu[inverse[live]]
+            if Mu is not None:
+                out.M_unit = np.zeros((V, c, c), dtype=np.float32)
+                out.M_unit[live] = Mu[inverse[live]]
             if noise_u is not None:
                 out.noise_v = np.zeros((V, noise_u.shape[1]))
                 out.noise_v[live] = noise_u[inverse[live]]

@@ -66,6 +66,10 @@ class DirectionSet:
 
 def direction_set(st: Settings) -> DirectionSet:
     """The direction set of the settings ``st``: drawn from its seed, batched, with its open-vertex errors."""
+    if st.mode == "glossy":  # uniform on the hemisphere, with the matrix's arrays
+        from .glossy import glossy_direction_set
+
+        return glossy_direction_set(st)
     rng = np.random.default_rng(np.random.SeedSequence(st.seed, spawn_key=(0,)))
     if st.samples_auto:
         B, nb = AUTO_BATCH, AUTO_MAX_SAMPLES // AUTO_BATCH

@@ -23,7 +23,7 @@ __all__ = [
     "replicate_halves", "uses_bands_probe", "with_energy",
 ]
 
-MODES = ("unshadowed", "shadowed", "interreflected")
+MODES = ("unshadowed", "shadowed", "interreflected", "glossy")
 #: chosen by measurement (see docs/baking.md): Owen-scrambled Sobol has the
 #: lowest transfer error per ray on the shadowed oracle and real meshes
 DEFAULT_SAMPLER = "sobol"
@@ -112,6 +112,9 @@ def make_settings(n_bands, mode, bounces, samples, sampler, seed, tol, workers, 
     workers = (os.cpu_count() or 1) if workers is None else int_arg(workers, "workers (--workers)", 1, 1024)
     if up not in UP_AXES:
         raise ValueError(f"up (--up) must be 'y' or 'z', got {up!r}")
+    if mode == "glossy" and (bands_auto or samples_auto):
+        raise ValueError("mode glossy bakes a fixed count of bands and samples: give --bands N and --samples S, "
+                         "not 'auto'")
     if not isinstance(control_variate, (bool, np.bool_)):
         raise ValueError(f"control_variate must be True or False, got {control_variate!r}")
     return Settings(nb, bands_auto, mode, bounces, s, samples_auto, sampler, seed, float(tol), int(workers), up,

@@ -17,6 +17,7 @@ import numpy as np
 from ..mesh import Mesh
 from .auto_samples import PilotResult, auto_pilot
 from .bounces import BounceResult, bounce_chunk
+from .glossy import GlossyResult, glossy_chunk
 from .plan import Plan, index_plan, make_plan
 from .settings import Settings
 from .trace import DirectResult, direct_chunk
@@ -24,10 +25,10 @@ from .trace import DirectResult, direct_chunk
 __all__ = ["CHUNK_KINDS", "RESULT_TYPES", "PlanInputs", "chunk_work", "worker_chunk"]
 
 #: the kinds of chunk work: the ``samples="auto"`` pilot, the direct pass
-#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce
-CHUNK_KINDS = ("pilot", "direct", "bounce")
+#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce, the glossy direct pass
+CHUNK_KINDS = ("pilot", "direct", "bounce", "glossy")
 #: the named result of each kind of chunk work
-RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult}
+RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult, "glossy": GlossyResult}
 
 
 class PlanInputs:
@@ -90,6 +91,8 @@ def chunk_work(inputs: PlanInputs, kind: str, k: int, per_chunk=None, shared=())
         return auto_pilot(plan, k)
     if kind == "direct":
         return direct_chunk(plan, k) if per_chunk is None else direct_chunk(plan, k, *per_chunk)
+    if kind == "glossy":
+        return glossy_chunk(plan, k)
     if kind == "bounce":
         nb_of, prev = shared
         return bounce_chunk(plan, k, nb_of, prev, faces)
