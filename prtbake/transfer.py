@@ -124,7 +124,7 @@ def validate_meta(meta, path=None) -> dict:
         raise _fail(path, f"meta n_bands must be a positive integer, got {nb!r}")
     if meta["up"] not in ("y", "z"):
         raise _fail(path, f"meta up must be 'y' or 'z', got {meta['up']!r}")
-    if meta["mode"] not in ("unshadowed", "shadowed", "interreflected"):
+    if meta["mode"] not in ("unshadowed", "shadowed", "interreflected", "glossy"):
         raise _fail(path, f"meta mode {meta['mode']!r} is unknown")
     return meta
 

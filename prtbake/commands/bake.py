@@ -42,6 +42,10 @@ def register(sub):
     p.add_argument("mesh", metavar="MESH", help="mesh file (.obj, .glb, .gltf, .ply, .stl, .off)")
     p.add_argument("-o", "--out", required=True, metavar="OUT", help="output file, .npz or .glb")
     p.add_argument("--mode", default="shadowed", choices=MODES, help="transfer mode (default: shadowed)")
+    p.add_argument("--roughness", default=None, metavar="R",
+                   help="glossy: perceptual roughness in (0, 1] (GGX alpha = R^2); overrides the glTF material's")
+    p.add_argument("--metallic", default=None, metavar="M",
+                   help="glossy: metallic in [0, 1]; overrides the glTF material's (default 0 for other formats)")
     p.add_argument("--bounces", default=None, metavar="K",
                    help="indirect bounces added to the direct term (interreflected only; default 2)")
     p.add_argument("--bands", default=str(DEFAULT_BANDS), metavar="N|auto",
@@ -104,6 +108,16 @@ def _int(flag: str, text, lo: int, hi: int | None = None):
     return v
 
 
+def _float(flag: str, text):
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise PrtbakeError(f"{flag} must be a number, got {text!r}") from None
+    return v
+
+
 def _compress_spec(text):
     """``"K,P"`` or ``"tol=T"`` → keyword arguments of the compression (checked as `prtbake compress`)."""
     if text is None:
@@ -135,6 +149,14 @@ def run(args) -> int:
         raise PrtbakeError(f"--bounces needs --mode interreflected (got --mode {args.mode})")
     seed = _int("--seed", args.seed, 0, 2**63 - 1)
     workers = _int("--workers", args.workers, 1, 1024)
+    material_args = [_float(flag, text) for flag, text in (("--roughness", args.roughness),
+                                                           ("--metallic", args.metallic))]
+    if args.mode != "glossy" and any(x is not None for x in material_args):
+        raise PrtbakeError(f"--roughness and --metallic need --mode glossy (got --mode {args.mode})")
+    if args.mode == "glossy" and (bands == "auto" or samples == "auto"):
+        raise PrtbakeError("--mode glossy bakes a fixed count: give --bands N and --samples S, not 'auto'")
+    if args.mode == "glossy" and args.refine != "off":
+        raise PrtbakeError("--mode glossy cannot --refine auto yet")
     try:
         tol = float(args.tol)
     except ValueError:
@@ -184,6 +206,15 @@ def run(args) -> int:
         log(f"--resume: no {folder}; baking from the start")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up)
+    material = None
+    if args.mode == "glossy":
+        from ..materials import glossy_material
+
+        material = glossy_material(args.mesh, *material_args, log=log)
+        if out.suffix.lower() != ".npz":
+            raise PrtbakeError(f"-o {out}: a glossy transfer (c² floats a vertex) is saved as .npz only")
+        if compress is not None:
+            raise PrtbakeError("--compress does not take a glossy transfer yet (the matrix has no compressed form)")
     light = None
     probe_meta = None
     if args.probe is not None:
@@ -202,6 +233,8 @@ def run(args) -> int:
               tol=tol, workers=workers, progress=not args.quiet, robust=args.robust, log=log, light=light,
               scheduler=scheduler, dask_workers=dask_workers, checkpoint=folder, resume=args.resume,
               control_variate=args.control_variate)
+    if material is not None:
+        kw["material"] = material
     try:
         if args.refine == "auto":
             from ..refine import refine_bake

@@ -100,7 +100,9 @@ def run(args) -> int:
     bg = lighting.background(R) if args.background == "probe" else constant_background()
     scene = RayScene(tf.vertices, tf.faces)
     extra = None
-    if gt is None:
+    if gt is None and getattr(tf, "matrix", None) is not None:
+        img = _render_glossy(args, tf, lighting, R, cam, bg, scene)
+    elif gt is None:
         rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
         for n in notes:
             print(f"prtbake: note: {n}", file=sys.stderr)
@@ -143,6 +145,21 @@ def _ground_truth_settings(args):
     return args.gt_samples, args.gt_bounces, noise
 
 
+def _render_glossy(args, tf, lighting, R, cam, bg, scene):
+    """The glossy transfer's image: diffuse and L_in per vertex, the lobe per pixel (prtbake.glossyrender)."""
+    from ..glossy import check_lobe, material_of
+    from ..glossyrender import relight_glossy, render_glossy
+
+    tf.check_up(args.up or tf.up)
+    n = tf.n_bands
+    if lighting.coeffs.shape[0] < n * n:
+        raise PrtbakeError(f"the lighting has {int(np.sqrt(lighting.coeffs.shape[0]))} bands, the glossy transfer {n}")
+    note = check_lobe(n, material_of(tf.meta).roughness, on_sharp="ignore")
+    if note:
+        print(f"prtbake: note: {note}", file=sys.stderr)
+    return render_glossy(scene, tf, relight_glossy(tf, lighting.coeffs, R, on_sharp="ignore"), cam, bg)
+
+
 def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):
     from ..pixeltruth import pixel_ground_truth
 
@@ -151,6 +168,18 @@ def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):
         raise PrtbakeError(f"--ground-truth needs a probe image; {args.probe!r} is an analytic light with none")
     if bounces is None:
         bounces = int(tf.meta.get("bounces") or 0) if tf.meta["mode"] == "interreflected" else 0
+    if tf.meta["mode"] == "glossy":
+        from ..glossy import material_of
+        from ..glossytruth import glossy_pixel_truth
+
+        if bounces:
+            raise PrtbakeError("--gt-bounces: the glossy ground truth is direct light only (as the glossy transfer)")
+        truth = glossy_pixel_truth(scene, tf.vertices, tf.faces, tf.normals, tf.albedo, lighting.image, cam,
+                                   material_of(tf.meta), up=args.up or tf.up, rotation=R, samples=samples,
+                                   seed=args.seed, background=bg)
+        print(f"glossy ground truth: {samples} samples per term per pixel; noise (RMS standard error) "
+              f"{truth.relative_noise:.2%} of the RMS luminance")
+        return truth.image, (noise_out, truth.noise) if noise_out is not None else None
     truth = pixel_ground_truth(scene, tf.vertices, tf.faces, tf.normals, tf.albedo, lighting.image, cam,
                                up=args.up or tf.up, rotation=R, samples=samples, bounces=bounces, seed=args.seed,
                                background=bg, workers=None)
