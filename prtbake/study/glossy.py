@@ -1,0 +1,182 @@
+"""Study of glossy PRT: relit error against the glossy ground truth by roughness and bands, and its costs.
+
+``python -m prtbake.study.glossy [--quick] [--out docs/figures]`` measures
+
+* **error**: for the bunny and a sphere-on-plane under the Grace and Kerner
+  probes, the glossy render (:mod:`prtbake.glossyrender`) against the glossy
+  per-pixel truth (:mod:`prtbake.glossytruth`, its own noise taken out:
+  :func:`prtbake.pixeltruth.relative_rmse`), for roughness 0.1–1 and 3–6
+  bands; the yardstick is the diffuse band-limit error at the same bands
+  (the shadowed render against the diffuse per-pixel truth);
+* **speed**: the glossy bake against the shadowed bake at the same samples
+  (interleaved pairs, medians), and one rotation's glossy relight
+  (L_in = M (D L) for 10⁵ vertices at 4 bands) against a copy of the
+  matrix's bytes;
+* **storage**: the bunny's glossy transfer, MB on disk and seconds to bake.
+
+It writes ``glossy_error.png`` (the chart) and prints a Markdown table; the
+numbers in docs/glossy.md come from it.  Needs /work/shared/data
+(``PRTBAKE_DATA``) for the bunny and the probes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(os.environ.get("PRTBAKE_DATA", "/work/shared/data"))
+PROBES = {"grace": "probes/grace_latlong.exr", "kerner": "probes/KernerEnvLatLong.exr"}
+
+
+def _meshes(quick: bool):
+    from ..mesh import Mesh, load_mesh
+    from ..procedural import sphere_on_plane
+
+    s = sphere_on_plane(3, 30)
+    k = len(s["vertices"])
+    sop = Mesh(vertices=s["vertices"], faces=s["faces"], normals=s["normals"], albedo=s["albedo"],
+               vertex_node=np.zeros(k, np.int64), vertex_index=np.arange(k), node_names=["sphere-on-plane"])
+    out = {"sphere-on-plane": sop}
+    if not quick:
+        out["bunny"] = load_mesh(DATA / "meshes/stanford-bunny.obj")
+    return out
+
+
+def error_table(quick: bool, roughness, bands, samples: int, gt_samples: int, size, metallic: float):
+    """rows of (mesh, probe, bands, roughness or 'diffuse', relative RMSE, truth noise)."""
+    from ..bake import bake
+    from ..glossy import Material
+    from ..glossyrender import relight_glossy, render_glossy
+    from ..glossytruth import glossy_pixel_truth
+    from ..lighting.resolve import resolve_probe
+    from ..pixeltruth import pixel_ground_truth, relative_rmse
+    from ..raycast import RayScene
+    from ..relight import relight
+    from ..render import frame_mesh, render
+
+    rows = []
+    for mname, mesh in _meshes(quick).items():
+        rs = RayScene(mesh.vertices, mesh.faces)
+        cam = frame_mesh(mesh.vertices, up=mesh.up, width=size[0], height=size[1])
+        nbs = bands if mname != "bunny" else [b for b in bands if b in (4, 5)]
+        rgh = roughness if mname != "bunny" else [r for r in roughness if r in (0.2, 0.4, 0.6, 1.0)]
+        lits = {p: resolve_probe(DATA / rel, n_bands=max(nbs), up=mesh.up) for p, rel in PROBES.items()}
+        diffuse = {nb: bake(mesh, n_bands=nb, samples=samples) for nb in nbs}
+        for pname, lit in lits.items():
+            dtruth = pixel_ground_truth(rs, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, lit.image, cam,
+                                        up=mesh.up, samples=gt_samples)
+            for nb in nbs:
+                img = render(rs, mesh.faces, relight(diffuse[nb].transfer, lit.coeffs[:nb * nb]), cam)
+                rows.append((mname, pname, nb, "diffuse", relative_rmse(img, dtruth), dtruth.relative_noise))
+                print(rows[-1], file=sys.stderr, flush=True)
+        for r in rgh:
+            mat = Material(r, metallic)
+            tfs = {nb: bake(mesh, n_bands=nb, mode="glossy", samples=samples, material=mat) for nb in nbs}
+            for pname, lit in lits.items():
+                gt = glossy_pixel_truth(rs, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, lit.image, cam,
+                                        mat, up=mesh.up, samples=gt_samples)
+                for nb in nbs:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        img = render_glossy(rs, tfs[nb], relight_glossy(tfs[nb], lit.coeffs), cam)
+                    rows.append((mname, pname, nb, r, relative_rmse(img, gt), gt.relative_noise))
+                    print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def speed(repeats: int = 5):
+    """(glossy / shadowed bake time medians and ratio, relight / copy medians and ratio, storage) on the bunny."""
+    from ..bake import bake
+    from ..bench import interleaved
+    from ..glossy import Material, incident_radiance
+    from ..mesh import load_mesh
+    from ..transfer import save_transfer
+
+    mesh = load_mesh(DATA / "meshes/stanford-bunny.obj")
+    mat = Material(0.5, 0.0)
+    res = {}
+    tg, ts = interleaved(lambda: bake(mesh, n_bands=4, mode="glossy", samples=256, material=mat),
+                         lambda: bake(mesh, n_bands=4, samples=256), repeats, alternate=True)
+    res["bake"] = (float(np.median(tg)), float(np.median(ts)), float(np.median(tg / ts)))
+    rng = np.random.default_rng(0)
+    M = rng.random((100_000, 16, 16), dtype=np.float32)
+    L = rng.normal(size=(16, 3))
+    dst = np.zeros_like(M)
+    tr, tc = interleaved(lambda: incident_radiance(M, L), lambda: np.copyto(dst, M), repeats * 4, alternate=True)
+    res["relight"] = (float(np.median(tr)), float(np.median(tc)), float(np.median(tr / tc)))
+    t = time.perf_counter()
+    tf = bake(mesh, n_bands=4, mode="glossy", samples=256, material=mat)
+    t_bake = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        p = save_transfer(Path(d) / "bunny.npz", tf)
+        t_save = time.perf_counter() - t
+        res["storage"] = (p.stat().st_size / 1e6, tf.matrix.nbytes / 1e6, t_bake, t_save)
+    return res
+
+
+def chart(rows, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted({(r[0], r[1]) for r in rows})
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.0), sharey=True, squeeze=False)
+    for ax, (m, p) in zip(axes[0], keys):
+        sub = [r for r in rows if r[0] == m and r[1] == p]
+        bands = sorted({r[2] for r in sub})
+        rough = sorted({r[3] for r in sub if r[3] != "diffuse"})
+        for nb in bands:
+            ys = [next(r[4] for r in sub if r[2] == nb and r[3] == x) for x in rough]
+            line, = ax.plot(rough, ys, "o-", ms=3, label=f"{nb} bands")
+            d = next(r[4] for r in sub if r[2] == nb and r[3] == "diffuse")
+            ax.axhline(1.5 * d, color=line.get_color(), ls=":", lw=0.8)
+        ax.set_title(f"{m}, {p}", fontsize=9)
+        ax.set_xlabel("roughness")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("relative RMSE vs glossy truth")
+    axes[0][-1].legend(fontsize=7, title="dotted: 1.5 × diffuse", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="sphere-on-plane only, fewer settings")
+    ap.add_argument("--out", default="docs/figures", help="folder of the chart")
+    ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument("--metallic", type=float, default=1.0, help="metallic of the error study (default 1: all specular)")
+    a = ap.parse_args(argv)
+    rough = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0) if not a.quick else (0.2, 0.4, 0.7)
+    bands = (3, 4, 5, 6) if not a.quick else (3, 5)
+    rows = error_table(a.quick, rough, bands, samples=256, gt_samples=512 if not a.quick else 256,
+                       size=(96, 72), metallic=a.metallic)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    chart(rows, out / "glossy_error.png")
+    print("| mesh | probe | bands | roughness | relative RMSE | truth noise |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.3f} | {r[5]:.3f} |")
+    if not a.no_speed:
+        s = speed()
+        print(f"\nglossy bake {s['bake'][0]:.2f} s, shadowed {s['bake'][1]:.2f} s, ratio (median of pairs) "
+              f"{s['bake'][2]:.2f}")
+        print(f"glossy relight 1e5 vertices 4 bands {s['relight'][0] * 1e3:.1f} ms, copy of the matrix "
+              f"{s['relight'][1] * 1e3:.1f} ms, ratio {s['relight'][2]:.2f}")
+        print(f"bunny glossy .npz {s['storage'][0]:.1f} MB on disk ({s['storage'][1]:.1f} MB of float32 matrix), "
+              f"bake {s['storage'][2]:.2f} s, save {s['storage'][3]:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
