@@ -101,8 +101,15 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
     t3 = time.perf_counter()
     rs = RayScene(mesh.vertices, mesh.faces)
     cam = scene_camera(scene, mesh.vertices)
-    images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None)
-              for k in tqdm(range(len(Rs)), desc="views", unit="view", disable=not progress, file=sys.stderr)]
+    views = tqdm(range(len(Rs)), desc="views", unit="view", disable=not progress, file=sys.stderr)
+    if result.matrix is not None:  # glossy: the lobe per pixel, from L_in of each rotation (prtbake.glossyrender)
+        from .glossyrender import relight_glossy, render_glossy
+
+        images = [render_glossy(rs, result, relight_glossy(result, lighting.coeffs, Rs[k]), cam,
+                                lighting.background(Rs[k]) if background else None) for k in views]
+    else:
+        images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None)
+                  for k in views]
     t4 = time.perf_counter()
     return SceneRender(scene=scene, mesh=mesh, transfer=result, lighting=lighting, views=scene.view_names(),
                        rotations=Rs, radiance=rad, images=images, camera=cam, ray_scene=rs,
@@ -158,6 +165,15 @@ def pixel_truth(sr: SceneRender, *, samples: int, seed: int = 0, view: int = 0, 
         meta = sr.transfer.meta
         bounces = int(meta.get("bounces") or 0) if meta["mode"] == "interreflected" else 0
     bg = sr.lighting.background(sr.rotations[view]) if background else None
+    if sr.transfer.matrix is not None:  # glossy: the same material model (prtbake.glossytruth)
+        from .glossy import material_of
+        from .glossytruth import glossy_pixel_truth
+
+        with tqdm(desc="ground truth", unit="pixel", disable=not progress, file=sys.stderr) as bar:
+            return glossy_pixel_truth(sr.ray_scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo,
+                                      sr.lighting.image, sr.camera, material_of(sr.transfer.meta), up=sr.scene.up,
+                                      rotation=sr.rotations[view], samples=samples, seed=seed, background=bg,
+                                      progress=bar.update)
     with tqdm(desc="ground truth", unit="pixel", disable=not progress, file=sys.stderr) as bar:
         return pixel_ground_truth(sr.ray_scene, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo,
                                   sr.lighting.image, sr.camera, up=sr.scene.up, rotation=sr.rotations[view],

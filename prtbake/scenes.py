@@ -61,7 +61,8 @@ DEFAULTS = {
     "mesh": None,  # required
     "up": "y",
     "albedo": None,
-    "bake": {"mode": "shadowed", "bands": 4, "samples": 256, "sampler": None, "bounces": None, "seed": 0},
+    "bake": {"mode": "shadowed", "bands": 4, "samples": 256, "sampler": None, "bounces": None, "seed": 0,
+             "roughness": None, "metallic": None},
     "probe": {"file": None, "procedural": None, "analytic": None, "flip": False, "window": "none",
               "height": 128, "convention": None},
     "rotations": [[0.0, 0.0, 0.0]],
@@ -71,7 +72,7 @@ DEFAULTS = {
                 "gt_samples": 256},
 }
 
-_MODES = ("unshadowed", "shadowed", "interreflected")
+_MODES = ("unshadowed", "shadowed", "interreflected", "glossy")
 
 
 @dataclass
@@ -203,6 +204,20 @@ def load_scene(path) -> Scene:
         _number(path, "bake.bounces", b["bounces"], integer=True, lo=0)
         if b["mode"] != "interreflected" and b["bounces"]:
             raise _err(path, "bake.bounces", f"needs mode = 'interreflected' (mode is {b['mode']!r})")
+    for key in ("roughness", "metallic"):  # the glossy material (prtbake.glossy.Material checks the ranges)
+        if b[key] is not None:
+            if b["mode"] != "glossy":
+                raise _err(path, f"bake.{key}", f"needs mode = 'glossy' (mode is {b['mode']!r})")
+            _number(path, f"bake.{key}", b[key], lo=0)
+    if b["mode"] == "glossy":
+        if b["roughness"] is None:
+            raise _err(path, "bake.roughness", "is required with mode = 'glossy'")
+        from .glossy import Material
+
+        try:
+            Material(b["roughness"], 0.0 if b["metallic"] is None else b["metallic"])
+        except ValueError as exc:
+            raise _err(path, "bake", str(exc)) from None
 
     p = d["probe"]
     given = [k for k in ("file", "procedural", "analytic") if p[k] is not None]
@@ -347,6 +362,10 @@ def bake_scene(scene: Scene, *, workers: int | None = None, progress: bool = Fal
         kw["sampler"] = b["sampler"]
     if b["bounces"] is not None and b["mode"] == "interreflected":
         kw["bounces"] = b["bounces"]
+    if b["mode"] == "glossy":
+        from .glossy import Material
+
+        kw["material"] = Material(b["roughness"], 0.0 if b["metallic"] is None else b["metallic"])
     if b["bands"] == "auto":  # light-aware: the fewest bands the scene's own light needs
         from .bake import AUTO_MAX_BANDS
 
