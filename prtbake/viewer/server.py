@@ -19,6 +19,8 @@ path                       Content-Type                   body
 ``/api/transfer/K.bin``    application/octet-stream       mode K's transfer, float32, per vertex ``texels``
                                                           RGBA texels: grey (v, 4·⌈c/4⌉), coloured
                                                           (v, 3, 4·⌈c/4⌉) channel-major, zero-padded
+``/api/glossy/K.bin``      application/octet-stream       a glossy mode K: float32 matrices (v, c, c), then
+                                                          (v, 2, 4) normal and F0 (docs/glossy.md)
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
 =========================  =============================  ==================================================
 
@@ -178,6 +180,22 @@ def _transfer_bytes(tf) -> bytes:
         out = np.zeros((v, 3, k), dtype="<f4")
         out[:, :, :c] = t
     return out.tobytes()
+
+
+def _glossy_payload(tf, k: int):
+    """(scene.json record, payload) of a glossy mode: float32 matrices (v, c, c), then normals and F0 as (v, 4)."""
+    from ..glossy import lobe_gains, material_of, specular_colour
+
+    mat = material_of(tf.meta)
+    v = len(tf.vertices)
+    vert = np.zeros((v, 2, 4), dtype="<f4")
+    vert[:, 0, :3] = tf.normals
+    vert[:, 1, :3] = specular_colour(tf.albedo, mat.metallic)
+    body = np.ascontiguousarray(tf.matrix, dtype="<f4").tobytes() + vert.tobytes()
+    rec = {"url": f"/api/glossy/{k}.bin", "n_bands": tf.n_bands, "roughness": mat.roughness,
+           "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist(),
+           "layout": "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"}
+    return rec, (body, "application/octet-stream")
 
 
 def _resolve_lighting(probe, n_bands, up, **kw):
@@ -394,6 +412,9 @@ class ViewerServer:
                           "bounces": tf.meta.get("bounces"), "samples": tf.meta.get("samples"),
                           "source": str(tf.meta.get("source")), "url": f"/api/transfer/{k}.bin"})
             payloads[f"/api/transfer/{k}.bin"] = (_transfer_bytes(tf), "application/octet-stream")
+            modes[-1]["glossy"] = None
+            if getattr(tf, "matrix", None) is not None:
+                modes[-1]["glossy"], payloads[f"/api/glossy/{k}.bin"] = _glossy_payload(tf, k)
         scene = {
             "format": "prtbake-viewer", "version": 1,
             "n_vertices": int(len(V)), "n_faces": int(len(F)), "up": up, "P": P.ravel().tolist(),

@@ -14,6 +14,7 @@
 
 import { cullBackFaces, viewProj } from "./camera.js";
 import { floatTexture, program } from "./gl.js";
+import { createGlossy } from "./glossy.js";
 import { buildProxy } from "./lod.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
          TONEMAP_IDS } from "./shaders.js";
@@ -22,7 +23,8 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
 // (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
 // the float-texture transfer path even where the vertex attributes would do (?transfer=texture).
-export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture }) {
+export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
+                                 glossyBufs = [] }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
                lastPath: null, frames: 0, times: [], drawMs: [] };
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
@@ -178,6 +180,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     return mode;
   });
 
+  // a glossy mode's specular pass (glossy.js); null for the others
+  const glossy = modes.map((m, i) => (m.glossy ? createGlossy({ gl, nv, mode: m, buf: glossyBufs[i], maxTex }) : null));
+
   // -- lighting ---------------------------------------------------------------------------------
   const nl = light.n_bands;
   const L = Float64Array.from(light.coeffs);  // (nl^2, 3) row-major, SH frame
@@ -197,6 +202,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const Lr = sh.rotateCoeffs(D, L, nl);
     rs.Rotated = Lr;
     rs.R = Array.from(R);
+    if (glossy[st.mode]) glossy[st.mode].setLight(Lr, nl);
     const m = modes[st.mode];
     const cUse = Math.min(m.n_bands, nl) ** 2;  // the double product's common bands
     const stride = m.path === "attributes" ? m.K : Kmax;
@@ -279,7 +285,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const moved = camKey !== rs.camKey;
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
-    const path = (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+    // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
+    const gpass = glossy[st.mode];
+    const path = gpass ? "deferred" : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
       (rs.hitKey === camKey || !moved ? "deferred" : "forward");
     if (path === "deferred" && rs.hitKey !== camKey) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
@@ -342,7 +350,11 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.bindVertexArray(fullVao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
     }
-    if (path === "deferred") {
+    if (path === "deferred" && gpass) {
+      gl.disable(gl.DEPTH_TEST);
+      fullScreen(1);  // the background everywhere, then the mesh pixels over it
+      gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift });
+    } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
       fullScreen(0);
     } else {

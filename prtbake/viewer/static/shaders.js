@@ -104,7 +104,7 @@ void main() {
   outUV = uvec2(floatBitsToUint(vUV.x), floatBitsToUint(vUV.y));
 }`;
 
-const DISPLAY_GLSL = `
+export const DISPLAY_GLSL = `
 uniform float uScale;          // 2^exposure
 uniform int uTonemap;          // 0 aces, 1 reinhard, 2 clip
 float srgb(float x) {

@@ -24,6 +24,7 @@
 //   lod.js       the coarse proxy of a large mesh (vertex clustering)
 //   camera.js    the pinhole camera: view-projection, orbit, dolly, the culling rule
 //   renderer.js  every GL resource and the passes that draw a frame
+//   glossy.js    a glossy transfer's specular lobe per fragment
 //   controls.js  the panel, the mouse and the frame loop
 //   api.js       the hook window.prtbakeView
 // They are imported here dynamically, after the hook exists, so that one that fails to load (as
@@ -56,6 +57,7 @@ async function main() {
   const [scene, light, meshBuf, probeBuf] = await Promise.all([
     fetchJSON("api/scene.json"), fetchJSON("api/light.json"), fetchBytes("api/mesh.bin"), fetchBytes("api/probe.bin")]);
   const transferBufs = await Promise.all(scene.modes.map((m) => fetchBytes(m.url.replace(/^\//, ""))));
+  const glossyBufs = await Promise.all(scene.modes.map((m) => (m.glossy ? fetchBytes(m.glossy.url.replace(/^\//, "")) : null)));
 
   const canvas = document.getElementById("view");
   const gl = createContext(canvas, showError);
@@ -76,7 +78,7 @@ async function main() {
   const sizeParam = url.searchParams.get("size");
   if (sizeParam && /^\d+x\d+$/.test(sizeParam)) st.fixedSize = sizeParam.split("x").map(Number);
 
-  const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st,
+  const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, glossyBufs, sh, st,
                                     forceTexture: url.searchParams.get("transfer") === "texture" });
   const panel = createPanel({ doc: document, st, renderer });
   const loop = createLoop({ st, renderer, panel });

@@ -1,0 +1,73 @@
+"""The viewer's glossy mode in a real browser (headless Chromium, software WebGL2) against the glossy render.
+
+The page evaluates the specular lobe per fragment (prtbake/viewer/static/glossy.js); the reference
+is :func:`prtbake.glossyrender.render_glossy` through the page's camera, then
+:func:`prtbake.image.to_display`, compared as tests/test_view_browser.py compares the diffuse page
+(8-bit sRGB, the silhouette and depth edges left out).  Orbiting the camera moves the highlight:
+the mesh pixels change between two camera positions, in the page as in the reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prtbake import procedural
+from prtbake.bake import bake
+from prtbake.glossy import Material
+from prtbake.glossyrender import relight_glossy, render_glossy
+from prtbake.image import to_display
+from prtbake.mesh import Mesh
+from prtbake.raycast import RayScene
+from prtbake.relight import rotation_matrix
+from prtbake.scenes import resolve_probe
+from prtbake.viewer.server import ViewerServer
+
+from test_view_browser import STUDIO, _camera, _edges, _snapshot, page  # noqa: F401 (page: the fixture)
+from tolerances import VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT, VIEWER_P99_8BIT
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def glossy_tf():
+    """A sphere on a floor (331 vertices), glossy at 4 bands, roughness 0.5, metallic 0.5 (a fraction of a second)."""
+    m = procedural.sphere_on_plane(2, 12)
+    mesh = Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], m["albedo"])
+    return bake(mesh, 4, "glossy", samples=64, seed=1, workers=2, material=Material(0.5, 0.5))
+
+
+def _reference(tf, lighting, cam, rot, exposure):
+    R = rotation_matrix(*rot)
+    rs = RayScene(tf.vertices, tf.faces)
+    img = render_glossy(rs, tf, relight_glossy(tf, lighting.coeffs, R, on_sharp="ignore"), cam, lighting.background(R))
+    hits = rs.intersect(*cam.rays())
+    return to_display(img, exposure, "aces").astype(np.int64), _edges(hits, cam), hits.hit.reshape(cam.height,
+                                                                                                   cam.width)
+
+
+def test_glossy_page_matches_render_glossy_and_the_highlight_follows_the_camera(glossy_tf, page):  # noqa: F811
+    lighting = resolve_probe(str(STUDIO), n_bands=4, up="y")
+    rot = (30.0, 0.0, 0.0)
+    with ViewerServer(glossy_tf, lighting, exposure=-1.0, rotation=rot) as server:
+        d = page(server)
+        shots = []
+        for k in range(2):
+            if k:
+                cam = _camera(d)
+                eye = np.asarray(cam.eye) - np.asarray(cam.target)
+                turn = rotation_matrix(40.0, 0.0, 0.0)
+                d.execute_script("window.prtbakeView.setCamera(arguments[0])",
+                                 {"eye": (np.asarray(cam.target) + turn @ eye).tolist()})
+            cam = _camera(d)
+            ref, edge, hit = _reference(glossy_tf, lighting, cam, rot, -1.0)
+            got = _snapshot(d)
+            assert d.execute_script("return window.prtbakeView.renderPath()") == "deferred"
+            diff = np.abs(got - ref)[~edge]
+            mean, p99, big = float(diff.mean()), float(np.percentile(diff, 99)), int(diff.max())
+            print(f"glossy view {k}: mean {mean:.4f}, p99 {p99:.0f}, max {big} (8-bit sRGB)")
+            assert mean <= VIEWER_MEAN_8BIT and p99 <= VIEWER_P99_8BIT and big <= VIEWER_MAX_8BIT
+            shots.append((got, ref))
+    # the same floor points seen from elsewhere: compare the reference's own change, not pixels
+    (g0, r0), (g1, r1) = shots
+    assert np.abs(r1 - r0).mean() > VIEWER_MOVED_8BIT / 5 and np.abs(g1 - g0).mean() > VIEWER_MOVED_8BIT / 5
