@@ -108,6 +108,8 @@ def run(args) -> int:
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
+    if getattr(tf, "matrix", None) is not None:
+        raise PrtbakeError(f"{args.transfer}: a glossy transfer's matrix has no compressed form yet (docs/glossy.md)")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
                       probe_convention=args.probe_convention)

@@ -51,6 +51,9 @@ def run(args) -> int:
     tf = load_transfer(args.transfer)
     lighting, R = lighting_for(args, tf)
     rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+    if getattr(tf, "matrix", None) is not None:  # the lobe depends on the view: per pixel only
+        notes.append("a glossy transfer: this is its diffuse part per vertex; the specular lobe depends on the view "
+                     "and is drawn per pixel by `prtbake render` and `prtbake view`")
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     rad = np.asarray(rad, dtype=np.float32)
