@@ -19,23 +19,25 @@ import { DISPLAY_GLSL, FULL_VS } from "./shaders.js";
 // the most bands the fragment shader evaluates (36 coefficients)
 export const GLOSSY_MAX_BANDS = 6;
 
-const GLOSSY_FS = `#version 300 es
+// The fragment shader of a mode of n bands: its loops have constant bounds, so the compiler unrolls
+// them and every SH index is a constant (software WebGL keeps Y in registers, not in memory).
+const glossyFS = (n) => `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
 precision highp usampler2D;
-#define MAXB ${GLOSSY_MAX_BANDS}
-#define MAXC ${GLOSSY_MAX_BANDS * GLOSSY_MAX_BANDS}
+#define N ${n}
+#define C ${n * n}
+#define K ${Math.ceil((n * n) / 4)}
 uniform usampler2D uHitFace;
 uniform usampler2D uHitUV;
 uniform sampler2D uRadiance;
 uniform int uRadShift;
-uniform sampler2D uLin;        // L_in: vertex v, channel ch, texel t at index (v * 3 + ch) * uK + t
+uniform sampler2D uLin;        // L_in: vertex v, channel ch, texel t at index (v * 3 + ch) * K + t
 uniform int uLinW;
 uniform sampler2D uVert;       // vertex v: texel 2v the normal (xyz), 2v + 1 the specular colour F0
 uniform int uVertW;
-uniform int uN, uK;            // bands, texels a channel
-uniform float uCoef[MAXC];     // per coefficient: the lobe gain g_l times the SH constant (sqrt 2) K_l^|m|
+uniform float uCoef[C];        // per coefficient: the lobe gain g_l times the SH constant (sqrt 2) K_l^|m|
 uniform vec3 uForward, uRight, uUp;
 uniform float uTanHalf;
 uniform vec2 uSize;
@@ -47,12 +49,12 @@ vec3 radianceOf(uint v) {
   int i = int(v);
   return texelFetch(uRadiance, ivec2(i & ((1 << uRadShift) - 1), i >> uRadShift), 0).rgb;
 }
-float Y[MAXC];
+float Y[4 * K];
 void evalSH(vec3 d) {
   // Q_l^m = P_l^m / sin^m: Q_m^m = (2m-1)!!, Q_{m+1}^m = (2m+1) z Q_m^m, then the three-term recurrence
+  for (int i = C; i < 4 * K; ++i) Y[i] = 0.0;
   float re = 1.0, im = 0.0, qmm = 1.0;
-  for (int m = 0; m < MAXB; ++m) {
-    if (m >= uN) break;
+  for (int m = 0; m < N; ++m) {
     if (m > 0) {
       float r2 = re * d.x - im * d.y;
       im = re * d.y + im * d.x;
@@ -60,8 +62,8 @@ void evalSH(vec3 d) {
       qmm *= float(2 * m - 1);
     }
     float q2 = 0.0, q1 = qmm;
-    for (int l = m; l < MAXB; ++l) {
-      if (l >= uN) break;
+    for (int l = 0; l < N; ++l) {
+      if (l < m) continue;
       float q;
       if (l == m) q = qmm;
       else if (l == m + 1) q = float(2 * m + 1) * d.z * qmm;
@@ -100,11 +102,8 @@ void main() {
   for (int k = 0; k < 3; ++k) {
     for (int ch = 0; ch < 3; ++ch) {
       float s = 0.0;
-      for (int t = 0; t < MAXC / 4; ++t) {
-        if (t >= uK) break;
-        vec4 yv = vec4(Y[4 * t], 4 * t + 1 < uN * uN ? Y[4 * t + 1] : 0.0, 4 * t + 2 < uN * uN ? Y[4 * t + 2] : 0.0,
-                       4 * t + 3 < uN * uN ? Y[4 * t + 3] : 0.0);
-        s += dot(yv, at(uLin, uLinW, (vi[k] * 3 + ch) * uK + t));
+      for (int t = 0; t < K; ++t) {
+        s += dot(vec4(Y[4 * t], Y[4 * t + 1], Y[4 * t + 2], Y[4 * t + 3]), at(uLin, uLinW, (vi[k] * 3 + ch) * K + t));
       }
       spec[ch] += w[k] * s;
     }
@@ -144,7 +143,7 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   const [lw, lh] = texSize(3 * K * nv);
   const lin = new Float32Array(lw * lh * 4);
   const linTex = floatTexture(gl, 6, gl.RGBA32F, gl.RGBA, lw, lh, lin);
-  const coef = new Float32Array(GLOSSY_MAX_BANDS * GLOSSY_MAX_BANDS);
+  const coef = new Float32Array(c);
   for (let l = 0; l < n; ++l) {
     for (let m = 0; m <= l; ++m) {
       const k = Math.sqrt((2 * l + 1) / (4 * Math.PI) * factorialRatio(l, m)) * (m ? Math.SQRT2 : 1) * g.gains[l];
@@ -152,7 +151,7 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
       coef[l * (l + 1) - m] = k;
     }
   }
-  const prog = program(gl, FULL_VS, GLOSSY_FS);
+  const prog = program(gl, FULL_VS, glossyFS(n));
   let Pcol = null;  // P column-major, for GL (set by draw from the row-major scene.P)
 
   // L_in = M L' per vertex, from the rotated light Lr ((nl^2, 3) row-major) of nl bands
@@ -194,8 +193,6 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.bindTexture(gl.TEXTURE_2D, vertTex);
     gl.uniform1i(U.uVert, 7);
     gl.uniform1i(U.uVertW, vw);
-    gl.uniform1i(U.uN, n);
-    gl.uniform1i(U.uK, K);
     gl.uniform1fv(U.uCoef, coef);
     gl.uniform3fv(U.uForward, f);
     gl.uniform3fv(U.uRight, r);
