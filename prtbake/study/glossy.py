@@ -122,6 +122,35 @@ def speed(repeats: int = 5):
     return res
 
 
+def viewer_fps(glossy_path, shadowed_path, repeats: int = 2, seconds: float = 3.0, probe=None) -> dict:
+    """Camera-orbit frame rate and browser CPU ms a frame of the viewer page for a glossy bake and a shadowed
+    bake of the same mesh, interleaved in one headless Chromium (:mod:`prtbake.bench.view`'s measurement)."""
+    import statistics
+
+    from ..bench import view as bv
+    from ..transfer import load_transfer
+    from ..viewer.server import ViewerServer
+
+    probe = probe or str(Path(__file__).resolve().parents[2] / "scenes" / "probes" / "sky.exr")
+    servers = {k: ViewerServer(load_transfer(p), probe).start()
+               for k, p in (("glossy", glossy_path), ("shadowed", shadowed_path))}
+    driver, profile = bv.start_chromium()
+    res = {k: [] for k in servers}
+    try:
+        for _ in range(repeats):
+            for k, srv in servers.items():
+                bv.load_page(driver, srv.url + "?size=640x480")
+                res[k].append(bv._measure(driver, seconds, "camera"))
+    finally:
+        driver.quit()
+        for srv in servers.values():
+            srv.close()
+        import shutil
+
+        shutil.rmtree(profile, ignore_errors=True)
+    return {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v)) for k, v in res.items()}
+
+
 def chart(rows, out: Path):
     import matplotlib
 
@@ -155,7 +184,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs/figures", help="folder of the chart")
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument("--metallic", type=float, default=1.0, help="metallic of the error study (default 1: all specular)")
+    ap.add_argument("--viewer", nargs=2, metavar=("GLOSSY.npz", "SHADOWED.npz"), default=None,
+                    help="only the viewer's camera-orbit frame rate of these two bakes, interleaved")
     a = ap.parse_args(argv)
+    if a.viewer:
+        for k, (fps, ms) in viewer_fps(*a.viewer).items():
+            print(f"{k}: camera orbiting {fps:.2f} fps (median), {ms:.0f} ms of browser CPU a frame")
+        return 0
     rough = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0) if not a.quick else (0.2, 0.4, 0.7)
     bands = (3, 4, 5, 6) if not a.quick else (3, 5)
     rows = error_table(a.quick, rough, bands, samples=256, gt_samples=512 if not a.quick else 256,
