@@ -34,9 +34,9 @@ uniform usampler2D uHitUV;
 uniform sampler2D uRadiance;
 uniform int uRadShift;
 uniform sampler2D uLin;        // L_in: vertex v, channel ch, texel t at index (v * 3 + ch) * K + t
-uniform int uLinW;
+uniform int uLinShift;         // the texture's width is 2^uLinShift (shifts and masks, no division)
 uniform sampler2D uVert;       // vertex v: texel 2v the normal (xyz), 2v + 1 the specular colour F0
-uniform int uVertW;
+uniform int uVertShift;
 uniform float uCoef[C];        // per coefficient: the lobe gain g_l times the SH constant (sqrt 2) K_l^|m|
 uniform vec3 uForward, uRight, uUp;
 uniform float uTanHalf;
@@ -44,7 +44,7 @@ uniform vec2 uSize;
 uniform mat3 uP;               // world -> SH frame
 out vec4 outColor;
 ${DISPLAY_GLSL}
-vec4 at(sampler2D s, int w, int i) { return texelFetch(s, ivec2(i % w, i / w), 0); }
+vec4 at(sampler2D s, int sh, int i) { return texelFetch(s, ivec2(i & ((1 << sh) - 1), i >> sh), 0); }
 vec3 radianceOf(uint v) {
   int i = int(v);
   return texelFetch(uRadiance, ivec2(i & ((1 << uRadShift) - 1), i >> uRadShift), 0).rgb;
@@ -89,8 +89,8 @@ void main() {
   int vi[3] = int[3](int(f.x), int(f.y), int(f.z));
   vec3 n = vec3(0.0), f0 = vec3(0.0);
   for (int k = 0; k < 3; ++k) {
-    n += w[k] * at(uVert, uVertW, 2 * vi[k]).xyz;
-    f0 += w[k] * at(uVert, uVertW, 2 * vi[k] + 1).rgb;
+    n += w[k] * at(uVert, uVertShift, 2 * vi[k]).xyz;
+    f0 += w[k] * at(uVert, uVertShift, 2 * vi[k] + 1).rgb;
   }
   n = normalize(n);
   float x = (2.0 * gl_FragCoord.x / uSize.x - 1.0) * uTanHalf * (uSize.x / uSize.y);
@@ -103,7 +103,7 @@ void main() {
     for (int ch = 0; ch < 3; ++ch) {
       float s = 0.0;
       for (int t = 0; t < K; ++t) {
-        s += dot(vec4(Y[4 * t], Y[4 * t + 1], Y[4 * t + 2], Y[4 * t + 3]), at(uLin, uLinW, (vi[k] * 3 + ch) * K + t));
+        s += dot(vec4(Y[4 * t], Y[4 * t + 1], Y[4 * t + 2], Y[4 * t + 3]), at(uLin, uLinShift, (vi[k] * 3 + ch) * K + t));
       }
       spec[ch] += w[k] * s;
     }
@@ -130,17 +130,18 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   if (all.length !== nv * (c * c + 8)) throw new Error(`glossy ${mode.name}: ${all.length} floats, expected ${nv * (c * c + 8)}`);
   const M = all.subarray(0, nv * c * c);
   const vertData = all.subarray(nv * c * c);
-  const texSize = (texels) => {
-    const w = Math.min(maxTex, Math.max(1, texels));
+  const texSize = (texels) => {  // [width (a power of two), height, log2 width]
+    const shift = Math.min(Math.log2(maxTex) | 0, Math.max(0, Math.ceil(Math.log2(Math.max(1, texels)))));
+    const w = 1 << shift;
     const h = Math.ceil(texels / w);
     if (h > maxTex) throw new Error(`glossy ${mode.name}: ${texels} texels do not fit a ${maxTex}² texture`);
-    return [w, h];
+    return [w, h, shift];
   };
-  const [vw, vh] = texSize(2 * nv);
+  const [vw, vh, vshift] = texSize(2 * nv);
   const vpad = new Float32Array(vw * vh * 4);
   vpad.set(vertData);
   const vertTex = floatTexture(gl, 7, gl.RGBA32F, gl.RGBA, vw, vh, vpad);
-  const [lw, lh] = texSize(3 * K * nv);
+  const [lw, lh, lshift] = texSize(3 * K * nv);
   const lin = new Float32Array(lw * lh * 4);
   const linTex = floatTexture(gl, 6, gl.RGBA32F, gl.RGBA, lw, lh, lin);
   const coef = new Float32Array(c);
@@ -188,11 +189,11 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.activeTexture(gl.TEXTURE6);
     gl.bindTexture(gl.TEXTURE_2D, linTex);
     gl.uniform1i(U.uLin, 6);
-    gl.uniform1i(U.uLinW, lw);
+    gl.uniform1i(U.uLinShift, lshift);
     gl.activeTexture(gl.TEXTURE7);
     gl.bindTexture(gl.TEXTURE_2D, vertTex);
     gl.uniform1i(U.uVert, 7);
-    gl.uniform1i(U.uVertW, vw);
+    gl.uniform1i(U.uVertShift, vshift);
     gl.uniform1fv(U.uCoef, coef);
     gl.uniform3fv(U.uForward, f);
     gl.uniform3fv(U.uRight, r);

@@ -279,19 +279,22 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    ensureHitTarget(w, h);
+    // a glossy mode draws its moving-camera frames from a half-resolution hit buffer (st.lod)
+    const gpass = glossy[st.mode];
+    const gHalf = gpass !== null && st.forcePath === null && st.lod && performance.now() < st.movingUntil;
+    const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
+    ensureHitTarget(hw, hh);
     const cull = cullNow();
     const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
     const moved = camKey !== rs.camKey;
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
     // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
-    const gpass = glossy[st.mode];
     const path = gpass ? "deferred" : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
       (rs.hitKey === camKey || !moved ? "deferred" : "forward");
     if (path === "deferred" && rs.hitKey !== camKey) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
-      gl.viewport(0, 0, w, h);
+      gl.viewport(0, 0, hw, hh);
       gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
       gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
       gl.clearBufferfv(gl.DEPTH, 0, new Float32Array([1]));
@@ -310,10 +313,10 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
     const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
-    const lod = moving && st.lod;
-    const coarse = proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
+    const lod = gpass ? gHalf : moving && st.lod;
+    const coarse = !gpass && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
-    rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : path;
+    rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : `${path}${lod ? "-half" : ""}`;
     // M = R^T P (column-major for GL) for the background
     const R = rs.R;
     const M = new Float32Array(9);
@@ -354,6 +357,12 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.disable(gl.DEPTH_TEST);
       fullScreen(1);  // the background everywhere, then the mesh pixels over it
       gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift });
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
     } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
       fullScreen(0);
