@@ -47,12 +47,15 @@ from .plan import Plan, chunk_ids, chunk_rotations
 from .settings import Settings
 from .trace import Stats, project, to_sh, trace_dirs, trace_origins
 
-__all__ = ["GlossyDirectionSet", "GlossyResult", "glossy_direction_set", "hemisphere_gram", "square_to_uniform_hemisphere",
-           "glossy_chunk"]
+__all__ = ["GlossyDirectionSet", "GlossyResult", "glossy_direction_set", "hemisphere_gram",
+           "square_to_uniform_hemisphere", "glossy_chunk"]
 
 
 def square_to_uniform_hemisphere(u) -> np.ndarray:
-    """(n, 3) directions uniform on the upper hemisphere (+z) from (n, 2) points of the unit square: z = u₀, φ = 2π u₁."""
+    """(n, 3) directions uniform on the upper hemisphere (+z) from (n, 2) points of the unit square.
+
+    z = u₀, φ = 2π u₁ (pdf 1/2π).
+    """
     u = np.asarray(u, dtype=np.float64)
     z = u[:, 0]
     s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
