@@ -1,6 +1,6 @@
 """Study of glossy PRT: relit error against the glossy ground truth by roughness and bands, and its costs.
 
-``python -m prtbake.study.glossy [--quick] [--out docs/figures]`` measures
+``prtbake study glossy [-o OUT] [--quick] [--no-speed] [--viewer G S]`` measures
 
 * **error**: for the bunny and a sphere-on-plane under the Grace and Kerner
   probes, the glossy render (:mod:`prtbake.glossyrender`) against the glossy
@@ -14,15 +14,16 @@
   matrix's bytes;
 * **storage**: the bunny's glossy transfer, MB on disk and seconds to bake.
 
-It writes ``glossy_error.png`` (the chart) and prints a Markdown table; the
-numbers in docs/glossy.md come from it.  Needs /work/shared/data
-(``PRTBAKE_DATA``) for the bunny and the probes.
+It writes ``glossy_error.png`` (the chart), ``glossy.csv`` and ``glossy.md``
+into OUT; the numbers in docs/glossy.md come from it.  The full run needs
+the shared data (``PRTBAKE_DATA``: the bunny, Grace and Kerner); ``--quick``
+(the sphere-on-plane under the bundled sky and studio probes, two
+roughnesses, two band counts, no speed) needs nothing else.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -31,8 +32,17 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(os.environ.get("PRTBAKE_DATA", "/work/shared/data"))
+NAME = "glossy"
+HELP = "glossy PRT: relit error against the glossy truth by roughness and bands; bake, relight and storage costs"
+
 PROBES = {"grace": "probes/grace_latlong.exr", "kerner": "probes/KernerEnvLatLong.exr"}
+QUICK_PROBES = {"sky": "probes/sky.exr", "studio": "probes/studio.exr"}
+
+
+def _data() -> Path:
+    from .kit import data_dir
+
+    return data_dir()
 
 
 def _meshes(quick: bool):
@@ -45,7 +55,7 @@ def _meshes(quick: bool):
                vertex_node=np.zeros(k, np.int64), vertex_index=np.arange(k), node_names=["sphere-on-plane"])
     out = {"sphere-on-plane": sop}
     if not quick:
-        out["bunny"] = load_mesh(DATA / "meshes/stanford-bunny.obj")
+        out["bunny"] = load_mesh(_data() / "meshes/stanford-bunny.obj")
     return out
 
 
@@ -67,7 +77,13 @@ def error_table(quick: bool, roughness, bands, samples: int, gt_samples: int, si
         cam = frame_mesh(mesh.vertices, up=mesh.up, width=size[0], height=size[1])
         nbs = bands if mname != "bunny" else [b for b in bands if b in (4, 5)]
         rgh = roughness if mname != "bunny" else [r for r in roughness if r in (0.2, 0.4, 0.6, 1.0)]
-        lits = {p: resolve_probe(DATA / rel, n_bands=max(nbs), up=mesh.up) for p, rel in PROBES.items()}
+        if quick:
+            from .kit import repo_scenes_dir
+
+            probes = {p: repo_scenes_dir() / rel for p, rel in QUICK_PROBES.items()}
+        else:
+            probes = {p: _data() / rel for p, rel in PROBES.items()}
+        lits = {p: resolve_probe(str(f), n_bands=max(nbs), up=mesh.up) for p, f in probes.items()}
         diffuse = {nb: bake(mesh, n_bands=nb, samples=samples) for nb in nbs}
         for pname, lit in lits.items():
             dtruth = pixel_ground_truth(rs, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, lit.image, cam,
@@ -99,7 +115,7 @@ def speed(repeats: int = 5):
     from ..mesh import load_mesh
     from ..transfer import save_transfer
 
-    mesh = load_mesh(DATA / "meshes/stanford-bunny.obj")
+    mesh = load_mesh(_data() / "meshes/stanford-bunny.obj")
     mat = Material(0.5, 0.0)
     res = {}
     tg, ts = interleaved(lambda: bake(mesh, n_bands=4, mode="glossy", samples=256, material=mat),
@@ -178,39 +194,55 @@ def chart(rows, out: Path):
     fig.savefig(out, dpi=90)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="sphere-on-plane only, fewer settings")
-    ap.add_argument("--out", default="docs/figures", help="folder of the chart")
-    ap.add_argument("--no-speed", action="store_true")
-    ap.add_argument("--metallic", type=float, default=1.0, help="metallic of the error study (default 1: all specular)")
-    ap.add_argument("--viewer", nargs=2, metavar=("GLOSSY.npz", "SHADOWED.npz"), default=None,
-                    help="only the viewer's camera-orbit frame rate of these two bakes, interleaved")
-    a = ap.parse_args(argv)
-    if a.viewer:
-        for k, (fps, ms) in viewer_fps(*a.viewer).items():
+def add_arguments(p):
+    p.add_argument("--no-speed", action="store_true", help="skip the bake, relight and storage measurements")
+    p.add_argument("--metallic", type=float, default=1.0, help="metallic of the error study (default 1: all specular)")
+    p.add_argument("--viewer", nargs=2, metavar=("GLOSSY.npz", "SHADOWED.npz"), default=None,
+                   help="only the viewer's camera-orbit frame rate of these two bakes, interleaved")
+
+
+def run(args) -> int:
+    from .kit import pyplot, write_csv
+
+    if args.viewer:
+        for k, (fps, ms) in viewer_fps(*args.viewer).items():
             print(f"{k}: camera orbiting {fps:.2f} fps (median), {ms:.0f} ms of browser CPU a frame")
         return 0
-    rough = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0) if not a.quick else (0.2, 0.4, 0.7)
-    bands = (3, 4, 5, 6) if not a.quick else (3, 5)
-    rows = error_table(a.quick, rough, bands, samples=256, gt_samples=512 if not a.quick else 256,
-                       size=(96, 72), metallic=a.metallic)
-    out = Path(a.out)
+    pyplot(NAME)
+    quick = bool(args.quick)
+    rough = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0) if not quick else (0.4, 0.8)
+    bands = (3, 4, 5, 6) if not quick else (3, 5)
+    rows = error_table(quick, rough, bands, samples=256 if not quick else 64, gt_samples=512 if not quick else 64,
+                       size=(96, 72) if not quick else (48, 36), metallic=args.metallic)
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     chart(rows, out / "glossy_error.png")
-    print("| mesh | probe | bands | roughness | relative RMSE | truth noise |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.3f} | {r[5]:.3f} |")
-    if not a.no_speed:
+    write_csv(out / "glossy.csv", ["mesh", "probe", "bands", "roughness", "rel_rmse", "truth_noise"], rows)
+    lines = ["| mesh | probe | bands | roughness | relative RMSE | truth noise |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.3f} | {r[5]:.3f} |" for r in rows]
+    if not args.no_speed and not quick:
         s = speed()
-        print(f"\nglossy bake {s['bake'][0]:.2f} s, shadowed {s['bake'][1]:.2f} s, ratio (median of pairs) "
-              f"{s['bake'][2]:.2f}")
-        print(f"glossy relight 1e5 vertices 4 bands {s['relight'][0] * 1e3:.1f} ms, copy of the matrix "
-              f"{s['relight'][1] * 1e3:.1f} ms, ratio {s['relight'][2]:.2f}")
-        print(f"bunny glossy .npz {s['storage'][0]:.1f} MB on disk ({s['storage'][1]:.1f} MB of float32 matrix), "
-              f"bake {s['storage'][2]:.2f} s, save {s['storage'][3]:.2f} s")
+        lines += ["", f"glossy bake {s['bake'][0]:.2f} s, shadowed {s['bake'][1]:.2f} s, ratio (median of pairs) "
+                      f"{s['bake'][2]:.2f}",
+                  f"glossy relight 1e5 vertices 4 bands {s['relight'][0] * 1e3:.1f} ms, copy of the matrix "
+                  f"{s['relight'][1] * 1e3:.1f} ms, ratio {s['relight'][2]:.2f}",
+                  f"bunny glossy .npz {s['storage'][0]:.1f} MB on disk ({s['storage'][1]:.1f} MB of float32 matrix), "
+                  f"bake {s['storage'][2]:.2f} s, save {s['storage'][3]:.2f} s"]
+    text = "\n".join(lines) + "\n"
+    from ..io import atomic_output
+
+    with atomic_output(out / "glossy.md") as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+    print(text, end="")
     return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=HELP)
+    ap.add_argument("-o", "--out", default="study-out/glossy")
+    ap.add_argument("--quick", action="store_true")
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
 
 
 if __name__ == "__main__":
