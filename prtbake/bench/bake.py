@@ -46,6 +46,9 @@ def add_arguments(p):
     p.add_argument("--workers", type=int, default=None, help="bake threads (default: all cores)")
     p.add_argument("--repeats", type=int, default=1, help="repeats; medians are reported (default 1)")
     p.add_argument("--profile", action="store_true", help="time the stages of a worker's chunk loop")
+    p.add_argument("--glossy", action="store_true",
+                   help="also the glossy bake (roughness 0.5) against the shadowed bake at the same samples, "
+                        "interleaved pairs: the median of the per-pair time ratio (target <= 3)")
     p.add_argument("--routes", action="store_true", help="threads sharing one scene vs processes, bare Embree")
     p.add_argument("--one-worker", action="store_true",
                    help="also bake with one worker against the one-core rate (overhead without core contention)")
@@ -227,6 +230,21 @@ def run(args) -> int:
               f"{c1 / 1e6:>7.2f} {ceiling / 1e6:>8.2f} {ratio:>6.2f} {100 * nr:>7.1f}%")
     print("wk = bake workers; ratio = bake rays/s / (bare Embree rays/s on one core x cores; x 1 for a "
           "one-worker row), target >= 0.90; non-ray = 1 - sum(time in Embree) / (wk x wall), target <= 15%")
+    if args.glossy and paths:
+        from ..bench import interleaved
+        from ..glossy import Material
+
+        for path in paths:
+            mesh = load_mesh(path)
+            for S in sample_list:
+                tg, ts = interleaved(lambda: bake(mesh, n_bands=args.bands, mode="glossy", samples=S,
+                                                  workers=workers, material=Material(0.5)),
+                                     lambda: bake(mesh, n_bands=args.bands, samples=S, workers=workers),
+                                     max(1, args.repeats), alternate=True)
+                ratio = float(np.median(tg / ts))
+                print(f"glossy vs shadowed bake, {path.name}, S={S}: {np.median(tg):.2f} s vs {np.median(ts):.2f} s, "
+                      f"ratio {ratio:.2f} ({'meets' if ratio <= 3 else 'misses'} the 3x target; "
+                      f"{max(1, args.repeats)} interleaved pairs)")
     if args.profile and paths:
         mesh = load_mesh(paths[0])
         for S in sample_list:
