@@ -103,7 +103,8 @@ def run(args) -> int:
     if gt is None and getattr(tf, "matrix", None) is not None:
         img = _render_glossy(args, tf, lighting, R, cam, bg, scene)
     elif gt is None:
-        rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up)
+        rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up, split=not args.no_split,
+                                        window=args.window)
         for n in notes:
             print(f"prtbake: note: {n}", file=sys.stderr)
         img = render(scene, tf.faces, rad, cam, bg)

@@ -11,7 +11,7 @@
 //  * y_lm: real SH without the Condon-Shortley phase (docs/conventions.md), by the associated
 //    Legendre recurrence on P_l^m / sin^m theta and Re/Im (x + i y)^m, the constants from here.
 // The background is drawn first by the resolve pass (background only); this pass draws the mesh
-// pixels over it and discards the misses.  Texture units: 6 L_in, 7 the vertex table.
+// pixels over it and discards the misses.  Texture units: 8 L_in, 9 the vertex table.
 
 import { floatTexture, program } from "./gl.js";
 import { DISPLAY_GLSL, FULL_VS } from "./shaders.js";
@@ -140,10 +140,10 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   const [vw, vh, vshift] = texSize(2 * nv);
   const vpad = new Float32Array(vw * vh * 4);
   vpad.set(vertData);
-  const vertTex = floatTexture(gl, 7, gl.RGBA32F, gl.RGBA, vw, vh, vpad);
+  const vertTex = floatTexture(gl, 9, gl.RGBA32F, gl.RGBA, vw, vh, vpad);
   const [lw, lh, lshift] = texSize(3 * K * nv);
   const lin = new Float32Array(lw * lh * 4);
-  const linTex = floatTexture(gl, 6, gl.RGBA32F, gl.RGBA, lw, lh, lin);
+  const linTex = floatTexture(gl, 8, gl.RGBA32F, gl.RGBA, lw, lh, lin);
   const coef = new Float32Array(c);
   for (let l = 0; l < n; ++l) {
     for (let m = 0; m <= l; ++m) {
@@ -171,7 +171,7 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
         lin[lo + i] = s0; lin[lo + 4 * K + i] = s1; lin[lo + 8 * K + i] = s2;
       }
     }
-    gl.activeTexture(gl.TEXTURE6);
+    gl.activeTexture(gl.TEXTURE8);
     gl.bindTexture(gl.TEXTURE_2D, linTex);
     gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, lw, lh, gl.RGBA, gl.FLOAT, lin);
   }
@@ -186,13 +186,13 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.uniform1i(U.uHitUV, 4);
     gl.uniform1i(U.uRadiance, 5);
     gl.uniform1i(U.uRadShift, radShift);
-    gl.activeTexture(gl.TEXTURE6);
+    gl.activeTexture(gl.TEXTURE8);
     gl.bindTexture(gl.TEXTURE_2D, linTex);
-    gl.uniform1i(U.uLin, 6);
+    gl.uniform1i(U.uLin, 8);
     gl.uniform1i(U.uLinShift, lshift);
-    gl.activeTexture(gl.TEXTURE7);
+    gl.activeTexture(gl.TEXTURE9);
     gl.bindTexture(gl.TEXTURE_2D, vertTex);
-    gl.uniform1i(U.uVert, 7);
+    gl.uniform1i(U.uVert, 9);
     gl.uniform1i(U.uVertShift, vshift);
     gl.uniform1fv(U.uCoef, coef);
     gl.uniform3fv(U.uForward, f);
