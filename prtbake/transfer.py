@@ -22,6 +22,10 @@ key                 dtype, shape                 meaning
                                                  ``meta["visibility"]`` = {"layout":
                                                  "octahedral", "res": N, ...}; see
                                                  :mod:`prtbake.visibility`
+``transfer_matrix`` float32 (v, c, c)            ``mode="glossy"`` only: the transfer
+                                                 matrix M_ij = ∫_{H+} V y_i y_j, SH
+                                                 frame (:mod:`prtbake.bake.glossy`);
+                                                 ``meta["glossy"]`` has the material
 ==================  ===========================  ======================================
 
 ``.glb`` holds the mesh (positions, normals) with the transfer as custom
@@ -128,7 +132,7 @@ def validate_meta(meta, path=None) -> dict:
         raise _fail(path, f"meta n_bands must be a positive integer, got {nb!r}")
     if meta["up"] not in ("y", "z"):
         raise _fail(path, f"meta up must be 'y' or 'z', got {meta['up']!r}")
-    if meta["mode"] not in ("unshadowed", "shadowed", "interreflected"):
+    if meta["mode"] not in ("unshadowed", "shadowed", "interreflected", "glossy"):
         raise _fail(path, f"meta mode {meta['mode']!r} is unknown")
     return meta
 
@@ -161,6 +165,7 @@ class TransferFile:
     vertex_index: np.ndarray
     meta: dict = field(default_factory=dict)
     visibility: VisibilityMaps | None = None
+    matrix: np.ndarray | None = None
 
     @property
     def n_bands(self) -> int:
@@ -217,6 +222,11 @@ class TransferFile:
                 raise _fail(path, f"meta visibility res {self.meta['visibility']['res']} is not the maps' {vis.res}")
         elif "visibility" in self.meta:
             raise _fail(path, "meta describes visibility maps that the file does not hold")
+        if (self.matrix is not None) != (self.meta.get("mode") == "glossy"):
+            raise _fail(path, "a glossy transfer needs its transfer_matrix, and only a glossy one has one")
+        if self.matrix is not None and (self.matrix.shape != (v, c, c) or not np.isfinite(self.matrix).all()):
+            raise _fail(path, f"transfer_matrix has shape {self.matrix.shape} (or holds NaN or Inf), expected "
+                              f"finite ({v}, {c}, {c})")
         if not np.isfinite(t).all():
             bad = np.flatnonzero(~np.isfinite(t.reshape(v, -1)).all(axis=1))
             raise _fail(path, f"transfer of vertex {int(bad[0])}" + (f" (and {bad.size - 1} more)" if bad.size > 1
@@ -248,6 +258,7 @@ def _arrays(result: TransferFile) -> dict:
         "vertex_index": np.ascontiguousarray(result.vertex_index, dtype=np.int64),
         "meta": meta,
         "visibility": result.visibility,
+        **({} if result.matrix is None else {"matrix": np.ascontiguousarray(result.matrix, dtype=np.float32)}),
     }
 
 
@@ -263,12 +274,16 @@ def save_transfer(path, result: TransferFile) -> Path:
     TransferFile(**a).validate()
     if a["meta"]["mesh_hash"] != mesh_hash(a["vertices"], a["faces"]):
         raise PrtbakeError("result meta mesh_hash does not match its vertices and faces")
+    if suffix == ".glb" and "matrix" in a:
+        raise PrtbakeError(f"{path}: a glossy transfer (its matrix is c² floats a vertex) is saved as .npz only")
     with atomic_output(path) as tmp:
         if suffix == ".npz":
             meta = json.dumps(a.pop("meta"), sort_keys=True, allow_nan=False)
             vis = a.pop("visibility")
             if vis is not None:  # a key only when baked: files without maps stay byte-identical
                 a["visibility"] = np.ascontiguousarray(vis.bits, dtype=np.uint8)
+            if "matrix" in a:
+                a["transfer_matrix"] = a.pop("matrix")
             with open(tmp, "wb") as fh:
                 write_npz(fh, {"meta": np.array(meta), **a})
         else:
@@ -353,6 +368,8 @@ def load_transfer(path) -> TransferFile:
                     raise _fail(path, f"not a prtbake transfer file (no {', '.join(missing)})")
                 d = {k: z[k] for k in _NPZ_KEYS}
                 vis_bits = z["visibility"] if "visibility" in z.files else None
+                if "transfer_matrix" in z.files:
+                    d["matrix"] = z["transfer_matrix"]
         except (ValueError, OSError, EOFError) as exc:
             if isinstance(exc, PrtbakeError):
                 raise

@@ -17,6 +17,7 @@ import numpy as np
 from ..mesh import Mesh
 from .auto_samples import PilotResult, auto_pilot
 from .bounces import BounceResult, bounce_chunk
+from .glossy import GlossyResult, glossy_chunk
 from .hits import HitStore
 from .plan import Plan, index_plan, make_plan
 from .settings import Settings
@@ -26,10 +27,11 @@ from .vismap import VismapResult, vismap_chunk
 __all__ = ["CHUNK_KINDS", "RESULT_TYPES", "PlanInputs", "chunk_work", "worker_chunk"]
 
 #: the kinds of chunk work: the ``samples="auto"`` pilot, the direct pass
-#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce, the visibility maps
-CHUNK_KINDS = ("pilot", "direct", "bounce", "vismap")
+#: (fixed count, or pass 2 of auto resuming a pilot state), one bounce, the visibility maps, the glossy direct pass
+CHUNK_KINDS = ("pilot", "direct", "bounce", "vismap", "glossy")
 #: the named result of each kind of chunk work
-RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult, "vismap": VismapResult}
+RESULT_TYPES = {"pilot": PilotResult, "direct": DirectResult, "bounce": BounceResult, "vismap": VismapResult,
+                "glossy": GlossyResult}
 
 
 class PlanInputs:
@@ -102,6 +104,8 @@ def chunk_work(inputs: PlanInputs, kind: str, k: int, per_chunk=None, shared=())
         result = direct_chunk(plan, k, records=records)
         inputs.hit_store.put(k, records)
         return result
+    if kind == "glossy":
+        return glossy_chunk(plan, k)
     if kind == "bounce":
         nb_of, prev = shared
         return bounce_chunk(plan, k, nb_of, prev, faces, inputs.hit_store)

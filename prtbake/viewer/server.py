@@ -21,6 +21,8 @@ path                       Content-Type                   body
                                                           (v, 3, 4·⌈c/4⌉) channel-major, zero-padded; a
                                                           compressed file's clusters, weights and bases
                                                           (:mod:`prtbake.viewer.cpca`)
+``/api/glossy/K.bin``      application/octet-stream       a glossy mode K: float32 matrices (v, c, c), then
+                                                          (v, 2, 4) normal and F0 (docs/glossy.md)
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
 ``/api/vismap.bin``        application/octet-stream       only with ``lights`` and visibility maps: float32
                                                           (v, 8) SH-frame normal, 0, albedo/π, 0; then
@@ -238,6 +240,22 @@ def _transfer_bytes(tf) -> bytes:
         out = np.zeros((v, 3, k), dtype="<f4")
         out[:, :, :c] = t
     return out.tobytes()
+
+
+def _glossy_payload(tf, k: int):
+    """(scene.json record, payload) of a glossy mode: float32 matrices (v, c, c), then normals and F0 as (v, 4)."""
+    from ..glossy import lobe_gains, material_of, specular_colour
+
+    mat = material_of(tf.meta)
+    v = len(tf.vertices)
+    vert = np.zeros((v, 2, 4), dtype="<f4")
+    vert[:, 0, :3] = tf.normals
+    vert[:, 1, :3] = specular_colour(tf.albedo, mat.metallic)
+    body = np.ascontiguousarray(tf.matrix, dtype="<f4").tobytes() + vert.tobytes()
+    rec = {"url": f"/api/glossy/{k}.bin", "n_bands": tf.n_bands, "roughness": mat.roughness,
+           "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist(),
+           "layout": "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"}
+    return rec, (body, "application/octet-stream")
 
 
 def _resolve_lighting(probe, n_bands, up, **kw):
@@ -478,6 +496,9 @@ class ViewerServer:
             else:
                 body = _transfer_bytes(tf)
             payloads[f"/api/transfer/{k}.bin"] = (body, "application/octet-stream")
+            modes[-1]["glossy"] = None
+            if getattr(tf, "matrix", None) is not None:
+                modes[-1]["glossy"], payloads[f"/api/glossy/{k}.bin"] = _glossy_payload(tf, k)
         scene = {
             "format": "prtbake-viewer", "version": 1,
             "n_vertices": int(len(V)), "n_faces": int(len(F)), "up": up, "P": P.ravel().tolist(),
