@@ -46,6 +46,7 @@ import threading
 
 import numpy as np
 
+from . import kernels
 from .parallel import thread_map
 from .validate import check_bands
 
@@ -273,6 +274,17 @@ def _fast_constants(n: int):
     return _fast_cache[n]
 
 
+_kernel_cache: dict[int, tuple] = {}
+
+
+def _kernel_constants(n: int):
+    """(sect, a, ab) of :func:`_recurrence` for the compiled kernel: ab = a·b, (n, n) float64."""
+    if n not in _kernel_cache:
+        sect, a, b = _recurrence(n)
+        _kernel_cache[n] = (sect, a, a * b)
+    return _kernel_cache[n]
+
+
 _scratch_local = threading.local()
 
 
@@ -494,10 +506,14 @@ def eval_sh(dirs, n_bands: int, *, n_threads: int | None = None) -> np.ndarray:
     lead = d.shape[:-1]
     flat = d.reshape(-1, 3)
     npts = flat.shape[0]
+    scaled = n > SCALED_ABOVE
+    # the compiled kernel saves about 3 ns of numpy CPU time per value (bench sh)
+    ker = None if scaled or npts == 0 else kernels.compiled(3e-9 * npts * n * n)
+    if ker is not None:
+        return _eval_compiled(ker, flat, n, tol, n_threads).reshape(lead + (n * n,))
     out = np.zeros((npts, n * n), dtype=dtype)
     if npts == 0:
         return out.reshape(lead + (n * n,))
-    scaled = n > SCALED_ABOVE
     block = _block_size(n) if not scaled else 64
     starts = range(0, npts, block)
 
@@ -515,6 +531,33 @@ def eval_sh(dirs, n_bands: int, *, n_threads: int | None = None) -> np.ndarray:
     if bads:
         _raise_unit("dirs", flat, min(bads))
     return out.reshape(lead + (n * n,))
+
+
+def _eval_compiled(ker, flat: np.ndarray, n: int, tol: float, n_threads) -> np.ndarray:
+    """eval_sh's fast path by the compiled kernel (:mod:`prtbake.kernels`): (k, n²), flat's dtype."""
+    flat = np.ascontiguousarray(flat)
+    # The kernel writes every element of each block that it returns -1 for, and
+    # a block with a bad row makes this call raise, so no element of a returned
+    # array is left unwritten: zeroing it first would cost a pass over memory
+    # as long as the kernel's own writes.
+    out = np.empty((flat.shape[0], n * n), dtype=flat.dtype)  # noqa: TID251
+    sect, a, ab = _kernel_constants(n)
+    block = _block_size(n)
+
+    unrolled = ker.unrolled.get(n)
+
+    def work(s):
+        # the kernel checks each row's length as it reads it
+        if unrolled is not None:
+            bad = unrolled(flat[s : s + block], sect, a, ab, tol, out[s : s + block])
+        else:
+            bad = ker.eval_sh_points(flat[s : s + block], n, sect, a, ab, tol, out[s : s + block])
+        return s + bad if bad >= 0 else None
+
+    bads = [b for b in thread_map(work, range(0, flat.shape[0], block), n_threads) if b is not None]
+    if bads:
+        _raise_unit("dirs", flat, min(bads))
+    return out
 
 
 def eval_plain_recurrence(dirs, n_bands: int) -> np.ndarray:

@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from .. import sh
+from .. import kernels, sh
 from ..parallel import one_blas_thread, thread_count, thread_map
 from ..validate import check_bands, check_finite, float_array
 from .convert import ORTHO_TOL, rotation_rows, rows_det, rows_to_zyz
@@ -130,6 +130,50 @@ class _Batch:
 
 
 # ----------------------------------------------------------------------------
+# the compiled kernels (prtbake.kernels), where loaded
+# ----------------------------------------------------------------------------
+#: numpy CPU time the compiled kernels save: per single rotation (its ~10–30
+#: µs of numpy calls, against ~1 µs) and per rotation of a batch (bench rotation).
+_SAVES_ONE_S, _SAVES_BATCH_S = 1e-5, 2e-6
+
+
+def _compiled_one(R, n_bands, tol):
+    """(n², n²) matrix of one plain (3, 3) float R by the compiled kernel, or None (numpy path)."""
+    if not (isinstance(R, np.ndarray) and R.shape == (3, 3) and R.dtype in (np.float64, np.float32)):
+        return None
+    ker = kernels.compiled(_SAVES_ONE_S)
+    if ker is None:
+        return None
+    n = check_bands(n_bands)
+    coef, band_off = kernels.rotation_tables(n)
+    t = ORTHO_TOL[R.dtype] if tol is None else float(tol)
+    out = np.zeros((n * n, n * n))
+    code = ker.rotation_one(R, n, coef, band_off, t, out)
+    if code == 1.0:
+        raise ValueError("R contains NaN or Inf")
+    if code >= 2.0:
+        raise ValueError(f"R is not orthogonal: max|R R^T - I| = {code - 2.0:.3g} > tol {t:.3g}")
+    return out
+
+
+def _compiled_batch(b: _Batch):
+    """The compiled kernels and tables (ker, coef, band_off) for batch b, or None (numpy path)."""
+    if b.method != "ivanic" or not b.batched or b.K == 0:
+        return None
+    ker = kernels.compiled(_SAVES_BATCH_S * b.K)
+    if ker is None:
+        return None
+    return (ker,) + kernels.rotation_tables(b.n)
+
+
+def _run_compiled(b: _Batch, fn, n_threads) -> None:
+    """``fn(s, e)`` over chunks of rotations on threads (the kernels release the GIL)."""
+    ch = 4096
+    for _ in thread_map(lambda s: fn(s, min(b.K, s + ch)), range(0, b.K, ch), n_threads):
+        pass
+
+
+# ----------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------
 def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = None,
@@ -178,7 +222,11 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
     >>> sh_rotation(np.stack([np.eye(3)] * 5), 2).shape
     (5, 4, 4)
     """
-    one = single_matrix(R, tol) if method == "ivanic" and form in (None, "matrix") else None
+    plain = method == "ivanic" and form in (None, "matrix")
+    D = _compiled_one(R, n_bands, tol) if plain and out is None else None
+    if D is not None:
+        return D
+    one = single_matrix(R, tol) if plain else None
     if one is not None:
         n = check_bands(n_bands)
         out = np.zeros((n * n, n * n))
@@ -188,6 +236,7 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
     b = _Batch(R, n_bands, method, form, tol, krivanek_tol, on_excess)
     n, K = b.n, b.K
     c = n * n
+    fast = _compiled_batch(b)
     if out is None:
         out = np.zeros((K, c, c))
     else:
@@ -197,8 +246,13 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
             raise TypeError(f"out must be a float64 array, got {getattr(out, 'dtype', type(out).__name__)}")
         if out.shape != (K, c, c) or not out.flags.c_contiguous or not out.flags.writeable:
             raise ValueError(f"out must be a writeable C-contiguous ({K}, {c}, {c}) array, got {out.shape}")
-        if c > 25:
-            out[...] = 0  # the big-matrix path writes the blocks only
+        if c > 25 or fast is not None:
+            out[...] = 0  # these paths write the blocks only
+    if fast is not None:
+        ker, coef, band_off = fast
+        _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, coef, band_off,
+                                                                   out[s:e]), n_threads)
+        return out
 
     def process(s, e, state):
         blocks = b.blocks(s, e, state)
@@ -259,6 +313,13 @@ def sh_rotation_blocks(R, n_bands: int, method: str = "ivanic", *, form: str | N
     if one is not None:
         return single_ivanic(*one, check_bands(n_bands))
     b = _Batch(R, n_bands, method, form, tol, krivanek_tol, on_excess)
+    fast = _compiled_batch(b)
+    if fast is not None:
+        ker, coef, band_off = fast
+        flat = np.zeros((b.K, int(band_off[b.n])))
+        _run_compiled(b, lambda s, e: ker.rotation_batch_blocks(b.T[:, s:e], b.sign[s:e], b.n, coef, band_off,
+                                                                 flat[s:e]), n_threads)
+        return [flat[:, band_off[l]:band_off[l + 1]].reshape(b.K, 2 * l + 1, 2 * l + 1) for l in range(b.n)]
     out = [np.zeros((b.K, 2 * l + 1, 2 * l + 1)) for l in range(b.n)]
 
     def process(s, e, state):
@@ -313,8 +374,11 @@ def rotate(coeffs, R, *, method: str = "ivanic", form: str | None = None, per_ro
     n = sh.n_bands_of(core[0])
     if method == "zonal":
         return _rotate_zonal(a, R, n, form, tol, per_rotation, zonal_tol)
-    one = (single_matrix(R, tol) if method == "ivanic" and form in (None, "matrix") and not per_rotation
-           else None)
+    plain = method == "ivanic" and form in (None, "matrix") and not per_rotation
+    D = _compiled_one(R, n, tol) if plain else None
+    if D is not None:
+        return D @ a
+    one = single_matrix(R, tol) if plain else None
     if one is not None:
         out = np.zeros(a.shape)
         for l, blk in enumerate(single_ivanic(*one, n)):
@@ -325,6 +389,15 @@ def rotate(coeffs, R, *, method: str = "ivanic", form: str | None = None, per_ro
         raise ValueError(f"per_rotation=True needs a batch of R matching coeffs' {a.shape[0]} rows, "
                          f"got {f'{b.K} rotations' if b.batched else 'one rotation'}")
     out = np.zeros((b.K,) + core)
+    fast = _compiled_batch(b)
+    if fast is not None:
+        ker, coef, band_off = fast
+        f3 = a.reshape((a.shape[0] if per_rotation else 1, core[0], -1))
+        o3 = out.reshape(b.K, core[0], -1)
+        _run_compiled(b, lambda s, e: ker.rotation_batch_apply(b.T[:, s:e], b.sign[s:e], n, coef, band_off,
+                                                                f3[s:e] if per_rotation else f3, per_rotation,
+                                                                o3[s:e]), n_threads)
+        return out
 
     def process(s, e, state):
         for l, blk in enumerate(b.blocks(s, e, state)):

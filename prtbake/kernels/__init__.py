@@ -1,0 +1,174 @@
+"""Compiled SH kernels (numba), used by :func:`prtbake.sh.eval_sh` and :mod:`prtbake.rotation` when available.
+
+numba is an optional dependency (the ``fast`` extra, ``pip install
+'prtbake[fast]'``); without it every caller takes its numpy path, which
+computes the same values (the tests hold both paths to one tolerance).  It
+stays optional because numba caps numpy's version (numba 0.68: numpy < 2.6)
+and brings llvmlite (about 40 MB); the numpy paths serve every numpy that
+prtbake itself supports.
+
+numba is imported only once the work asks for it (see :func:`compiled`),
+never at ``import prtbake``: loading costs a process about 0.6 s of CPU
+(:data:`LOAD_COST_S`), so small work stays on numpy.  Each kernel is compiled
+on its first call for each argument type.  The compiled
+code is cached on disk (numba's ``cache=True``): next to this file where that
+is writable, else in numba's per-user cache folder (a read-only install);
+where neither is writable the numpy paths are taken (compiling every
+kernel anew in each process would cost seconds).
+
+``PRTBAKE_KERNELS=numpy`` in the environment, or :func:`use` ("numpy"), makes
+every caller take its numpy path; ``PRTBAKE_KERNELS=compiled`` (or
+:func:`use` ("compiled")) loads the kernels on the first call that can use
+them, whatever its size (the test suite runs both ways).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+
+import numpy as np
+
+__all__ = ["LOAD_COST_S", "compiled", "load", "use", "mode", "rotation_tables"]
+
+_lock = threading.Lock()
+_state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
+
+_KERNELS = ("eval_sh_points", "rotation_bands", "rotation_one", "rotation_batch_matrices",
+            "rotation_batch_blocks", "rotation_batch_apply")
+#: Compiled first, so that the kernels calling them see compiled functions.
+_HELPERS = ("_helper",)
+
+
+def mode() -> str:
+    """"auto", "compiled" or "numpy": what the callers use now (:func:`use`, else ``PRTBAKE_KERNELS``)."""
+    if _state["mode"] is not None:
+        return _state["mode"]
+    env = os.environ.get("PRTBAKE_KERNELS", "").strip().lower()
+    return env if env in ("compiled", "numpy") else "auto"
+
+
+@contextlib.contextmanager
+def use(which: str):
+    """Make the callers take ``which`` path inside the ``with`` block.
+
+    "numpy": the numpy paths; "compiled": the kernels, loaded now; "auto":
+    the rule of :func:`compiled`.  Process-wide (for tests and benchmarks that
+    compare the paths in one run); "compiled" still falls back to numpy where
+    numba is absent.
+    """
+    if which not in ("auto", "compiled", "numpy"):
+        raise ValueError(f"kernels.use: which must be 'auto', 'compiled' or 'numpy', got {which!r}")
+    before = _state["mode"]
+    _state["mode"] = which
+    if which == "compiled":
+        load()
+    try:
+        yield
+    finally:
+        _state["mode"] = before
+
+
+#: CPU seconds that loading the kernels costs a process: ``import numba``
+#: (0.25 s) plus the first call's load of the cached machine code (0.34 s),
+#: measured here with time.process_time.
+LOAD_COST_S = 0.6
+
+
+def compiled(saves_s: float = 0.0):
+    """The module of compiled kernels, or None: then the caller takes its numpy path.
+
+    None where numba is not installed or the numpy path is chosen (see
+    :func:`use`).  Otherwise the kernels are loaded once the calls that
+    asked for them would have saved, by their callers' estimate ``saves_s``
+    (CPU seconds of numpy work the compiled kernel avoids), as much time as
+    loading costs (:data:`LOAD_COST_S`): a process that evaluates a few
+    thousand values, or turns one light, keeps the numpy paths and never pays
+    for numba; one that evaluates 10⁸ values, or rotates 10⁵ times, loads.
+    :func:`load` loads at once.
+    """
+    if mode() == "numpy":
+        return None
+    if _state["tried"] or mode() == "compiled":
+        return load()
+    with _lock:
+        _state["saved"] += saves_s
+        if _state["saved"] < LOAD_COST_S:
+            return None
+    return load()
+
+
+def load():
+    """Load (import numba, find or compile the kernels) now; the module, or None without numba."""
+    if mode() == "numpy":
+        return None
+    with _lock:
+        if not _state["tried"]:
+            _state["module"] = _build()
+            _state["tried"] = True
+    return _state["module"]
+
+
+def _build():
+    try:
+        import numba
+    except ImportError:
+        return None
+    from . import _source, _unrolled
+
+    # error_model="numpy": a float division by zero gives inf/nan instead of
+    # raising, so the loops carry no per-element check and vectorise.
+    jit = numba.njit(nogil=True, cache=True, error_model="numpy")
+    try:
+        for name in _HELPERS + _KERNELS:
+            setattr(_source, name, jit(getattr(_source, name)))
+        for name in _unrolled.__all__:
+            setattr(_unrolled, name, jit(getattr(_unrolled, name)))
+    except RuntimeError:
+        # numba found no writable cache location (next to the source, or a
+        # per-user folder): compiling every kernel anew in each process costs
+        # seconds, more than any one process gains, so take the numpy paths
+        import importlib
+
+        importlib.reload(_source)
+        importlib.reload(_unrolled)
+        return None
+    _source.unrolled = {int(name.rsplit("n", 1)[1]): getattr(_unrolled, name) for name in _unrolled.__all__}
+    return _source
+
+
+_tables: dict = {}
+
+
+def rotation_tables(n: int):
+    """(coef, band_off) of :func:`prtbake.kernels._source.rotation_bands` for n bands, cached.
+
+    band_off (n + 1,) int64: where band l's (2l+1)² block starts in the flat
+    layout (band_off[l] = Σ_{j<l} (2j+1)²).  coef (3, band_off[n]) float64:
+    Ivanic & Ruedenberg's u, v, w of each (l, m, n') at the block's offset,
+
+        u = √((l+m)(l−m)/d),  v = ½ √((1+δ_m0)(l+|m|−1)(l+|m|)/d) (1 − 2δ_m0),
+        w = −½ √((l−|m|−1)(l−|m|)/d) (1 − δ_m0),
+
+    d = (l+n')(l−n') for |n'| < l, else 2l(2l−1) (Table 2 of the 1996 paper
+    with the 1998 errata).
+    """
+    if n not in _tables:
+        band_off = np.zeros(n + 1, dtype=np.int64)
+        band_off[1:] = np.cumsum((2 * np.arange(n) + 1) ** 2)
+        coef = np.zeros((3, int(band_off[n])))
+        for l in range(2, n):
+            w = 2 * l + 1
+            for mi in range(w):
+                m = mi - l
+                am, d0 = abs(m), float(m == 0)
+                for ni in range(w):
+                    nn = ni - l
+                    d = (l + nn) * (l - nn) if abs(nn) < l else 2 * l * (2 * l - 1)
+                    at = int(band_off[l]) + mi * w + ni
+                    coef[0, at] = np.sqrt((l + m) * (l - m) / d)
+                    coef[1, at] = 0.5 * np.sqrt((1 + d0) * (l + am - 1) * (l + am) / d) * (1 - 2 * d0)
+                    coef[2, at] = -0.5 * np.sqrt(max(0, (l - am - 1) * (l - am)) / d) * (1 - d0)
+        _tables[n] = (coef, band_off)
+    return _tables[n]

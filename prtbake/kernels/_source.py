@@ -1,0 +1,296 @@
+"""The compiled kernels' source: plain Python over numpy arrays, compiled by numba in :mod:`prtbake.kernels`.
+
+Nothing here imports numba, so this module imports (and its functions even
+run, slowly) without the ``fast`` extra; :func:`prtbake.kernels.compiled`
+compiles every function below with ``numba.njit(nogil=True)`` and swaps the
+compiled helpers into this module's namespace before their callers compile,
+so that the callers call compiled code.
+
+Each kernel computes exactly what its numpy counterpart computes, with the
+same roundings where the order is free to choose (see each docstring), and
+with float64 arithmetic throughout.  No fast-math: LLVM then neither
+reassociates nor fuses a multiply and an add into one rounding, so a kernel's
+result does not depend on the CPU's FMA or vector width.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["TILE", "eval_sh_points", "rotation_bands", "rotation_one", "rotation_batch_matrices",
+           "rotation_batch_blocks", "rotation_batch_apply"]
+
+
+# ----------------------------------------------------------------------------
+# real SH basis values (prtbake.sh.eval_sh's fast path)
+# ----------------------------------------------------------------------------
+#: Points per tile of :func:`eval_sh_points`: the recurrence runs on a tile at
+#: once, its innermost loop over the tile's points, which LLVM turns into
+#: vector instructions (a compile-time constant, so the loop is unrolled).
+TILE = 64
+
+
+def eval_sh_points(xyz, n, sect, a, ab, tol, out):
+    """Fill out (k, n²) with y_i of the k rows of xyz (k, 3); returns −1, or the first non-unit row.
+
+    The normalised recurrence of ``prtbake.sh._legendre_rows`` (P̄_l^m =
+    a z P̄_{l−1}^m − ab P̄_{l−2}^m, seeds ``sect``) and the azimuth powers by
+    doubling of ``_azimuth_rows`` (Re/Im (x + iy)^m), in the same order of
+    operations: for float64 input the values are those of the numpy path up
+    to the renormalisation's last bit.  ``a`` and ``ab`` are the (n, n)
+    tables a[l, m] and a[l, m]·b[l, m].  A row is rejected when
+    |x² + y² + z² − 1| > tol (NaN included).  float32 input is computed in
+    float64 and rounded once on the way out.  Points go in tiles of
+    :data:`TILE`; a short last tile is padded with the pole (0, 0, 1).
+    """
+    k = xyz.shape[0]
+    G = TILE
+    P = np.zeros((n * (n + 1) // 2, G))
+    re = np.zeros((max(n - 1, 1), G))
+    im = np.zeros((max(n - 1, 1), G))
+    X = np.zeros((3, G))
+    c = n * n
+    Y = np.zeros((c, G))
+    for p0 in range(0, k, G):
+        cnt = min(G, k - p0)
+        for g in range(cnt):
+            X[0, g] = xyz[p0 + g, 0]
+            X[1, g] = xyz[p0 + g, 1]
+            X[2, g] = xyz[p0 + g, 2]
+        for g in range(cnt, G):
+            X[0, g] = 0.0
+            X[1, g] = 0.0
+            X[2, g] = 1.0
+        bad = False
+        for g in range(G):
+            r2 = X[0, g] * X[0, g] + X[1, g] * X[1, g] + X[2, g] * X[2, g]
+            bad |= not abs(r2 - 1.0) <= tol
+            r = math.sqrt(r2)
+            X[0, g] = X[0, g] / r
+            X[1, g] = X[1, g] / r
+            X[2, g] = X[2, g] / r
+        if bad:
+            for g in range(cnt):
+                x = np.float64(xyz[p0 + g, 0])
+                y = np.float64(xyz[p0 + g, 1])
+                z = np.float64(xyz[p0 + g, 2])
+                if not abs(x * x + y * y + z * z - 1.0) <= tol:
+                    return p0 + g
+        # Re/Im w^(j+1), w = x + iy, by doubling: w^(s+j) = w^j · w^s
+        if n > 1:
+            for g in range(G):
+                re[0, g] = X[0, g]
+                im[0, g] = X[1, g]
+            s = 1
+            while s < n - 1:
+                t = min(s, n - 1 - s)
+                for j in range(t):
+                    for g in range(G):
+                        re[s + j, g] = re[j, g] * re[s - 1, g] - im[j, g] * im[s - 1, g]
+                        im[s + j, g] = re[j, g] * im[s - 1, g] + im[j, g] * re[s - 1, g]
+                s += t
+        for g in range(G):
+            P[0, g] = sect[0]
+        for l in range(1, n):
+            o = l * (l + 1) // 2
+            for m in range(l):
+                al = a[l, m]
+                if m < l - 1:
+                    abl = ab[l, m]
+                    for g in range(G):
+                        P[o + m, g] = P[o - l + m, g] * X[2, g] * al - P[o - 2 * l + 1 + m, g] * abl
+                else:
+                    for g in range(G):
+                        P[o + m, g] = P[o - l + m, g] * X[2, g] * al
+            for g in range(G):
+                P[o + l, g] = sect[l]
+        for l in range(n):
+            o = l * (l + 1) // 2
+            c0 = l * (l + 1)
+            for g in range(G):
+                Y[c0, g] = P[o, g]
+            for m in range(1, l + 1):
+                for g in range(G):
+                    Y[c0 + m, g] = re[m - 1, g] * P[o + m, g]
+                    Y[c0 - m, g] = im[m - 1, g] * P[o + m, g]
+        for g in range(cnt):
+            for i in range(c):
+                out[p0 + g, i] = Y[i, g]
+    return -1
+
+
+# ----------------------------------------------------------------------------
+# SH rotation matrices (prtbake.rotation's "ivanic" method)
+# ----------------------------------------------------------------------------
+def rotation_bands(r, sign, n, coef, band_off, buf):
+    """Blocks of bands 0 … n−1 of the proper rotation r (9,), odd bands × sign, into flat buf.
+
+    Band l's block D^l[m, n'] (row/column m + l) is at buf[band_off[l] +
+    (m + l)(2l+1) + n' + l].  Ivanic & Ruedenberg's recurrence (1996, Tables
+    1–2, with the 1998 errata and the errata's own V fix, as
+    ``prtbake.rotation.ivanic.ivanic_table``): D^l[m, n'] = u U + v V + w W,
+    with the coefficients u, v, w of (l, m, n') precomputed in coef (3, ·)
+    at the same offsets as the blocks, and U, V, W sums of the helper
+    P(i, a, n') = band-1 row i times band l−1 (``_helper`` below).
+    """
+    # band 0 and band 1: D1[i, j] = R[p_i, p_j], p = (1, 2, 0) (real SH band 1 ∝ (y, z, x))
+    buf[0] = 1.0
+    if n < 2:
+        return
+    for i in range(3):
+        pi = (i + 1) % 3
+        for j in range(3):
+            pj = (j + 1) % 3
+            buf[1 + 3 * i + j] = r[3 * pi + pj]
+    for l in range(2, n):
+        w = 2 * l + 1
+        o = band_off[l]
+        po = band_off[l - 1]
+        for mi in range(w):
+            m = mi - l
+            am = abs(m)
+            for ni in range(w):
+                nn = ni - l
+                at = o + mi * w + ni
+                acc = 0.0
+                cu = coef[0, at]
+                if cu != 0.0:
+                    acc += cu * _helper(buf, 0, m, nn, l, po)
+                cv = coef[1, at]
+                if cv != 0.0:
+                    if m == 0:
+                        vv = _helper(buf, 1, 1, nn, l, po) + _helper(buf, -1, -1, nn, l, po)
+                    elif m > 0:
+                        if m == 1:
+                            vv = _helper(buf, 1, 0, nn, l, po) * math.sqrt(2.0)
+                        else:
+                            vv = _helper(buf, 1, m - 1, nn, l, po) - _helper(buf, -1, -m + 1, nn, l, po)
+                    else:
+                        if m == -1:
+                            vv = _helper(buf, -1, 0, nn, l, po) * math.sqrt(2.0)
+                        else:
+                            vv = _helper(buf, 1, m + 1, nn, l, po) + _helper(buf, -1, -m - 1, nn, l, po)
+                    acc += cv * vv
+                cw = coef[2, at]
+                if cw != 0.0 and am < l - 1 and m != 0:
+                    if m > 0:
+                        ww = _helper(buf, 1, m + 1, nn, l, po) + _helper(buf, -1, -m - 1, nn, l, po)
+                    else:
+                        ww = _helper(buf, 1, m - 1, nn, l, po) - _helper(buf, -1, -m + 1, nn, l, po)
+                    acc += cw * ww
+                buf[at] = acc
+    if sign < 0:
+        for l in range(1, n, 2):
+            for t in range(band_off[l], band_off[l + 1]):
+                buf[t] = -buf[t]
+
+
+def _helper(buf, i, a, b, l, po):
+    """Ivanic & Ruedenberg's P(i, a, b) of band l: band-1 row i against band l−1 (block at buf[po])."""
+    L = 2 * l - 1  # width of band l−1
+    r1 = 1 + 3 * (i + 1)  # row i of the band-1 block
+    row = po + (a + l - 1) * L
+    if b == l:
+        return buf[r1 + 2] * buf[row + L - 1] - buf[r1] * buf[row]
+    if b == -l:
+        return buf[r1 + 2] * buf[row] + buf[r1] * buf[row + L - 1]
+    return buf[r1 + 1] * buf[row + b + l - 1]
+
+
+def rotation_one(R, n, coef, band_off, tol, out):
+    """One (3, 3) rotation R to its (n², n²) matrix in out (zeros off the blocks); returns the error code.
+
+    Validates first, as ``prtbake.rotation.ivanic.single_matrix`` does: 1.0
+    when an entry is NaN or Inf, 2.0 + max|R Rᵀ − I| when that exceeds tol,
+    else 0.0 (and out is written).  A reflection (det < 0) is −Q with Q
+    proper, and D_l(−Q) = (−1)^l D_l(Q).
+    """
+    r = np.zeros(9)
+    for i in range(3):
+        for j in range(3):
+            v = np.float64(R[i, j])
+            if not math.isfinite(v):
+                return 1.0
+            r[3 * i + j] = v
+    err = 0.0
+    for i in range(3):
+        for j in range(i, 3):
+            g = r[3 * i] * r[3 * j] + r[3 * i + 1] * r[3 * j + 1] + r[3 * i + 2] * r[3 * j + 2]
+            e = abs(g - (1.0 if i == j else 0.0))
+            if e > err:
+                err = e
+    if not err <= tol:
+        return 2.0 + err
+    det = (r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+           + r[2] * (r[3] * r[7] - r[4] * r[6]))
+    sign = 1.0
+    if det < 0:
+        sign = -1.0
+        for t in range(9):
+            r[t] = -r[t]
+    buf = np.zeros(band_off[n])
+    rotation_bands(r, sign, n, coef, band_off, buf)
+    for l in range(n):
+        w = 2 * l + 1
+        base = l * l
+        o = band_off[l]
+        for i in range(w):
+            for j in range(w):
+                out[base + i, base + j] = buf[o + i * w + j]
+    return 0.0
+
+
+def rotation_batch_matrices(T, sign, n, coef, band_off, out):
+    """Rotations T (9, K) rows of proper rotations, sign (K,) ±1, into out (K, n², n²) (off-block entries left as they are)."""
+    K = T.shape[1]
+    r = np.zeros(9)
+    buf = np.zeros(band_off[n])
+    for k in range(K):
+        for t in range(9):
+            r[t] = T[t, k]
+        rotation_bands(r, sign[k], n, coef, band_off, buf)
+        for l in range(n):
+            w = 2 * l + 1
+            base = l * l
+            o = band_off[l]
+            for i in range(w):
+                for j in range(w):
+                    out[k, base + i, base + j] = buf[o + i * w + j]
+
+
+def rotation_batch_blocks(T, sign, n, coef, band_off, out):
+    """As :func:`rotation_batch_matrices`, into out (K, Σ(2l+1)²): the flat blocks of each rotation."""
+    K = T.shape[1]
+    r = np.zeros(9)
+    for k in range(K):
+        for t in range(9):
+            r[t] = T[t, k]
+        rotation_bands(r, sign[k], n, coef, band_off, out[k])
+
+
+def rotation_batch_apply(T, sign, n, coef, band_off, f, per_rotation, out):
+    """out[k] = D(R_k) f[k or 0] for f (K or 1, n², C): the blocks applied, no matrix kept.
+
+    Each coefficient is a sum over its band in ascending column order.
+    """
+    K = T.shape[1]
+    C = f.shape[2]
+    r = np.zeros(9)
+    buf = np.zeros(band_off[n])
+    for k in range(K):
+        for t in range(9):
+            r[t] = T[t, k]
+        rotation_bands(r, sign[k], n, coef, band_off, buf)
+        src = k if per_rotation else 0
+        for l in range(n):
+            w = 2 * l + 1
+            base = l * l
+            o = band_off[l]
+            for i in range(w):
+                for ch in range(C):
+                    acc = 0.0
+                    for j in range(w):
+                        acc += buf[o + i * w + j] * f[src, base + j, ch]
+                    out[k, base + i, ch] = acc
