@@ -17,6 +17,10 @@ Two speed targets of the rotation (one rotation against pyshtools, and a batch's
 
 Timings are medians of ``--repeats`` runs; the two are interleaved so that
 each ratio compares runs that saw the same load on the shared cores.
+
+prtbake is timed on both of its paths in the same run: the compiled kernels
+(:mod:`prtbake.kernels`, the ``fast`` extra; loaded before timing) and the
+numpy path (what runs without numba, and ran before the kernels existed).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import time
 
 import numpy as np
 
+from .. import kernels
 from .. import rotation as rt
 from ..study.rotation import from_cilm, median_time, to_cilm
 
@@ -67,22 +72,38 @@ def run(args) -> int:
     R = rt.euler_zyz_to_matrix(alpha, beta, gamma)
     x = np.array([-gamma, -beta, -alpha])  # pyshtools rotates the frame: body R is x(−γ, −β, −α)
 
+    with kernels.use("compiled"):
+        have_kernel = kernels.load() is not None
+    if not have_kernel:
+        print("bench rotation: the compiled kernels are not available (numba is not installed: pip install 'prtbake[fast]'); "
+              "timing the numpy path only")
+    paths = ("compiled", "numpy") if have_kernel else ("numpy",)
+
+    def on(p, fn):
+        def f():
+            with kernels.use(p):
+                return fn()
+        return f
+
     print(f"one rotation (R = Rz({alpha}) Ry({beta}) Rz({gamma})), median of {args.repeats}; "
           "ratio = pyshtools / prtbake (> 1: prtbake faster)")
-    print(f"{'n_bands':>7s} {'rotate us':>10s} {'matrix us':>10s} {'pyshtools us':>13s} "
+    print(f"{'n_bands':>7s} {'path':>8s} {'rotate us':>10s} {'matrix us':>10s} {'pyshtools us':>13s} "
           f"{'ratio rotate':>12s} {'ratio matrix':>12s} {'agree':>8s}")
     for n in range(2, args.max_single + 1):
         f = rng.normal(size=n * n)
         dj = djpi2(n - 1)
         cilm = to_cilm(f, n)
-        agree = float(np.abs(from_cilm(SHRotateRealCoef(cilm, x, dj), n) - rt.rotate(f, R)).max())
-        if agree > 1e-12:
-            raise PrtbakeError(f"pyshtools and prtbake disagree by {agree:.3g} at n_bands={n}: not the same rotation")
-        t_rot = median_time(lambda: rt.rotate(f, R), 0.01, args.repeats)
-        t_mat = median_time(lambda: rt.sh_rotation(R, n), 0.01, args.repeats)
-        t_ps = median_time(lambda: SHRotateRealCoef(cilm, x, dj), 0.01, args.repeats)
-        print(f"{n:7d} {t_rot * 1e6:10.1f} {t_mat * 1e6:10.1f} {t_ps * 1e6:13.1f} "
-              f"{t_ps / t_rot:12.2f} {t_ps / t_mat:12.2f} {agree:8.1e}")
+        for p in paths:
+            agree = float(np.abs(from_cilm(SHRotateRealCoef(cilm, x, dj), n) - on(p, lambda: rt.rotate(f, R))()).max())
+            if agree > 1e-12:
+                raise PrtbakeError(f"pyshtools and prtbake ({p}) disagree by {agree:.3g} at n_bands={n}: "
+                                   "not the same rotation")
+            with kernels.use(p):  # the path is set outside the timed calls
+                t = _interleaved({"rot": lambda: rt.rotate(f, R), "mat": lambda: rt.sh_rotation(R, n),
+                                  "ps": lambda: SHRotateRealCoef(cilm, x, dj)}, max(args.repeats, 5) * 200)
+            t_rot, t_mat, t_ps = t["rot"], t["mat"], t["ps"]
+            print(f"{n:7d} {p:>8s} {t_rot * 1e6:10.1f} {t_mat * 1e6:10.1f} {t_ps * 1e6:13.1f} "
+                  f"{t_ps / t_rot:12.2f} {t_ps / t_mat:12.2f} {agree:8.1e}")
 
     K, n = args.batch, args.bands
     c = n * n
@@ -96,22 +117,25 @@ def run(args) -> int:
         return out
 
     buf = np.zeros((K, c, c))
-    t = _interleaved({
-        "ceiling: write (K, c, c) once": ceiling,
-        "sh_rotation (K, c, c)": lambda: rt.sh_rotation(RK, n, n_threads=args.threads),
-        "sh_rotation(out=reused buffer)": lambda: rt.sh_rotation(RK, n, n_threads=args.threads, out=buf),
-        "sh_rotation_blocks": lambda: rt.sh_rotation_blocks(RK, n, n_threads=args.threads),
-        "rotate(per_rotation=True)": lambda: rt.rotate(T, RK, per_rotation=True, n_threads=args.threads),
-    }, args.repeats)
+    cases = {"ceiling: write (K, c, c) once": ceiling}
+    for p in paths:
+        cases.update({
+            f"{p}: sh_rotation (K, c, c)": on(p, lambda: rt.sh_rotation(RK, n, n_threads=args.threads)),
+            f"{p}: sh_rotation(out=buffer)": on(p, lambda: rt.sh_rotation(RK, n, n_threads=args.threads, out=buf)),
+            f"{p}: sh_rotation_blocks": on(p, lambda: rt.sh_rotation_blocks(RK, n, n_threads=args.threads)),
+            f"{p}: rotate(per_rotation=True)": on(p, lambda: rt.rotate(T, RK, per_rotation=True,
+                                                                         n_threads=args.threads)),
+        })
+    t = _interleaved(cases, args.repeats)
     sub = min(K, 2000)
     cl = [to_cilm(T[k], n) for k in range(sub)]
     dj = djpi2(n - 1)
     t_ps = _interleaved({"ps": lambda: [SHRotateRealCoef(cl[k], x, dj) for k in range(sub)]}, 3)["ps"] / sub
     print(f"\nbatch: K = {K} rotations at n_bands = {n}, median of {args.repeats} "
           f"(threads: {args.threads or 'all'}); target 1e6 rotations/s")
-    print(f"{'case':32s} {'ms':>8s} {'rotations/s':>12s} {'vs target':>10s} {'vs ceiling':>11s}")
+    print(f"{'case':42s} {'ms':>8s} {'rotations/s':>12s} {'vs target':>10s} {'vs ceiling':>11s}")
     for k, v in t.items():
-        print(f"{k:32s} {v * 1e3:8.1f} {K / v:12.3g} {K / v / 1e6:10.2f} {t['ceiling: write (K, c, c) once'] / v:11.2f}")
-    print(f"{'pyshtools loop (coefficients)':32s} {t_ps * K * 1e3:8.1f} {1 / t_ps:12.3g} {1 / t_ps / 1e6:10.2f} "
+        print(f"{k:42s} {v * 1e3:8.1f} {K / v:12.3g} {K / v / 1e6:10.2f} {t['ceiling: write (K, c, c) once'] / v:11.2f}")
+    print(f"{'pyshtools loop (coefficients)':42s} {t_ps * K * 1e3:8.1f} {1 / t_ps:12.3g} {1 / t_ps / 1e6:10.2f} "
           f"{'':>11s}")
     return 0

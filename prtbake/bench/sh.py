@@ -9,6 +9,12 @@ two runs that saw the same load from other processes.  Before timing, the two
 results are compared (max abs difference) so the comparison is of the same
 function.  The SH kernel's target: eval_sh at most sphericart's time per point for
 n_bands ≤ 9 on the same thread count.
+
+eval_sh is timed twice against the peer: with its compiled kernel
+(:mod:`prtbake.kernels`, the ``fast`` extra; loaded before timing) and with
+its numpy path (what eval_sh runs without numba, and ran before the kernel
+existed), each in its own interleaved pairs with sphericart, so both ratios
+come from one run.
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ def _paired(peer, ours, repeats):
 
 
 def run(args) -> int:
+    from .. import kernels
     from ..errors import PrtbakeError
     from ..sh import eval_sh
 
@@ -74,6 +81,12 @@ def run(args) -> int:
         sphericart = None
         print("bench sh: sphericart is not installed (pip install 'prtbake[bench]'); "
               "timing eval_sh alone, no ratios")
+    with kernels.use("compiled"):
+        have_kernel = kernels.load() is not None
+    if not have_kernel:
+        print("bench sh: the compiled kernel is not available (numba is not installed: pip install 'prtbake[fast]'); "
+              "timing the numpy path only")
+    paths = ("compiled", "numpy") if have_kernel else ("numpy",)
     rng = np.random.default_rng(0)
     d = rng.normal(size=(args.points, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -83,35 +96,55 @@ def run(args) -> int:
           + (f", sphericart {_version('sphericart')} on {_omp_threads()} OpenMP threads"
              if sphericart else "")
           + f"; median of {args.repeats} interleaved pairs")
-    print(f"{'dtype':8s} {'n_bands':>7s} {'coeffs':>6s} {'ours ns/pt':>10s} {'peer ns/pt':>10s} "
-          f"{'ratio':>6s} {'max |diff|':>10s}")
-    worst = None
+    head = "".join(f" {p + ' ns/pt':>14s}" for p in paths)
+    if sphericart:
+        head += f" {'peer ns/pt':>10s}" + "".join(f" {'ratio ' + p:>14s}" for p in paths) + f" {'max |diff|':>10s}"
+    print(f"{'dtype':8s} {'n_bands':>7s} {'coeffs':>6s}" + head)
+    worst: dict = {}
     for dt in dtypes:
         x = d.astype(dt)
         for n in bands:
-            ours = lambda: eval_sh(x, n)  # noqa: E731
+            def ours(p):
+                def f():
+                    with kernels.use(p):
+                        return eval_sh(x, n)
+                return f
+
             if sphericart is None:
-                eval_sh(x, n)
-                ts = []
-                for _ in range(args.repeats):
-                    t = time.perf_counter()
-                    ours()
-                    ts.append(time.perf_counter() - t)
-                print(f"{dt:8s} {n:7d} {n * n:6d} {np.median(ts) / args.points * 1e9:10.1f}")
+                row = ""
+                for p in paths:
+                    ours(p)()
+                    ts = []
+                    for _ in range(args.repeats):
+                        t = time.perf_counter()
+                        ours(p)()
+                        ts.append(time.perf_counter() - t)
+                    row += f" {np.median(ts) / args.points * 1e9:14.1f}"
+                print(f"{dt:8s} {n:7d} {n * n:6d}" + row)
                 continue
             calc = sphericart.SphericalHarmonics(n - 1)
             peer = lambda: calc.compute(x)  # noqa: E731
-            a, b = np.asarray(peer()), ours()
-            if a.shape != b.shape or a.dtype != b.dtype:
-                raise PrtbakeError(f"sphericart returned {a.shape} {a.dtype}, eval_sh {b.shape} {b.dtype}")
-            diff = float(np.abs(a.astype(np.float64) - b).max())
-            del a, b
-            t_peer, t_ours, ratio = _paired(peer, ours, args.repeats)
-            if n <= TARGET_MAX_BANDS:
-                worst = ratio if worst is None else max(worst, ratio)
-            print(f"{dt:8s} {n:7d} {n * n:6d} {t_ours / args.points * 1e9:10.1f} "
-                  f"{t_peer / args.points * 1e9:10.1f} {ratio:6.2f} {diff:10.1e}")
-    if worst is not None:
-        print(f"ratio = eval_sh time / sphericart time (median of per-pair ratios); target <= 1 for "
-              f"n_bands <= {TARGET_MAX_BANDS}: worst {worst:.2f} ({'meets' if worst <= 1 else 'misses'})")
+            a = np.asarray(peer())
+            diff = 0.0
+            for p in paths:
+                b = ours(p)()
+                if a.shape != b.shape or a.dtype != b.dtype:
+                    raise PrtbakeError(f"sphericart returned {a.shape} {a.dtype}, eval_sh {b.shape} {b.dtype}")
+                diff = max(diff, float(np.abs(a.astype(np.float64) - b).max()))
+                del b
+            del a
+            t_ours, t_peer, ratios = {}, [], {}
+            for p in paths:
+                tp, to, r = _paired(peer, ours(p), args.repeats)
+                t_ours[p], ratios[p] = to, r
+                t_peer.append(tp)
+                if n <= TARGET_MAX_BANDS:
+                    worst[p] = max(worst.get(p, r), r)
+            print(f"{dt:8s} {n:7d} {n * n:6d}" + "".join(f" {t_ours[p] / args.points * 1e9:14.1f}" for p in paths)
+                  + f" {np.median(t_peer) / args.points * 1e9:10.1f}" + "".join(f" {ratios[p]:14.2f}" for p in paths)
+                  + f" {diff:10.1e}")
+    if worst:
+        print("ratio = eval_sh time / sphericart time (median of per-pair ratios); target <= 1 for "
+              f"n_bands <= {TARGET_MAX_BANDS}: "
+              + "; ".join(f"{p} worst {w:.2f} ({'meets' if w <= 1 else 'misses'})" for p, w in worst.items()))
     return 0

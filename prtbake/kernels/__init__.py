@@ -30,7 +30,7 @@ import threading
 
 import numpy as np
 
-__all__ = ["LOAD_COST_S", "compiled", "load", "use", "mode", "rotation_tables"]
+__all__ = ["LOAD_COST_S", "compiled", "load", "use", "mode", "band_offset", "rotation_coef"]
 
 _lock = threading.Lock()
 _state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
@@ -38,15 +38,17 @@ _state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
 _KERNELS = ("eval_sh_points", "rotation_bands", "rotation_one", "rotation_batch_matrices",
             "rotation_batch_blocks", "rotation_batch_apply")
 #: Compiled first, so that the kernels calling them see compiled functions.
-_HELPERS = ("_helper",)
+_HELPERS = ("_offset", "_helper")
+
+
+#: ``PRTBAKE_KERNELS`` as read at import: "compiled", "numpy" or "auto".
+_ENV = os.environ.get("PRTBAKE_KERNELS", "").strip().lower()
+_ENV = _ENV if _ENV in ("compiled", "numpy") else "auto"
 
 
 def mode() -> str:
     """"auto", "compiled" or "numpy": what the callers use now (:func:`use`, else ``PRTBAKE_KERNELS``)."""
-    if _state["mode"] is not None:
-        return _state["mode"]
-    env = os.environ.get("PRTBAKE_KERNELS", "").strip().lower()
-    return env if env in ("compiled", "numpy") else "auto"
+    return _state["mode"] or _ENV
 
 
 @contextlib.contextmanager
@@ -88,9 +90,12 @@ def compiled(saves_s: float = 0.0):
     for numba; one that evaluates 10⁸ values, or rotates 10⁵ times, loads.
     :func:`load` loads at once.
     """
-    if mode() == "numpy":
+    if _state["tried"] and _state["mode"] != "numpy" and (_state["mode"] or _ENV) != "numpy":
+        return _state["module"]
+    m = mode()
+    if m == "numpy":
         return None
-    if _state["tried"] or mode() == "compiled":
+    if m == "compiled":
         return load()
     with _lock:
         _state["saved"] += saves_s
@@ -119,8 +124,8 @@ def _build():
 
     # error_model="numpy": a float division by zero gives inf/nan instead of
     # raising, so the loops carry no per-element check and vectorise.
-    jit = numba.njit(nogil=True, cache=True, error_model="numpy")
     try:
+        jit = numba.njit(nogil=True, cache=True, error_model="numpy")
         for name in _HELPERS + _KERNELS:
             setattr(_source, name, jit(getattr(_source, name)))
         for name in _unrolled.__all__:
@@ -138,15 +143,18 @@ def _build():
     return _source
 
 
-_tables: dict = {}
+def band_offset(l: int) -> int:
+    """Where band l's (2l+1)² block starts in the flat layout of the rotation kernels: Σ_{j<l} (2j+1)²."""
+    return l * (2 * l - 1) * (2 * l + 1) // 3
 
 
-def rotation_tables(n: int):
-    """(coef, band_off) of :func:`prtbake.kernels._source.rotation_bands` for n bands, cached.
+_coef: dict = {}
 
-    band_off (n + 1,) int64: where band l's (2l+1)² block starts in the flat
-    layout (band_off[l] = Σ_{j<l} (2j+1)²).  coef (3, band_off[n]) float64:
-    Ivanic & Ruedenberg's u, v, w of each (l, m, n') at the block's offset,
+
+def rotation_coef(n: int) -> np.ndarray:
+    """(3, band_offset(n)) float64: Ivanic & Ruedenberg's u, v, w of each (l, m, n') of n bands, cached.
+
+    At the offset of D^l[m, n'] in the flat layout (:func:`band_offset`),
 
         u = √((l+m)(l−m)/d),  v = ½ √((1+δ_m0)(l+|m|−1)(l+|m|)/d) (1 − 2δ_m0),
         w = −½ √((l−|m|−1)(l−|m|)/d) (1 − δ_m0),
@@ -154,10 +162,8 @@ def rotation_tables(n: int):
     d = (l+n')(l−n') for |n'| < l, else 2l(2l−1) (Table 2 of the 1996 paper
     with the 1998 errata).
     """
-    if n not in _tables:
-        band_off = np.zeros(n + 1, dtype=np.int64)
-        band_off[1:] = np.cumsum((2 * np.arange(n) + 1) ** 2)
-        coef = np.zeros((3, int(band_off[n])))
+    if n not in _coef:
+        coef = np.zeros((3, band_offset(n)))
         for l in range(2, n):
             w = 2 * l + 1
             for mi in range(w):
@@ -166,9 +172,9 @@ def rotation_tables(n: int):
                 for ni in range(w):
                     nn = ni - l
                     d = (l + nn) * (l - nn) if abs(nn) < l else 2 * l * (2 * l - 1)
-                    at = int(band_off[l]) + mi * w + ni
+                    at = band_offset(l) + mi * w + ni
                     coef[0, at] = np.sqrt((l + m) * (l - m) / d)
                     coef[1, at] = 0.5 * np.sqrt((1 + d0) * (l + am - 1) * (l + am) / d) * (1 - 2 * d0)
                     coef[2, at] = -0.5 * np.sqrt(max(0, (l - am - 1) * (l - am)) / d) * (1 - d0)
-        _tables[n] = (coef, band_off)
-    return _tables[n]
+        _coef[n] = coef
+    return _coef[n]

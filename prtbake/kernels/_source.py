@@ -124,15 +124,15 @@ def eval_sh_points(xyz, n, sect, a, ab, tol, out):
 # ----------------------------------------------------------------------------
 # SH rotation matrices (prtbake.rotation's "ivanic" method)
 # ----------------------------------------------------------------------------
-def rotation_bands(r, sign, n, coef, band_off, buf):
+def rotation_bands(r, sign, n, coef, buf):
     """Blocks of bands 0 … n−1 of the proper rotation r (9,), odd bands × sign, into flat buf.
 
-    Band l's block D^l[m, n'] (row/column m + l) is at buf[band_off[l] +
-    (m + l)(2l+1) + n' + l].  Ivanic & Ruedenberg's recurrence (1996, Tables
+    Band l's block D^l[m, n'] (row/column m + l) is at buf[o_l +
+    (m + l)(2l+1) + n' + l], o_l = Σ_{j<l} (2j+1)² = l(2l−1)(2l+1)/3.  Ivanic & Ruedenberg's recurrence (1996, Tables
     1–2, with the 1998 errata and the errata's own V fix, as
     ``prtbake.rotation.ivanic.ivanic_table``): D^l[m, n'] = u U + v V + w W,
     with the coefficients u, v, w of (l, m, n') precomputed in coef (3, ·)
-    at the same offsets as the blocks, and U, V, W sums of the helper
+    at the same offsets as the blocks (``prtbake.kernels.rotation_coef``), and U, V, W sums of the helper
     P(i, a, n') = band-1 row i times band l−1 (``_helper`` below).
     """
     # band 0 and band 1: D1[i, j] = R[p_i, p_j], p = (1, 2, 0) (real SH band 1 ∝ (y, z, x))
@@ -146,8 +146,8 @@ def rotation_bands(r, sign, n, coef, band_off, buf):
             buf[1 + 3 * i + j] = r[3 * pi + pj]
     for l in range(2, n):
         w = 2 * l + 1
-        o = band_off[l]
-        po = band_off[l - 1]
+        o = _offset(l)
+        po = _offset(l - 1)
         for mi in range(w):
             m = mi - l
             am = abs(m)
@@ -183,8 +183,13 @@ def rotation_bands(r, sign, n, coef, band_off, buf):
                 buf[at] = acc
     if sign < 0:
         for l in range(1, n, 2):
-            for t in range(band_off[l], band_off[l + 1]):
+            for t in range(_offset(l), _offset(l + 1)):
                 buf[t] = -buf[t]
+
+
+def _offset(l):
+    """Start of band l's block in the flat layout, Σ_{j<l} (2j+1)²."""
+    return l * (2 * l - 1) * (2 * l + 1) // 3
 
 
 def _helper(buf, i, a, b, l, po):
@@ -199,8 +204,8 @@ def _helper(buf, i, a, b, l, po):
     return buf[r1 + 1] * buf[row + b + l - 1]
 
 
-def rotation_one(R, n, coef, band_off, tol, out):
-    """One (3, 3) rotation R to its (n², n²) matrix in out (zeros off the blocks); returns the error code.
+def rotation_one(R, n, coef, tol, out):
+    """One (3, 3) rotation R to its (n², n²) matrix in out (every entry written); returns the error code.
 
     Validates first, as ``prtbake.rotation.ivanic.single_matrix`` does: 1.0
     when an entry is NaN or Inf, 2.0 + max|R Rᵀ − I| when that exceeds tol,
@@ -230,47 +235,48 @@ def rotation_one(R, n, coef, band_off, tol, out):
         sign = -1.0
         for t in range(9):
             r[t] = -r[t]
-    buf = np.zeros(band_off[n])
-    rotation_bands(r, sign, n, coef, band_off, buf)
+    buf = np.zeros(_offset(n))
+    rotation_bands(r, sign, n, coef, buf)
+    out[:, :] = 0.0
     for l in range(n):
         w = 2 * l + 1
         base = l * l
-        o = band_off[l]
+        o = _offset(l)
         for i in range(w):
             for j in range(w):
                 out[base + i, base + j] = buf[o + i * w + j]
     return 0.0
 
 
-def rotation_batch_matrices(T, sign, n, coef, band_off, out):
+def rotation_batch_matrices(T, sign, n, coef, out):
     """Rotations T (9, K) rows of proper rotations, sign (K,) ±1, into out (K, n², n²) (off-block entries left as they are)."""
     K = T.shape[1]
     r = np.zeros(9)
-    buf = np.zeros(band_off[n])
+    buf = np.zeros(_offset(n))
     for k in range(K):
         for t in range(9):
             r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, band_off, buf)
+        rotation_bands(r, sign[k], n, coef, buf)
         for l in range(n):
             w = 2 * l + 1
             base = l * l
-            o = band_off[l]
+            o = _offset(l)
             for i in range(w):
                 for j in range(w):
                     out[k, base + i, base + j] = buf[o + i * w + j]
 
 
-def rotation_batch_blocks(T, sign, n, coef, band_off, out):
+def rotation_batch_blocks(T, sign, n, coef, out):
     """As :func:`rotation_batch_matrices`, into out (K, Σ(2l+1)²): the flat blocks of each rotation."""
     K = T.shape[1]
     r = np.zeros(9)
     for k in range(K):
         for t in range(9):
             r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, band_off, out[k])
+        rotation_bands(r, sign[k], n, coef, out[k])
 
 
-def rotation_batch_apply(T, sign, n, coef, band_off, f, per_rotation, out):
+def rotation_batch_apply(T, sign, n, coef, f, per_rotation, out):
     """out[k] = D(R_k) f[k or 0] for f (K or 1, n², C): the blocks applied, no matrix kept.
 
     Each coefficient is a sum over its band in ascending column order.
@@ -278,16 +284,16 @@ def rotation_batch_apply(T, sign, n, coef, band_off, f, per_rotation, out):
     K = T.shape[1]
     C = f.shape[2]
     r = np.zeros(9)
-    buf = np.zeros(band_off[n])
+    buf = np.zeros(_offset(n))
     for k in range(K):
         for t in range(9):
             r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, band_off, buf)
+        rotation_bands(r, sign[k], n, coef, buf)
         src = k if per_rotation else 0
         for l in range(n):
             w = 2 * l + 1
             base = l * l
-            o = band_off[l]
+            o = _offset(l)
             for i in range(w):
                 for ch in range(C):
                     acc = 0.0

@@ -137,23 +137,34 @@ class _Batch:
 _SAVES_ONE_S, _SAVES_BATCH_S = 1e-5, 2e-6
 
 
+#: ORTHO_TOL by dtype character: one rotation's fast path looks it up per call.
+_ORTHO_TOL_CHAR = {dt.char: t for dt, t in ORTHO_TOL.items()}
+
+
 def _compiled_one(R, n_bands, tol):
-    """(n², n²) matrix of one plain (3, 3) float R by the compiled kernel, or None (numpy path)."""
-    if not (isinstance(R, np.ndarray) and R.shape == (3, 3) and R.dtype in (np.float64, np.float32)):
+    """(n², n²) matrix of one plain (3, 3) float R by the compiled kernel, or None (numpy path).
+
+    Written for the call's own overhead (a few µs in all): the checks are the
+    cheapest that select the case, and the kernel validates R itself.
+    """
+    if type(R) is not np.ndarray or R.shape != (3, 3):
+        return None
+    t = _ORTHO_TOL_CHAR.get(R.dtype.char)
+    if t is None:
         return None
     ker = kernels.compiled(_SAVES_ONE_S)
     if ker is None:
         return None
-    n = check_bands(n_bands)
-    coef, band_off = kernels.rotation_tables(n)
-    t = ORTHO_TOL[R.dtype] if tol is None else float(tol)
+    n = n_bands if type(n_bands) is int and n_bands >= 1 else check_bands(n_bands)
+    if tol is not None:
+        t = float(tol)
     out = np.zeros((n * n, n * n))
-    code = ker.rotation_one(R, n, coef, band_off, t, out)
+    code = ker.rotation_one(R, n, kernels.rotation_coef(n), t, out)
+    if code == 0.0:
+        return out
     if code == 1.0:
         raise ValueError("R contains NaN or Inf")
-    if code >= 2.0:
-        raise ValueError(f"R is not orthogonal: max|R R^T - I| = {code - 2.0:.3g} > tol {t:.3g}")
-    return out
+    raise ValueError(f"R is not orthogonal: max|R R^T - I| = {code - 2.0:.3g} > tol {t:.3g}")
 
 
 def _compiled_batch(b: _Batch):
@@ -163,7 +174,7 @@ def _compiled_batch(b: _Batch):
     ker = kernels.compiled(_SAVES_BATCH_S * b.K)
     if ker is None:
         return None
-    return (ker,) + kernels.rotation_tables(b.n)
+    return ker, kernels.rotation_coef(b.n)
 
 
 def _run_compiled(b: _Batch, fn, n_threads) -> None:
@@ -222,10 +233,10 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
     >>> sh_rotation(np.stack([np.eye(3)] * 5), 2).shape
     (5, 4, 4)
     """
-    plain = method == "ivanic" and form in (None, "matrix")
-    D = _compiled_one(R, n_bands, tol) if plain and out is None else None
+    D = _compiled_one(R, n_bands, tol) if method == "ivanic" and form is None and out is None else None
     if D is not None:
         return D
+    plain = method == "ivanic" and form in (None, "matrix")
     one = single_matrix(R, tol) if plain else None
     if one is not None:
         n = check_bands(n_bands)
@@ -249,9 +260,9 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
         if c > 25 or fast is not None:
             out[...] = 0  # these paths write the blocks only
     if fast is not None:
-        ker, coef, band_off = fast
-        _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, coef, band_off,
-                                                                   out[s:e]), n_threads)
+        ker, coef = fast
+        _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, coef, out[s:e]),
+                      n_threads)
         return out
 
     def process(s, e, state):
@@ -315,11 +326,12 @@ def sh_rotation_blocks(R, n_bands: int, method: str = "ivanic", *, form: str | N
     b = _Batch(R, n_bands, method, form, tol, krivanek_tol, on_excess)
     fast = _compiled_batch(b)
     if fast is not None:
-        ker, coef, band_off = fast
-        flat = np.zeros((b.K, int(band_off[b.n])))
-        _run_compiled(b, lambda s, e: ker.rotation_batch_blocks(b.T[:, s:e], b.sign[s:e], b.n, coef, band_off,
-                                                                 flat[s:e]), n_threads)
-        return [flat[:, band_off[l]:band_off[l + 1]].reshape(b.K, 2 * l + 1, 2 * l + 1) for l in range(b.n)]
+        ker, coef = fast
+        flat = np.zeros((b.K, coef.shape[1]))
+        _run_compiled(b, lambda s, e: ker.rotation_batch_blocks(b.T[:, s:e], b.sign[s:e], b.n, coef, flat[s:e]),
+                      n_threads)
+        off = [kernels.band_offset(l) for l in range(b.n + 1)]
+        return [flat[:, off[l]:off[l + 1]].reshape(b.K, 2 * l + 1, 2 * l + 1) for l in range(b.n)]
     out = [np.zeros((b.K, 2 * l + 1, 2 * l + 1)) for l in range(b.n)]
 
     def process(s, e, state):
@@ -375,7 +387,7 @@ def rotate(coeffs, R, *, method: str = "ivanic", form: str | None = None, per_ro
     if method == "zonal":
         return _rotate_zonal(a, R, n, form, tol, per_rotation, zonal_tol)
     plain = method == "ivanic" and form in (None, "matrix") and not per_rotation
-    D = _compiled_one(R, n, tol) if plain else None
+    D = _compiled_one(R, n, tol) if plain and form is None else None
     if D is not None:
         return D @ a
     one = single_matrix(R, tol) if plain else None
@@ -391,10 +403,10 @@ def rotate(coeffs, R, *, method: str = "ivanic", form: str | None = None, per_ro
     out = np.zeros((b.K,) + core)
     fast = _compiled_batch(b)
     if fast is not None:
-        ker, coef, band_off = fast
+        ker, coef = fast
         f3 = a.reshape((a.shape[0] if per_rotation else 1, core[0], -1))
         o3 = out.reshape(b.K, core[0], -1)
-        _run_compiled(b, lambda s, e: ker.rotation_batch_apply(b.T[:, s:e], b.sign[s:e], n, coef, band_off,
+        _run_compiled(b, lambda s, e: ker.rotation_batch_apply(b.T[:, s:e], b.sign[s:e], n, coef,
                                                                 f3[s:e] if per_rotation else f3, per_rotation,
                                                                 o3[s:e]), n_threads)
         return out
