@@ -27,6 +27,13 @@ from pathlib import Path
 
 import pytest
 
+# One path for the whole session: prtbake's compiled kernels load once a process's work would pay for
+# numba (prtbake.kernels.compiled), and in a test session that moment would fall wherever the calls
+# happen to add up, switching later tests (a bake compared across worker counts, say) mid-way.  The
+# default session runs the numpy paths; PRTBAKE_KERNELS=compiled runs the kernels throughout (a second
+# pass in .ci/run); tests/test_kernels.py compares the two explicitly in either.
+os.environ.setdefault("PRTBAKE_KERNELS", "numpy")
+
 #: Chromium flags: headless, no sandbox (CI runs as root), software GL, and nothing that
 #: reaches the network or runs background jobs during a test.
 CHROMIUM_ARGS = (
