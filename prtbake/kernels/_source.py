@@ -238,6 +238,12 @@ def rotation_one(R, n, coef, tol, out):
     buf = np.zeros(_offset(n))
     rotation_bands(r, sign, n, coef, buf)
     out[:, :] = 0.0
+    _scatter(buf, n, out)
+    return 0.0
+
+
+def _scatter(buf, n, out):
+    """The flat blocks buf of n bands onto the diagonal of out (n², n²)."""
     for l in range(n):
         w = 2 * l + 1
         base = l * l
@@ -245,25 +251,26 @@ def rotation_one(R, n, coef, tol, out):
         for i in range(w):
             for j in range(w):
                 out[base + i, base + j] = buf[o + i * w + j]
-    return 0.0
+
+
+def _load(T, sign, k, r):
+    """Rotation k of the (9, K) rows T into r (9,); its sign."""
+    for t in range(9):
+        r[t] = T[t, k]
+    return sign[k]
 
 
 def rotation_batch_matrices(T, sign, n, coef, out):
-    """Rotations T (9, K) rows of proper rotations, sign (K,) ±1, into out (K, n², n²) (off-block entries left as they are)."""
+    """Rotations T (9, K) (rows of proper rotations), sign (K,) ±1, into out (K, n², n²).
+
+    Off-block entries are left as they are (the caller zeroes them).
+    """
     K = T.shape[1]
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
     for k in range(K):
-        for t in range(9):
-            r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, buf)
-        for l in range(n):
-            w = 2 * l + 1
-            base = l * l
-            o = _offset(l)
-            for i in range(w):
-                for j in range(w):
-                    out[k, base + i, base + j] = buf[o + i * w + j]
+        rotation_bands(r, _load(T, sign, k, r), n, coef, buf)
+        _scatter(buf, n, out[k])
 
 
 def rotation_batch_blocks(T, sign, n, coef, out):
@@ -271,9 +278,7 @@ def rotation_batch_blocks(T, sign, n, coef, out):
     K = T.shape[1]
     r = np.zeros(9)
     for k in range(K):
-        for t in range(9):
-            r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, out[k])
+        rotation_bands(r, _load(T, sign, k, r), n, coef, out[k])
 
 
 def rotation_batch_apply(T, sign, n, coef, f, per_rotation, out):
@@ -286,9 +291,7 @@ def rotation_batch_apply(T, sign, n, coef, f, per_rotation, out):
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
     for k in range(K):
-        for t in range(9):
-            r[t] = T[t, k]
-        rotation_bands(r, sign[k], n, coef, buf)
+        rotation_bands(r, _load(T, sign, k, r), n, coef, buf)
         src = k if per_rotation else 0
         for l in range(n):
             w = 2 * l + 1
