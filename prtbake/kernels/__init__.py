@@ -30,7 +30,7 @@ import threading
 
 import numpy as np
 
-__all__ = ["LOAD_COST_S", "compiled", "load", "use", "mode", "band_offset", "rotation_coef"]
+__all__ = ["LOAD_COST_S", "compiled", "load", "use", "mode", "band_offset"]
 
 _lock = threading.Lock()
 _state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
@@ -38,7 +38,7 @@ _state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
 _KERNELS = ("eval_sh_points", "rotation_bands", "rotation_one", "rotation_batch_matrices",
             "rotation_batch_blocks", "rotation_batch_apply")
 #: Compiled first, so that the kernels calling them see compiled functions.
-_HELPERS = ("_offset", "_helper", "_scatter", "_load")
+_HELPERS = ("_offset", "_scatter", "_load")
 
 
 #: ``PRTBAKE_KERNELS`` as read at import: "compiled", "numpy" or "auto".
@@ -146,35 +146,3 @@ def _build():
 def band_offset(l: int) -> int:
     """Where band l's (2l+1)² block starts in the flat layout of the rotation kernels: Σ_{j<l} (2j+1)²."""
     return l * (2 * l - 1) * (2 * l + 1) // 3
-
-
-_coef: dict = {}
-
-
-def rotation_coef(n: int) -> np.ndarray:
-    """(3, band_offset(n)) float64: Ivanic & Ruedenberg's u, v, w of each (l, m, n') of n bands, cached.
-
-    At the offset of D^l[m, n'] in the flat layout (:func:`band_offset`),
-
-        u = √((l+m)(l−m)/d),  v = ½ √((1+δ_m0)(l+|m|−1)(l+|m|)/d) (1 − 2δ_m0),
-        w = −½ √((l−|m|−1)(l−|m|)/d) (1 − δ_m0),
-
-    d = (l+n')(l−n') for |n'| < l, else 2l(2l−1) (Table 2 of the 1996 paper
-    with the 1998 errata).
-    """
-    if n not in _coef:
-        coef = np.zeros((3, band_offset(n)))
-        for l in range(2, n):
-            w = 2 * l + 1
-            for mi in range(w):
-                m = mi - l
-                am, d0 = abs(m), float(m == 0)
-                for ni in range(w):
-                    nn = ni - l
-                    d = (l + nn) * (l - nn) if abs(nn) < l else 2 * l * (2 * l - 1)
-                    at = band_offset(l) + mi * w + ni
-                    coef[0, at] = np.sqrt((l + m) * (l - m) / d)
-                    coef[1, at] = 0.5 * np.sqrt((1 + d0) * (l + am - 1) * (l + am) / d) * (1 - 2 * d0)
-                    coef[2, at] = -0.5 * np.sqrt(max(0, (l - am - 1) * (l - am)) / d) * (1 - d0)
-        _coef[n] = coef
-    return _coef[n]

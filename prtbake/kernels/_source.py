@@ -124,16 +124,17 @@ def eval_sh_points(xyz, n, sect, a, ab, tol, out):
 # ----------------------------------------------------------------------------
 # SH rotation matrices (prtbake.rotation's "ivanic" method)
 # ----------------------------------------------------------------------------
-def rotation_bands(r, sign, n, coef, buf):
+def rotation_bands(r, sign, n, tab, buf):
     """Blocks of bands 0 … n−1 of the proper rotation r (9,), odd bands × sign, into flat buf.
 
     Band l's block D^l[m, n'] (row/column m + l) is at buf[o_l +
-    (m + l)(2l+1) + n' + l], o_l = Σ_{j<l} (2j+1)² = l(2l−1)(2l+1)/3.  Ivanic & Ruedenberg's recurrence (1996, Tables
-    1–2, with the 1998 errata and the errata's own V fix, as
-    ``prtbake.rotation.ivanic.ivanic_table``): D^l[m, n'] = u U + v V + w W,
-    with the coefficients u, v, w of (l, m, n') precomputed in coef (3, ·)
-    at the same offsets as the blocks (``prtbake.kernels.rotation_coef``), and U, V, W sums of the helper
-    P(i, a, n') = band-1 row i times band l−1 (``_helper`` below).
+    (m + l)(2l+1) + n' + l], o_l = Σ_{j<l} (2j+1)² = l(2l−1)(2l+1)/3.
+    Ivanic & Ruedenberg's recurrence exactly as the numpy path runs it
+    (``prtbake.rotation.ivanic.ivanic_band``): the helper P[(i, a), n'] of
+    band 1's row i against band l−1's row a, with the column factor g(n')
+    folded in, then D^l[m, n'] = Σ_t f_t(m) P[row_t(m), n'] over the five
+    terms u, v (two), w (two).  tab packs row_t, f_t and g of every band
+    (``prtbake.rotation.ivanic.kernel_table``).
     """
     # band 0 and band 1: D1[i, j] = R[p_i, p_j], p = (1, 2, 0) (real SH band 1 ∝ (y, z, x))
     buf[0] = 1.0
@@ -144,43 +145,37 @@ def rotation_bands(r, sign, n, coef, buf):
         for j in range(3):
             pj = (j + 1) % 3
             buf[1 + 3 * i + j] = r[3 * pi + pj]
+    P = np.zeros(3 * (2 * n - 3) * (2 * n - 1))
     for l in range(2, n):
+        L = 2 * l - 1  # width of band l−1
         w = 2 * l + 1
         o = _offset(l)
         po = _offset(l - 1)
+        tb = 11 * l * l  # band l's part of tab: rows (5, w), f (5, w), g (w)
+        g0 = tab[tb + 10 * w]
+        gl = tab[tb + 10 * w + w - 1]
+        for i3 in range(3):
+            r1 = 1 + 3 * i3  # band 1's row i = i3 − 1: columns −1, 0, +1
+            cm = buf[r1]
+            c0 = buf[r1 + 1]
+            cp = buf[r1 + 2]
+            for a in range(L):
+                row = po + a * L
+                pr = (i3 * L + a) * w
+                for nn in range(1, w - 1):
+                    P[pr + nn] = c0 * tab[tb + 10 * w + nn] * buf[row + nn - 1]
+                P[pr + w - 1] = (cp * buf[row + L - 1] - cm * buf[row]) * gl
+                P[pr] = (cp * buf[row] + cm * buf[row + L - 1]) * g0
         for mi in range(w):
-            m = mi - l
-            am = abs(m)
-            for ni in range(w):
-                nn = ni - l
-                at = o + mi * w + ni
-                acc = 0.0
-                cu = coef[0, at]
-                if cu != 0.0:
-                    acc += cu * _helper(buf, 0, m, nn, l, po)
-                cv = coef[1, at]
-                if cv != 0.0:
-                    if m == 0:
-                        vv = _helper(buf, 1, 1, nn, l, po) + _helper(buf, -1, -1, nn, l, po)
-                    elif m > 0:
-                        if m == 1:
-                            vv = _helper(buf, 1, 0, nn, l, po) * math.sqrt(2.0)
-                        else:
-                            vv = _helper(buf, 1, m - 1, nn, l, po) - _helper(buf, -1, -m + 1, nn, l, po)
-                    else:
-                        if m == -1:
-                            vv = _helper(buf, -1, 0, nn, l, po) * math.sqrt(2.0)
-                        else:
-                            vv = _helper(buf, 1, m + 1, nn, l, po) + _helper(buf, -1, -m - 1, nn, l, po)
-                    acc += cv * vv
-                cw = coef[2, at]
-                if cw != 0.0 and am < l - 1 and m != 0:
-                    if m > 0:
-                        ww = _helper(buf, 1, m + 1, nn, l, po) + _helper(buf, -1, -m - 1, nn, l, po)
-                    else:
-                        ww = _helper(buf, 1, m - 1, nn, l, po) - _helper(buf, -1, -m + 1, nn, l, po)
-                    acc += cw * ww
-                buf[at] = acc
+            at = o + mi * w
+            for nn in range(w):
+                buf[at + nn] = 0.0
+            for t in range(5):
+                f = tab[tb + 5 * w + t * w + mi]
+                if f != 0.0:
+                    rr = int(tab[tb + t * w + mi]) * w
+                    for nn in range(w):
+                        buf[at + nn] += f * P[rr + nn]
     if sign < 0:
         for l in range(1, n, 2):
             for t in range(_offset(l), _offset(l + 1)):
@@ -192,20 +187,8 @@ def _offset(l):
     return l * (2 * l - 1) * (2 * l + 1) // 3
 
 
-def _helper(buf, i, a, b, l, po):
-    """Ivanic & Ruedenberg's P(i, a, b) of band l: band-1 row i against band l−1 (block at buf[po])."""
-    L = 2 * l - 1  # width of band l−1
-    r1 = 1 + 3 * (i + 1)  # row i of the band-1 block
-    row = po + (a + l - 1) * L
-    if b == l:
-        return buf[r1 + 2] * buf[row + L - 1] - buf[r1] * buf[row]
-    if b == -l:
-        return buf[r1 + 2] * buf[row] + buf[r1] * buf[row + L - 1]
-    return buf[r1 + 1] * buf[row + b + l - 1]
-
-
-def rotation_one(R, n, coef, tol, out):
-    """One (3, 3) rotation R to its (n², n²) matrix in out (every entry written); returns the error code.
+def rotation_one(R, n, tab, tol, out):
+    """One (3, 3) rotation R to its (n², n²) matrix in out (its blocks; zeros are the caller's); returns the error code.
 
     Validates first, as ``prtbake.rotation.ivanic.single_matrix`` does: 1.0
     when an entry is NaN or Inf, 2.0 + max|R Rᵀ − I| when that exceeds tol,
@@ -236,8 +219,7 @@ def rotation_one(R, n, coef, tol, out):
         for t in range(9):
             r[t] = -r[t]
     buf = np.zeros(_offset(n))
-    rotation_bands(r, sign, n, coef, buf)
-    out[:, :] = 0.0
+    rotation_bands(r, sign, n, tab, buf)
     _scatter(buf, n, out)
     return 0.0
 
@@ -260,7 +242,7 @@ def _load(T, sign, k, r):
     return sign[k]
 
 
-def rotation_batch_matrices(T, sign, n, coef, out):
+def rotation_batch_matrices(T, sign, n, tab, out):
     """Rotations T (9, K) (rows of proper rotations), sign (K,) ±1, into out (K, n², n²).
 
     Off-block entries are left as they are (the caller zeroes them).
@@ -269,19 +251,19 @@ def rotation_batch_matrices(T, sign, n, coef, out):
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, coef, buf)
+        rotation_bands(r, _load(T, sign, k, r), n, tab, buf)
         _scatter(buf, n, out[k])
 
 
-def rotation_batch_blocks(T, sign, n, coef, out):
+def rotation_batch_blocks(T, sign, n, tab, out):
     """As :func:`rotation_batch_matrices`, into out (K, Σ(2l+1)²): the flat blocks of each rotation."""
     K = T.shape[1]
     r = np.zeros(9)
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, coef, out[k])
+        rotation_bands(r, _load(T, sign, k, r), n, tab, out[k])
 
 
-def rotation_batch_apply(T, sign, n, coef, f, per_rotation, out):
+def rotation_batch_apply(T, sign, n, tab, f, per_rotation, out):
     """out[k] = D(R_k) f[k or 0] for f (K or 1, n², C): the blocks applied, no matrix kept.
 
     Each coefficient is a sum over its band in ascending column order.
@@ -291,7 +273,7 @@ def rotation_batch_apply(T, sign, n, coef, f, per_rotation, out):
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, coef, buf)
+        rotation_bands(r, _load(T, sign, k, r), n, tab, buf)
         src = k if per_rotation else 0
         for l in range(n):
             w = 2 * l + 1

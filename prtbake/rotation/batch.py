@@ -21,7 +21,7 @@ from ..parallel import one_blas_thread, thread_count, thread_map
 from ..validate import check_bands, check_finite, float_array
 from .convert import ORTHO_TOL, rotation_rows, rows_det, rows_to_zyz
 from .euler import KRIVANEK_TOL, fixed_blocks, krivanek_error, z_block, zyz_blocks
-from .ivanic import BAND1_INDEX, ivanic_blocks, ivanic_table, single_ivanic, single_matrix
+from .ivanic import BAND1_INDEX, ivanic_blocks, ivanic_table, kernel_table, single_ivanic, single_matrix
 
 __all__ = ["METHODS", "CHUNK", "sh_rotation", "sh_rotation_blocks", "rotate"]
 
@@ -159,7 +159,7 @@ def _compiled_one(R, n_bands, tol):
     if tol is not None:
         t = float(tol)
     out = np.zeros((n * n, n * n))
-    code = ker.rotation_one(R, n, kernels.rotation_coef(n), t, out)
+    code = ker.rotation_one(R, n, kernel_table(n), t, out)
     if code == 0.0:
         return out
     if code == 1.0:
@@ -168,13 +168,13 @@ def _compiled_one(R, n_bands, tol):
 
 
 def _compiled_batch(b: _Batch):
-    """The compiled kernels and tables (ker, coef, band_off) for batch b, or None (numpy path)."""
+    """(the compiled kernels, their table of the recurrence) for batch b, or None (numpy path)."""
     if b.method != "ivanic" or not b.batched or b.K == 0:
         return None
     ker = kernels.compiled(_SAVES_BATCH_S * b.K)
     if ker is None:
         return None
-    return ker, kernels.rotation_coef(b.n)
+    return ker, kernel_table(b.n)
 
 
 def _run_compiled(b: _Batch, fn, n_threads) -> None:
@@ -260,8 +260,8 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
         if c > 25 or fast is not None:
             out[...] = 0  # these paths write the blocks only
     if fast is not None:
-        ker, coef = fast
-        _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, coef, out[s:e]),
+        ker, tab = fast
+        _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, tab, out[s:e]),
                       n_threads)
         return out
 
@@ -326,9 +326,9 @@ def sh_rotation_blocks(R, n_bands: int, method: str = "ivanic", *, form: str | N
     b = _Batch(R, n_bands, method, form, tol, krivanek_tol, on_excess)
     fast = _compiled_batch(b)
     if fast is not None:
-        ker, coef = fast
-        flat = np.zeros((b.K, coef.shape[1]))
-        _run_compiled(b, lambda s, e: ker.rotation_batch_blocks(b.T[:, s:e], b.sign[s:e], b.n, coef, flat[s:e]),
+        ker, tab = fast
+        flat = np.zeros((b.K, kernels.band_offset(b.n)))
+        _run_compiled(b, lambda s, e: ker.rotation_batch_blocks(b.T[:, s:e], b.sign[s:e], b.n, tab, flat[s:e]),
                       n_threads)
         off = [kernels.band_offset(l) for l in range(b.n + 1)]
         return [flat[:, off[l]:off[l + 1]].reshape(b.K, 2 * l + 1, 2 * l + 1) for l in range(b.n)]
@@ -403,10 +403,10 @@ def rotate(coeffs, R, *, method: str = "ivanic", form: str | None = None, per_ro
     out = np.zeros((b.K,) + core)
     fast = _compiled_batch(b)
     if fast is not None:
-        ker, coef = fast
+        ker, tab = fast
         f3 = a.reshape((a.shape[0] if per_rotation else 1, core[0], -1))
         o3 = out.reshape(b.K, core[0], -1)
-        _run_compiled(b, lambda s, e: ker.rotation_batch_apply(b.T[:, s:e], b.sign[s:e], n, coef,
+        _run_compiled(b, lambda s, e: ker.rotation_batch_apply(b.T[:, s:e], b.sign[s:e], n, tab,
                                                                 f3[s:e] if per_rotation else f3, per_rotation,
                                                                 o3[s:e]), n_threads)
         return out

@@ -17,7 +17,7 @@ import numpy as np
 
 from .convert import ORTHO_TOL
 
-__all__ = ["BAND1_INDEX", "DENSE_UPTO", "ivanic_table", "ivanic_band", "ivanic_blocks", "single_matrix", "single_ivanic"]
+__all__ = ["BAND1_INDEX", "DENSE_UPTO", "ivanic_table", "kernel_table", "ivanic_band", "ivanic_blocks", "single_matrix", "single_ivanic"]
 
 #: Bands up to this use the dense (2l+1) × 3(2l−1) row map of the recurrence
 #: (one matrix product per band); above it the five sparse terms are cheaper
@@ -112,6 +112,30 @@ def ivanic_table(l: int, dtype, errata: bool = False):
     tab = (g, M, terms)
     _table_cache[key] = tab
     return tab
+
+
+_kernel_tables: dict = {}
+
+
+def kernel_table(n: int) -> np.ndarray:
+    """(11 n²,) float64: :func:`ivanic_table`'s terms of bands 2 … n−1 packed for the compiled kernel.
+
+    Band l's part starts at 11 l² (Σ_{j<l} 11(2j+1)) and holds, for its 2l+1
+    output rows m, the P row of each of the five terms (5, 2l+1; as floats,
+    exact), their factors f (5, 2l+1; 0 where a term is absent) and the
+    column factors g (2l+1,): ``prtbake.kernels._source.rotation_bands``.
+    """
+    if n not in _kernel_tables:
+        tab = np.zeros(11 * n * n)
+        for l in range(2, n):
+            w, tb = 2 * l + 1, 11 * l * l
+            g, _, terms = ivanic_table(l, np.float64)
+            for t, (lo, hi, rows, f) in enumerate(terms):
+                tab[tb + t * w + lo:tb + t * w + hi] = rows
+                tab[tb + 5 * w + t * w + lo:tb + 5 * w + t * w + hi] = f[:, 0, 0]
+            tab[tb + 10 * w:tb + 11 * w] = g
+        _kernel_tables[n] = tab
+    return _kernel_tables[n]
 
 
 def ivanic_band(D1: np.ndarray, prevT: np.ndarray, l: int, errata: bool = False,
