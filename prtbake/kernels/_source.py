@@ -245,13 +245,14 @@ def _load(T, sign, k, r):
 def rotation_batch_matrices(T, sign, n, tab, out):
     """Rotations T (9, K) (rows of proper rotations), sign (K,) ±1, into out (K, n², n²).
 
-    Off-block entries are left as they are (the caller zeroes them).
+    Every entry is written (zeros off the blocks).
     """
     K = T.shape[1]
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
     for k in range(K):
         rotation_bands(r, _load(T, sign, k, r), n, tab, buf)
+        out[k] = 0.0  # here, while out[k] is in cache, not as a pass of its own
         _scatter(buf, n, out[k])
 
 

@@ -257,8 +257,8 @@ def sh_rotation(R, n_bands: int, method: str = "ivanic", *, form: str | None = N
             raise TypeError(f"out must be a float64 array, got {getattr(out, 'dtype', type(out).__name__)}")
         if out.shape != (K, c, c) or not out.flags.c_contiguous or not out.flags.writeable:
             raise ValueError(f"out must be a writeable C-contiguous ({K}, {c}, {c}) array, got {out.shape}")
-        if c > 25 or fast is not None:
-            out[...] = 0  # these paths write the blocks only
+        if c > 25 and fast is None:
+            out[...] = 0  # the big-matrix path writes the blocks only
     if fast is not None:
         ker, tab = fast
         _run_compiled(b, lambda s, e: ker.rotation_batch_matrices(b.T[:, s:e], b.sign[s:e], n, tab, out[s:e]),
