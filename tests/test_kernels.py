@@ -66,7 +66,7 @@ def _band_tol(n: int) -> np.ndarray:
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 9, 10, 16, 24])
 def test_eval_sh_compiled_matches_numpy_path(rng, compiled, n):
-    d = _dirs(rng, 5000)
+    d = _dirs(rng, 5001)  # odd: the two-point loop of the low-band kernels and its one-point rest
     got = sh.eval_sh(d, n)
     with kernels.use("numpy"):
         ref = sh.eval_sh(d, n)
