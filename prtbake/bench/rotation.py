@@ -75,8 +75,8 @@ def run(args) -> int:
     with kernels.use("compiled"):
         have_kernel = kernels.load() is not None
     if not have_kernel:
-        print("bench rotation: the compiled kernels are not available (numba is not installed: pip install 'prtbake[fast]'); "
-              "timing the numpy path only")
+        print("bench rotation: the compiled kernels are not available (numba is not installed: "
+              "pip install 'prtbake[fast]'); timing the numpy path only")
     paths = ("compiled", "numpy") if have_kernel else ("numpy",)
 
     def on(p, fn):
@@ -135,7 +135,8 @@ def run(args) -> int:
           f"(threads: {args.threads or 'all'}); target 1e6 rotations/s")
     print(f"{'case':42s} {'ms':>8s} {'rotations/s':>12s} {'vs target':>10s} {'vs ceiling':>11s}")
     for k, v in t.items():
-        print(f"{k:42s} {v * 1e3:8.1f} {K / v:12.3g} {K / v / 1e6:10.2f} {t['ceiling: write (K, c, c) once'] / v:11.2f}")
+        ceil = t["ceiling: write (K, c, c) once"]
+        print(f"{k:42s} {v * 1e3:8.1f} {K / v:12.3g} {K / v / 1e6:10.2f} {ceil / v:11.2f}")
     print(f"{'pyshtools loop (coefficients)':42s} {t_ps * K * 1e3:8.1f} {1 / t_ps:12.3g} {1 / t_ps / 1e6:10.2f} "
           f"{'':>11s}")
     return 0

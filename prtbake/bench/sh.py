@@ -84,8 +84,8 @@ def run(args) -> int:
     with kernels.use("compiled"):
         have_kernel = kernels.load() is not None
     if not have_kernel:
-        print("bench sh: the compiled kernel is not available (numba is not installed: pip install 'prtbake[fast]'); "
-              "timing the numpy path only")
+        print("bench sh: the compiled kernel is not available (numba is not installed: "
+              "pip install 'prtbake[fast]'); timing the numpy path only")
     paths = ("compiled", "numpy") if have_kernel else ("numpy",)
     rng = np.random.default_rng(0)
     d = rng.normal(size=(args.points, 3))

@@ -188,7 +188,7 @@ def _offset(l):
 
 
 def rotation_one(R, n, tab, tol, out):
-    """One (3, 3) rotation R to its (n², n²) matrix in out (its blocks; zeros are the caller's); returns the error code.
+    """One (3, 3) rotation R into its (n², n²) matrix out (the blocks; out's zeros are the caller's); the error code.
 
     Validates first, as ``prtbake.rotation.ivanic.single_matrix`` does: 1.0
     when an entry is NaN or Inf, 2.0 + max|R Rᵀ − I| when that exceeds tol,

@@ -17,7 +17,8 @@ import numpy as np
 
 from .convert import ORTHO_TOL
 
-__all__ = ["BAND1_INDEX", "DENSE_UPTO", "ivanic_table", "kernel_table", "ivanic_band", "ivanic_blocks", "single_matrix", "single_ivanic"]
+__all__ = ["BAND1_INDEX", "DENSE_UPTO", "ivanic_table", "kernel_table", "ivanic_band", "ivanic_blocks", "single_matrix",
+           "single_ivanic"]
 
 #: Bands up to this use the dense (2l+1) × 3(2l−1) row map of the recurrence
 #: (one matrix product per band); above it the five sparse terms are cheaper
