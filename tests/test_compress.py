@@ -8,8 +8,8 @@ import pytest
 
 from prtbake.cli import main
 from prtbake.compress import (CompressedTransfer, CompressedTransferFile, band_metric, cluster_grid, compress,
-                              compress_to_tolerance, compress_transfer_file, default_lights, relit_error,
-                              save_compressed, stored_bytes)
+                              compress_to_tolerance, compress_transfer_file, default_lights, quantise_weights,
+                              relit_error, save_compressed, stored_bytes)
 from prtbake.errors import PrtbakeError
 from prtbake.relight import BandMismatchWarning, relight, relight_transfer, rotation_matrix
 from prtbake.transfer import TransferFile, load_transfer, mesh_hash, save_transfer
@@ -99,6 +99,145 @@ def test_stored_bytes_counts_ids_weights_means_and_basis():
     ct = compress(np.random.default_rng(6).normal(size=(500, 16)).astype(np.float32), 20, 3)
     assert ct.nbytes == stored_bytes(500, ct.n_clusters, 3, 16)
     assert cluster_grid(1) == [1] and cluster_grid(300)[-1] == 256
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_weight_codes_are_within_half_a_step_and_counted_in_the_bytes(bits):
+    rng = np.random.default_rng(21)
+    T = rng.normal(size=(600, 16)).astype(np.float32)
+    f32 = compress(T, 5, 4)
+    q = compress(T, 5, 4, weight_bits=bits)
+    assert np.array_equal(q.cluster, f32.cluster) and np.array_equal(q.basis, f32.basis)
+    lim = 2 ** (bits - 1) - 1
+    step = q.weight_step[q.cluster]
+    # the step is the cluster's largest |weight| over the code range, so no code is clipped; rounding to the
+    # nearest code moves a weight by at most half a step (plus float32's 2⁻²⁴ of the weight, in the float32
+    # step and the one rounding of code × step)
+    top = np.zeros((5, 4))
+    np.maximum.at(top, f32.cluster.astype(np.intp), np.abs(f32.weights))
+    assert np.allclose(q.weight_step, top / lim, rtol=2**-23, atol=0)
+    assert (np.abs(q.weights - f32.weights) <= 0.5 * step + 2**-22 * np.abs(f32.weights)).all()
+    codes = q.weight_codes()
+    assert codes.dtype == (np.int8 if bits == 8 else np.int16) and np.abs(codes.astype(int)).max() == lim
+    # every weight is code × step, rounded once to float32
+    assert np.array_equal(q.weights, (codes.astype(np.float64) * step).astype(np.float32))
+    assert q.nbytes == stored_bytes(600, 5, 4, 16, bits) == 600 + 600 * 4 * bits // 8 + 4 * 5 * 4 + 4 * 5 * 5 * 16
+    assert q.nbytes < f32.nbytes
+    # nested like the float32 weights (of one clustering: k-means alone): the steps are per basis vector
+    q0 = compress(T, 5, 4, weight_bits=bits, refine=0)
+    assert np.array_equal(q0.truncated(2).weights, compress(T, 5, 2, weight_bits=bits, refine=0).weights)
+    with pytest.raises(ValueError, match="weight_bits"):
+        compress(T, 5, 4, weight_bits=12)
+    with pytest.raises(ValueError, match="already quantised"):
+        quantise_weights(q, 8)
+
+
+def test_weight_codes_round_trip_through_the_file(tmp_path):
+    rng = np.random.default_rng(22)
+    tf = _file(rng.normal(size=(80, 3, 16)))
+    for bits, dtype in ((8, np.int8), (16, np.int16), (32, np.float32)):
+        ctf, _ = compress_transfer_file(tf, clusters=4, pca=3, weight_bits=bits)
+        p = tmp_path / f"c{bits}.npz"
+        save_compressed(p, ctf)
+        with np.load(p) as z:
+            assert z["cpca_weights"].dtype == dtype and ("cpca_weight_step" in z.files) == (bits < 32)
+        back = load_transfer(p)
+        assert back.transfer.weight_bits == bits and back.meta["compression"]["weight_bits"] == bits
+        # the loaded weights are the same float32 values: the same relight, bit for bit
+        assert np.array_equal(back.transfer.weights, ctf.transfer.weights)
+        L = rng.normal(size=(16, 3))
+        assert np.array_equal(back.relight(L), ctf.transfer.relight(L))
+        assert ctf.meta["compression"]["stored_bytes"] == ctf.transfer.nbytes
+    # a step array that does not fit the clusters is refused, naming it
+    with np.load(tmp_path / "c16.npz") as z:
+        d = dict(z)
+    d["cpca_weight_step"] = d["cpca_weight_step"][:, :1].copy()
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(PrtbakeError, match="cpca_weight_step"):
+        load_transfer(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("bits, pca", [(8, 6), (16, 6), (32, 6), (16, 0)])
+def test_glb_carries_the_compressed_form_and_loads_back(tmp_path, bits, pca):
+    import trimesh
+
+    rng = np.random.default_rng(25)
+    tf = _file(rng.normal(size=(90, 3, 16)))
+    ctf, _ = compress_transfer_file(tf, clusters=5, pca=pca, weight_bits=bits)
+    p = tmp_path / "c.glb"
+    save_compressed(p, ctf)
+    # what another glTF reader sees: the attributes, and the per-cluster buffer beside the meta
+    prim = trimesh.load(p, process=False, force="scene")
+    attrs = list(prim.geometry.values())[0].vertex_attributes
+    assert {"_CPCA_CLUSTER", "_CPCA_SCALE", "_ALBEDO"} <= set(attrs)
+    if pca:
+        assert {"_CPCA_WEIGHTS0", "_CPCA_WEIGHTS1"} <= set(attrs)
+        assert attrs["_CPCA_WEIGHTS0"].dtype == {8: np.int8, 16: np.int16, 32: np.float32}[bits]
+    assert "prtbake_cpca" in prim.metadata
+    back = load_transfer(p)
+    assert isinstance(back, CompressedTransferFile)
+    a, b = back.compressed, ctf.compressed
+    for name in ("cluster", "weights", "means", "basis", "scale"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.cluster.dtype == b.cluster.dtype and a.nbytes == b.nbytes and a.weight_bits == bits
+    # positions are float32 in a glb (as a transfer .glb): the relight does not depend on them
+    L = rng.normal(size=(16, 3))
+    assert np.array_equal(relight_transfer(back, L, up="y"), b.relight(L))
+    assert np.allclose(back.vertices, ctf.vertices, rtol=2**-23, atol=0)
+
+
+def test_bench_compress_times_a_real_file_against_its_decompression(tmp_path, capsys):
+    rng = np.random.default_rng(26)
+    tf = _file(rng.normal(size=(200, 3, 16)))
+    ctf, _ = compress_transfer_file(tf, clusters=4, pca=3)
+    p = tmp_path / "c.glb"
+    save_compressed(p, ctf)
+    assert main(["bench", "compress", "--transfer", str(p), "--repeats", "1", "--batch", "2"]) == 0
+    said = capsys.readouterr().out
+    assert "200 vertices, (200, 3, 16), 4 clusters x 3 pca, 16-bit weights" in said
+    assert "single-rotation speed-up:" in said and "batch of 2" in said
+    save_transfer(tmp_path / "plain.npz", tf)
+    assert main(["bench", "compress", "--transfer", str(tmp_path / "plain.npz"), "--repeats", "1"]) == 2
+    assert "not a compressed transfer" in capsys.readouterr().err
+
+
+def test_sorted_vertices_relight_without_a_gather_and_the_same_values(tmp_path, capsys):
+    rng = np.random.default_rng(27)
+    tf = _file(rng.normal(size=(150, 3, 16)))
+    src = tmp_path / "t.npz"
+    save_transfer(src, tf)
+    plain, _ = compress_transfer_file(tf, clusters=6, pca=3)
+    assert main(["compress", str(src), "-o", str(tmp_path / "s.npz"), "--clusters", "6", "--pca", "3",
+                 "--sort-vertices"]) == 0
+    capsys.readouterr()
+    for suffix in ("npz", "glb"):
+        if suffix == "glb":
+            save_compressed(tmp_path / "s.glb", load_transfer(tmp_path / "s.npz"))
+        s = load_transfer(tmp_path / f"s.{suffix}")
+        order = np.argsort(plain.compressed.cluster, kind="stable")
+        assert (np.diff(s.compressed.cluster.astype(int)) >= 0).all()
+        assert s.compressed._order()[0] is None  # relit straight into vertex order
+        # the same surface: every triangle has the same corners, the same vertex map to the source
+        assert np.allclose(s.vertices[s.faces], plain.vertices[plain.faces], rtol=2**-23, atol=0)
+        assert np.array_equal(s.vertex_index, plain.vertex_index[order])
+        assert s.meta["compression"]["vertex_order"] == "cluster"
+        assert s.meta["compression"]["source_mesh_hash"] == plain.meta["mesh_hash"] != s.meta["mesh_hash"]
+        # the same products in the same order, written in place instead of gathered: the same bytes
+        L = rng.normal(size=(16, 3))
+        R = rotation_matrix(20, 30, 40)
+        assert np.array_equal(s.relight(L, R), plain.relight(L, R)[order])
+
+
+def test_tolerance_chooses_among_weight_widths():
+    X = _clustered(np.random.default_rng(23), K=4, P=2, per=200)
+    X += np.random.default_rng(24).normal(size=X.shape).astype(np.float32) * 1e-3
+    choice = compress_to_tolerance(X, 0.01, default_lights(4), weight_bits=(8, 16))
+    assert choice.met and choice.error <= 0.01
+    assert {g[6] for g in choice.grid} == {8, 16}
+    refined = [g for g in choice.grid if g[5]]
+    assert choice.bytes == min(g[3] for g in refined if g[4] <= 0.01)
+    # at 1 % the 8-bit codes (steps of 1/127 of a cluster's largest weight) are good enough and smaller
+    assert choice.compressed.weight_bits == 8
 
 
 # ----------------------------------------------------------------------------
@@ -265,11 +404,20 @@ def test_compress_command_and_relight_render_read_the_result(tmp_path, capsys):
     T = _clustered(rng, K=2, P=2, per=50, m=16, spread=1.0)
     src, out = tmp_path / "t.npz", tmp_path / "t.cpca.npz"
     save_transfer(src, _file(T))
-    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2"]) == 0
+    # float32 weights: the planes are exact, float32 rounding only
+    assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2", "--weight-bits", "32"]) == 0
     said = capsys.readouterr().out
-    assert "2 clusters x 2 pca" in said and "relit error" in said
+    assert "2 clusters x 2 pca (32-bit weights)" in said and "relit error" in said
     meta = json.loads(str(np.load(out)["meta"]))
     assert meta["compression"]["tol"] is None and meta["compression"]["relit_error"] < 1e-5
+    # the default 16-bit codes move each weight by at most half a step, max |w| / 32767 / 2 = 1.5e-5 of the
+    # cluster's largest weight: with weights of the order of the means here, a relit error of a few 1e-5
+    out16 = tmp_path / "t16.npz"
+    assert main(["compress", str(src), "-o", str(out16), "--clusters", "2", "--pca", "2"]) == 0
+    assert "(16-bit weights)" in capsys.readouterr().out
+    meta16 = json.loads(str(np.load(out16)["meta"]))["compression"]
+    assert meta16["weight_bits"] == 16 and 0 < meta16["relit_error"] < 1e-4
+    assert np.load(out16)["cpca_weights"].dtype == np.int16
     r1, r2 = tmp_path / "r1.npz", tmp_path / "r2.npz"
     assert main(["relight", str(src), "--probe", "sun-sky", "-o", str(r1), "--rotate", "30"]) == 0
     assert main(["relight", str(out), "--probe", "sun-sky", "-o", str(r2), "--rotate", "30"]) == 0
@@ -293,6 +441,7 @@ def test_compress_command_and_relight_render_read_the_result(tmp_path, capsys):
     (["--tol", "-1"], "--tol must be a positive number"),
     (["--clusters", "0", "--pca", "1"], "--clusters must be >= 1"),
     (["--clusters", "2", "--pca", "17"], "--pca 17 is more than the 16 values"),
+    (["--clusters", "2", "--pca", "1", "--weight-bits", "12"], "--weight-bits must be 8, 16 or 32"),
 ])
 def test_compress_command_errors_are_one_line(tmp_path, capsys, argv, message):
     src, out = tmp_path / "t.npz", tmp_path / "o.npz"
@@ -306,8 +455,8 @@ def test_compress_command_errors_are_one_line(tmp_path, capsys, argv, message):
 def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_path, capsys):
     src = tmp_path / "t.npz"
     save_transfer(src, _file(np.random.default_rng(21).normal(size=(20, 16))))
-    assert main(["compress", str(src), "-o", str(tmp_path / "o.glb"), "--clusters", "2", "--pca", "1"]) == 2
-    assert "-o must end in .npz" in capsys.readouterr().err
+    assert main(["compress", str(src), "-o", str(tmp_path / "o.png"), "--clusters", "2", "--pca", "1"]) == 2
+    assert "-o must end in .npz or .glb" in capsys.readouterr().err
     once = tmp_path / "once.npz"
     assert main(["compress", str(src), "-o", str(once), "--clusters", "2", "--pca", "1"]) == 0
     assert main(["compress", str(once), "-o", str(tmp_path / "twice.npz"), "--clusters", "2", "--pca", "1"]) == 2
@@ -319,14 +468,15 @@ def test_compress_command_refuses_a_bad_output_and_keeps_an_existing_file(tmp_pa
     assert keep.read_bytes() == b"old"
 
 
-def test_view_refuses_a_compressed_transfer_with_one_line(tmp_path, capsys):
+def test_view_serves_a_compressed_transfer_as_clusters_weights_and_bases(tmp_path):
+    from test_view import _serve_and_interrupt
+
     src, out = tmp_path / "t.npz", tmp_path / "c.npz"
     save_transfer(src, _file(np.random.default_rng(22).normal(size=(20, 16))))
     assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "1"]) == 0
-    capsys.readouterr()
-    # refused after loading, before anything is served
-    assert main(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"]) == 2
-    assert "the viewer does not read a compressed transfer yet" in capsys.readouterr().err
+    scene, _, _ = _serve_and_interrupt(["view", str(out), "--probe", "sun-sky", "--no-browser", "--port", "0"])
+    c = scene["modes"][0]["compressed"]
+    assert (c["clusters"], c["pca"], c["channels"], c["weight_type"], c["id_type"]) == (2, 1, 1, "i16", "u8")
 
 
 def test_bake_compress_writes_both_forms(tmp_path, capsys):

@@ -216,7 +216,8 @@ def run(args) -> int:
     if args.probe is not None:
         if bands != "auto" and args.refine == "off":
             if compress is None:
-                log(f"--probe only informs --bands auto, --refine auto and --compress; baking {bands} bands as asked")
+                log(f"--probe informs --bands auto, --refine auto, --compress and meta['lights'] (its compact "
+                    f"lights); baking {bands} bands as asked")
         else:
             from ..bake import AUTO_MAX_BANDS
             from ..scenes import resolve_probe
@@ -245,6 +246,10 @@ def run(args) -> int:
         raise
     if probe_meta is not None:  # the light --bands auto was chosen for, as it was read
         result.meta["probe"] = probe_meta
+    if args.probe is not None:  # its compact lights (meta["lights"]), for relight and the viewer
+        from ..sunlight import record_light_split
+
+        record_light_split(result, args.probe, flip=args.probe_flip, convention=args.probe_convention, log=log)
     save_transfer(out, result)
     if folder is not None:
         remove_checkpoint(folder)

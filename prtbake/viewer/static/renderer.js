@@ -14,6 +14,7 @@
 // visibility maps and the compact lights' cell weights).
 
 import { cullBackFaces, viewProj } from "./camera.js";
+import { createCpcaMode } from "./cpca.js";
 import { capturePoints, floatTexture, program } from "./gl.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
@@ -156,6 +157,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
 
   // -- transfers (one texture per mode) ---------------------------------------------------------
   const modes = scene.modes.map((m, i) => {
+    if (m.compressed) return createCpcaMode(gl, m, transferBufs[i], nv, maxTex);  // clusters, weights, bases
     const K = m.texels_per_channel;
     const per = (m.coloured ? 3 : 1) * K;
     const texels = nv * per;
@@ -218,7 +220,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     for (let ch = 0; ch < 3; ++ch) {
       for (let i = 0; i < cUse; ++i) data[(ch * stride) * 4 + i] = Lr[i * 3 + ch];
     }
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.project(Lr, cUse);
+    } else if (m.path === "attributes") {
       rs.lightUniform = data;
     } else {
       gl.activeTexture(gl.TEXTURE1);
@@ -232,7 +236,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   function radiancePass() {
     const m = modes[st.mode];
     gl.useProgram(m.prog.p);
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.bind();
+    } else if (m.path === "attributes") {
       gl.uniform4fv(m.prog.u.uL, rs.lightUniform);
     } else {
       gl.activeTexture(gl.TEXTURE0);
