@@ -565,3 +565,23 @@ def test_texture_bake_refuses_visibility_maps():
     mesh, _ = _scene()
     with pytest.raises(PrtbakeError, match="--visibility"):
         bake(mesh, albedo="texture", visibility="auto", n_bands=2, samples=16, workers=1)
+
+
+def test_texture_image_for_a_mesh_without_uvs_is_refused(tmp_path):
+    from prtbake.errors import PrtbakeError
+
+    src = tmp_path / "tri.obj"
+    src.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    png = tmp_path / "t.png"
+    png.write_bytes(_png(_ramp()))
+    with pytest.raises(PrtbakeError, match="texture coordinates"):
+        load_mesh(src, texture=png)
+
+
+def test_texture_bake_refuses_glossy():
+    from prtbake.errors import PrtbakeError
+    from prtbake.glossy import Material
+
+    mesh, _ = _scene()
+    with pytest.raises(PrtbakeError, match="glossy"):
+        bake(mesh, albedo="texture", mode="glossy", material=Material(0.5, 0.0), n_bands=2, samples=16, workers=1)

@@ -37,6 +37,9 @@ a coloured 8-band bake) and, when that is the attribute path, for the texture pa
 the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is the largest ratio.
 The cores are shared with other work: quote the median, and rerun at a quiet moment.
 
+A compressed ``--transfer`` (``prtbake compress``) has one path, ``cpca``: the page holds the
+clusters, weights and bases and projects the light per frame (``viewer/static/cpca.js``).
+
 ``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
 ``--browser-size``, the light turned by ``--rotate``: that is how docs/figures/viewer.png is made
 (docs/viewer.md gives the command).
@@ -230,6 +233,8 @@ def run(args) -> int:
             default = driver.execute_script("return window.prtbakeView.transferPath()")
             paths = [(default, base)] + ([("texture", base + "&transfer=texture")] if default != "texture" else [])
             print(f"transfer path the page takes: {default}")
+            if default == "cpca":  # a compressed file: its one path, whatever the query asks
+                paths = paths[:1]
             results = {}
             for _ in range(args.repeats):
                 for path, url in paths:

@@ -26,7 +26,8 @@ def register(sub):
                                    "and P weights, per cluster a mean and P basis vectors; relight and render "
                                    "read the result directly.  See docs/compression.md.")
     p.add_argument("transfer", metavar="TRANSFER", help="transfer file from `prtbake bake` (.npz or .glb)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.npz", help="compressed transfer (.npz)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.npz",
+                   help="compressed transfer (.npz, or .glb: attributes plus a per-cluster buffer)")
     add_compress_arguments(p)
     p.add_argument("--probe", default=None, metavar="FILE|SPEC",
                    help="the light the transfer will be relit with (as for relight): the metric and --tol's "
@@ -44,10 +45,18 @@ def add_compress_arguments(p):
     p.add_argument("--seed", type=int, default=0, help="k-means++ seed (default 0)")
     p.add_argument("--refine", type=int, default=None, metavar="N",
                    help="CPCA refinement iterations after k-means (default 8; 0: k-means clusters only)")
+    p.add_argument("--weight-bits", type=int, default=None, metavar="{8,16,32}",
+                   help="store the per-vertex weights as 8- or 16-bit codes with a step per cluster, or float32 "
+                        "(default 16 with --clusters/--pca; with --tol, whichever of 8 and 16 is smaller)")
+    p.add_argument("--sort-vertices", action="store_true",
+                   help="store the mesh's vertices in cluster order (vertex_index still maps them to the source): "
+                        "relighting then needs no gather back into vertex order")
 
 
-def check_compress_arguments(clusters, pca, tol, seed, refine):
+def check_compress_arguments(clusters, pca, tol, seed, refine, weight_bits=None):
     """Range checks of the compression options, with messages naming the flag."""
+    if weight_bits is not None and weight_bits not in (8, 16, 32):
+        raise PrtbakeError(f"--weight-bits must be 8, 16 or 32, got {weight_bits}")
     if (clusters is None) != (pca is None):
         raise PrtbakeError("--clusters and --pca go together")
     if tol is not None and clusters is not None:
@@ -67,7 +76,7 @@ def check_compress_arguments(clusters, pca, tol, seed, refine):
 
 
 def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False,
-                      probe_convention=None, log=print):
+                      probe_convention=None, weight_bits=None, sort_vertices=False, log=print):
     """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
     from ..compress import REFINE, TURNS, CompressedTransferFile, compress_transfer_file, save_compressed, turned
 
@@ -85,12 +94,14 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
     if pca is not None and pca > values:
         raise PrtbakeError(f"--pca {pca} is more than the {values} values per vertex")
     ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
-                                        seed=seed, refine=REFINE if refine is None else refine)
+                                        seed=seed, refine=REFINE if refine is None else refine,
+                                        weight_bits=weight_bits, sort_vertices=sort_vertices)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     save_compressed(out, ctf)
     c = ctf.meta["compression"]
-    log(f"compressed {ctf.transfer.n_vertices} vertices to {c['clusters']} clusters x {c['pca']} pca: "
+    log(f"compressed {ctf.transfer.n_vertices} vertices to {c['clusters']} clusters x {c['pca']} pca "
+        f"({c['weight_bits']}-bit weights): "
         f"{c['stored_bytes'] / 1e6:.3g} MB of {c['uncompressed_bytes'] / 1e6:.3g} MB "
         f"({c['stored_bytes'] / c['uncompressed_bytes']:.1%}), relit error {c['relit_error']:.3g} "
         f"(worst over {c['lights']})")
@@ -101,17 +112,20 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
 def run(args) -> int:
     from ..transfer import load_transfer
 
-    check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine)
+    check_compress_arguments(args.clusters, args.pca, args.tol, args.seed, args.refine, args.weight_bits)
     out = Path(args.output)
-    if out.suffix.lower() != ".npz":
-        raise PrtbakeError(f"-o must end in .npz, got {args.output!r}")
+    if out.suffix.lower() not in (".npz", ".glb"):
+        raise PrtbakeError(f"-o must end in .npz or .glb, got {args.output!r}")
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
+    if getattr(tf, "matrix", None) is not None:
+        raise PrtbakeError(f"{args.transfer}: a glossy transfer's matrix has no compressed form yet (docs/glossy.md)")
     if tf.textured:
         raise PrtbakeError(f"{args.transfer} is a texture bake (--albedo texture): compression does not keep its "
                            "texture yet; compress a bake made with --albedo vertex")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
-                      probe_convention=args.probe_convention)
+                      probe_convention=args.probe_convention, weight_bits=args.weight_bits,
+                      sort_vertices=args.sort_vertices)
     return 0

@@ -52,6 +52,9 @@ def run(args) -> int:
     lighting, R = lighting_for(args, tf)
     rad, notes = relight_with_notes(tf, lighting, R, up=args.up or tf.up, split=not args.no_split,
                                     window=args.window)
+    if getattr(tf, "matrix", None) is not None:  # the lobe depends on the view: per pixel only
+        notes.append("a glossy transfer: this is its diffuse part per vertex; the specular lobe depends on the view "
+                     "and is drawn per pixel by `prtbake render` and `prtbake view`")
     if tf.textured:  # a texture bake's transfer lacks the receiver's albedo: the vertex's own, here
         rad = (rad * tf.receiver_albedo()).astype(rad.dtype)
     for n in notes:

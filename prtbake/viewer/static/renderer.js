@@ -11,10 +11,12 @@
 //
 // Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
 // the hit buffer (faces, barycentrics), 5 the per-vertex radiance, 6 and 7 vismap.js's (the
-// visibility maps and the compact lights' cell weights).
+// visibility maps and the compact lights' cell weights), 8 and 9 glossy.js's (L_in, the vertex table).
 
 import { cullBackFaces, viewProj } from "./camera.js";
+import { createCpcaMode } from "./cpca.js";
 import { capturePoints, floatTexture, program } from "./gl.js";
+import { createGlossy } from "./glossy.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
@@ -24,9 +26,10 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
 // (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
 // the float-texture transfer path even where the vertex attributes would do (?transfer=texture);
-// vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null).
+// vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null);
+// glossyBufs: per mode, its /api/glossy payload (a glossy mode) or null.
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
-                                 vismapBuf = null }) {
+                                 vismapBuf = null, glossyBufs = [] }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
                lastPath: null, frames: 0, times: [], drawMs: [] };
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
@@ -156,6 +159,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
 
   // -- transfers (one texture per mode) ---------------------------------------------------------
   const modes = scene.modes.map((m, i) => {
+    if (m.compressed) return createCpcaMode(gl, m, transferBufs[i], nv, maxTex);  // clusters, weights, bases
     const K = m.texels_per_channel;
     const per = (m.coloured ? 3 : 1) * K;
     const texels = nv * per;
@@ -192,6 +196,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     return mode;
   });
 
+  // a glossy mode's specular pass (glossy.js); null for the others
+  const glossy = modes.map((m, i) => (m.glossy ? createGlossy({ gl, nv, mode: m, buf: glossyBufs[i], maxTex }) : null));
+
   // -- lighting ---------------------------------------------------------------------------------
   const nl = light.n_bands;
   const L = Float64Array.from(light.coeffs);  // (nl^2, 3) row-major, SH frame
@@ -211,6 +218,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const Lr = sh.rotateCoeffs(D, L, nl);
     rs.Rotated = Lr;
     rs.R = Array.from(R);
+    if (glossy[st.mode]) glossy[st.mode].setLight(Lr, nl);
     const m = modes[st.mode];
     const cUse = Math.min(m.n_bands, nl) ** 2;  // the double product's common bands
     const stride = m.path === "attributes" ? m.K : Kmax;
@@ -218,7 +226,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     for (let ch = 0; ch < 3; ++ch) {
       for (let i = 0; i < cUse; ++i) data[(ch * stride) * 4 + i] = Lr[i * 3 + ch];
     }
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.project(Lr, cUse);
+    } else if (m.path === "attributes") {
       rs.lightUniform = data;
     } else {
       gl.activeTexture(gl.TEXTURE1);
@@ -232,7 +242,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   function radiancePass() {
     const m = modes[st.mode];
     gl.useProgram(m.prog.p);
-    if (m.path === "attributes") {
+    if (m.path === "cpca") {
+      m.bind();
+    } else if (m.path === "attributes") {
       gl.uniform4fv(m.prog.u.uL, rs.lightUniform);
     } else {
       gl.activeTexture(gl.TEXTURE0);
@@ -280,17 +292,22 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    ensureHitTarget(w, h);
+    // a glossy mode draws its moving-camera frames from a half-resolution hit buffer (st.lod)
+    const gpass = glossy[st.mode];
+    const gHalf = gpass !== null && st.forcePath === null && st.lod && performance.now() < st.movingUntil;
+    const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
+    ensureHitTarget(hw, hh);
     const cull = cullNow();
     const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
     const moved = camKey !== rs.camKey;
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
-    const path = (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+    // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
+    const path = gpass ? "deferred" : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
       (rs.hitKey === camKey || !moved ? "deferred" : "forward");
     if (path === "deferred" && rs.hitKey !== camKey) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
-      gl.viewport(0, 0, w, h);
+      gl.viewport(0, 0, hw, hh);
       gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
       gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
       gl.clearBufferfv(gl.DEPTH, 0, new Float32Array([1]));
@@ -309,10 +326,10 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
     const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
-    const lod = moving && st.lod;
-    const coarse = proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
+    const lod = gpass ? gHalf : moving && st.lod;
+    const coarse = !gpass && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
-    rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : path;
+    rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : `${path}${lod ? "-half" : ""}`;
     // M = R^T P (column-major for GL) for the background
     const R = rs.R;
     const M = new Float32Array(9);
@@ -349,7 +366,17 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.bindVertexArray(fullVao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
     }
-    if (path === "deferred") {
+    if (path === "deferred" && gpass) {
+      gl.disable(gl.DEPTH_TEST);
+      fullScreen(1);  // the background everywhere, then the mesh pixels over it
+      gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift });
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
+    } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
       fullScreen(0);
     } else {

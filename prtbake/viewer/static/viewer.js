@@ -24,6 +24,7 @@
 //   lod.js       the coarse proxy of a large mesh (vertex clustering)
 //   camera.js    the pinhole camera: view-projection, orbit, dolly, the culling rule
 //   renderer.js  every GL resource and the passes that draw a frame
+//   glossy.js    a glossy transfer's specular lobe per fragment
 //   controls.js  the panel, the mouse and the frame loop
 //   vismap.js    compact lights through the baked visibility maps (sharp shadows)
 //   api.js       the hook window.prtbakeView
@@ -59,6 +60,7 @@ async function main() {
   const transferBufs = await Promise.all(scene.modes.map((m) => fetchBytes(m.url.replace(/^\//, ""))));
   const vismapBuf = scene.visibility && scene.lights && scene.lights.length
     ? await fetchBytes(scene.visibility.url.replace(/^\//, "")) : null;
+  const glossyBufs = await Promise.all(scene.modes.map((m) => (m.glossy ? fetchBytes(m.glossy.url.replace(/^\//, "")) : null)));
 
   const canvas = document.getElementById("view");
   const gl = createContext(canvas, showError);
@@ -80,7 +82,8 @@ async function main() {
   if (sizeParam && /^\d+x\d+$/.test(sizeParam)) st.fixedSize = sizeParam.split("x").map(Number);
 
   const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st,
-                                    forceTexture: url.searchParams.get("transfer") === "texture", vismapBuf });
+                                    forceTexture: url.searchParams.get("transfer") === "texture", vismapBuf,
+                                    glossyBufs });
   const panel = createPanel({ doc: document, st, renderer });
   const loop = createLoop({ st, renderer, panel });
   const api = createApi({ st, scene, renderer, loop, panel, sh });
