@@ -5,9 +5,9 @@ A glTF material's ``pbrMetallicRoughness`` gives ``roughnessFactor`` and
 one material per mesh (:class:`prtbake.glossy.Material`): all the materials
 the asset uses must agree, or ``--roughness`` / ``--metallic`` override
 them.  A ``metallicRoughnessTexture`` is not read (the factors are used,
-and a note says so); transmission, clearcoat, emission (and the other
-extensions that change the appearance) are named in a note, never dropped
-silently.  Other formats carry no such material: there ``--roughness`` is
+and a note says so).  Transmission, clearcoat, emission and the other
+properties no bake models are named by the mesh loader's notes
+(:func:`prtbake.material_files.gltf_material_notes`), once for every mode.  Other formats carry no such material: there ``--roughness`` is
 needed and ``--metallic`` defaults to 0.
 """
 
@@ -18,15 +18,7 @@ from pathlib import Path
 from .errors import PrtbakeError
 from .glossy import Material
 
-__all__ = ["UNMODELLED_EXTENSIONS", "glossy_material"]
-
-#: glTF material extensions that change what a surface looks like and that the baker does not model
-UNMODELLED_EXTENSIONS = {
-    "KHR_materials_transmission": "transmission", "KHR_materials_clearcoat": "clearcoat",
-    "KHR_materials_emissive_strength": "emission", "KHR_materials_volume": "volume",
-    "KHR_materials_sheen": "sheen", "KHR_materials_specular": "specular colour",
-    "KHR_materials_iridescence": "iridescence", "KHR_materials_anisotropy": "anisotropy",
-}
+__all__ = ["glossy_material"]
 
 
 def _gltf_tree(path: Path) -> dict:
@@ -39,7 +31,7 @@ def glossy_material(mesh_path, roughness=None, metallic=None, log=None) -> Mater
     """The :class:`~prtbake.glossy.Material` of a glossy bake of ``mesh_path``.
 
     ``roughness`` / ``metallic`` (floats or None) override the asset's;
-    ``log`` receives one-line notes (the material used, what is not modelled).
+    ``log`` receives one-line notes (the material used, a roughness texture not read).
     Raises :class:`PrtbakeError` naming what is missing or ambiguous.
     """
     path = Path(mesh_path)
@@ -60,11 +52,6 @@ def glossy_material(mesh_path, roughness=None, metallic=None, log=None) -> Mater
             name = mat.get("name", f"#{i}")
             if "metallicRoughnessTexture" in pbr:
                 notes.append(f"material {name!r}: its metallicRoughnessTexture is not read (the factors are used)")
-            for ext, what in UNMODELLED_EXTENSIONS.items():
-                if ext in (mat.get("extensions") or {}):
-                    notes.append(f"material {name!r}: {what} ({ext}) is not modelled")
-            if any(float(x) > 0 for x in mat.get("emissiveFactor", [0, 0, 0])):
-                notes.append(f"material {name!r}: emission (emissiveFactor) is not modelled")
         if not used:
             pairs.add((1.0, 1.0))  # the glTF default material
         if len(pairs) > 1 and (r is None or m is None):

@@ -203,6 +203,18 @@ def test_cli_bake_prints_material_notes_and_records_them(tmp_path, capsys):
     assert tf.meta["albedo"] == "texture" and "transmission" in tf.meta["material_notes"][0]
 
 
+def test_cli_glossy_bake_names_an_unmodelled_material_once(tmp_path, capsys):
+    from prtbake.cli import main
+
+    extra = {"extensions": {"KHR_materials_transmission": {"transmissionFactor": 1.0}}}
+    p = _quad_gltf(tmp_path / "q.gltf", _ramp(), texcoord=0, material_extra=extra)
+    out = tmp_path / "q.npz"
+    assert main(["bake", str(p), "-o", str(out), "--bands", "2", "--samples", "16", "--mode", "glossy",
+                 "--roughness", "0.5"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("transmission") == 1, err
+
+
 def test_cli_texture_bake_of_an_untextured_mesh_is_refused(tmp_path, capsys):
     from prtbake.cli import main
 
