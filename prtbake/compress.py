@@ -88,6 +88,7 @@ __all__ = [
     "MAX_ITER",
     "REFINE",
     "band_metric",
+    "matrix_metric",
     "albedo_scale",
     "ZERO_VARIANCE",
     "CompressedTransfer",
@@ -173,6 +174,11 @@ class CompressedTransfer:
         Per-vertex, per-channel factor of a coloured transfer (its albedo):
         the clusters hold the transfer divided by it, and relighting
         multiplies it back (see :func:`compress`'s ``albedo``).
+    matrix : bool
+        The rows are glossy transfer matrices (c, c) flattened row-major
+        (m = c², ``channels`` 1): relighting gives the incident radiance
+        L_in = M L, (v, c, 3), instead of exit radiance (see
+        :func:`compress`'s ``matrix``).
     """
 
     cluster: np.ndarray
@@ -183,6 +189,7 @@ class CompressedTransfer:
     scale: np.ndarray | None = None
     weight_bits: int = 32
     weight_step: np.ndarray | None = None
+    matrix: bool = False
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
     _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
@@ -201,13 +208,16 @@ class CompressedTransfer:
 
     @property
     def n_coeffs(self) -> int:
-        """c, the SH coefficients per channel."""
-        return int(self.means.shape[1] // self.channels)
+        """c, the SH coefficients per channel (of a matrix's rows and columns)."""
+        m = int(self.means.shape[1])
+        return math.isqrt(m) if self.matrix else m // self.channels
 
     @property
     def shape(self) -> tuple:
-        """Shape of the transfer it stands for: (v, c) or (v, 3, c)."""
+        """Shape of the transfer it stands for: (v, c), (v, 3, c), or (v, c, c) for a matrix."""
         v, c = self.n_vertices, self.n_coeffs
+        if self.matrix:
+            return (v, c, c)
         return (v, c) if self.channels == 1 else (v, 3, c)
 
     @property
@@ -238,6 +248,8 @@ class CompressedTransfer:
         v = self.weights.shape[0] if self.weights.ndim == 2 else -1
         if self.channels not in (1, 3):
             raise PrtbakeError(f"{name}: channels must be 1 or 3, got {self.channels}")
+        if self.matrix and (self.channels != 1 or self.scale is not None):
+            raise PrtbakeError(f"{name}: a compressed matrix has one channel and no albedo factor")
         if self.weights.ndim != 2 or self.weights.dtype != np.float32:
             raise PrtbakeError(f"{name}: weights must be (v, P) float32, got {self.weights.dtype} "
                                f"{self.weights.shape}")
@@ -321,22 +333,53 @@ class CompressedTransfer:
 
         K, P, m = self.basis.shape
         rows = np.concatenate([self.means[:, None, :], self.basis], axis=1).reshape(K * (P + 1), m)
+        if self.matrix:
+            return self._project_matrix(rows, light_coeffs, rotation)
         if self.channels == 3:
             rows = rows.reshape(K * (P + 1), 3, m // 3)
         G = relight(rows.astype(np.float64), light_coeffs, rotation, on_mismatch=on_mismatch)
         return G.reshape(G.shape[:-2] + (K, P + 1, 3)).astype(np.float32)
 
+    def _project_matrix(self, rows, light_coeffs, rotation) -> np.ndarray:
+        """(K, P + 1, 3c) or (R, K, P + 1, 3c): each cluster's mean and basis matrices applied to the light.
+
+        Entry [k, p, 3i + ch] is (B_kp L)_i of channel ch, so that a vertex's
+        [1, w] @ G[k] is its L_in = M L laid out as (c, 3).  The light must
+        have at least c coefficients: the first c are used, exact for the
+        matrix (its columns stop at band n − 1).
+        """
+        from .relight import rotate_light
+
+        K, P1 = self.n_clusters, self.n_pca + 1
+        c = self.n_coeffs
+        L = np.asarray(light_coeffs, dtype=np.float64)
+        if L.ndim != 2 or L.shape[1] != 3 or L.shape[0] < c:
+            raise ValueError(f"light_coeffs must have shape (c', 3) with c' >= {c} (the matrix's bands), "
+                             f"got {L.shape}")
+        L = L[:c]
+        if rotation is not None:
+            L = rotate_light(L, rotation)  # (c, 3) or (R, c, 3)
+        B = rows.astype(np.float64).reshape(K * P1 * c, c)
+        if L.ndim == 3:
+            G = np.einsum("xj,rjn->rxn", B, L).reshape(L.shape[0], K, P1, 3 * c)
+        else:
+            G = (B @ L).reshape(K, P1, 3 * c)
+        return G.astype(np.float32)
+
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
-        """Exit radiance per vertex from the compressed form, as :func:`prtbake.relight.relight`.
+        """Exit radiance per vertex from the compressed form, as :func:`prtbake.relight.relight`; for a
+        matrix, the incident radiance L_in = M (D L) as :func:`prtbake.glossy.incident_radiance`.
 
         Returns
         -------
-        (v, 3) float32, or (R, v, 3) for R rotations.
+        (v, 3) float32, or (R, v, 3) for R rotations; a matrix's (v, c, 3), or (R, v, c, 3).
         """
         G = self.project_light(light_coeffs, rotation, on_mismatch=on_mismatch)
         if G.ndim == 4:
-            return np.stack([self._scaled(self._expand(g)) for g in G])
-        return self._scaled(self._expand(G))
+            out = np.stack([self._scaled(self._expand(g)) for g in G])
+        else:
+            out = self._scaled(self._expand(G))
+        return out.reshape(out.shape[:-1] + (self.n_coeffs, 3)) if self.matrix else out
 
     def _scaled(self, out: np.ndarray) -> np.ndarray:
         if self.scale is not None:
@@ -349,9 +392,9 @@ class CompressedTransfer:
         Each output row is written by exactly one product, so the result does
         not depend on the thread count.
         """
-        v = self.n_vertices
+        v, width = self.n_vertices, G.shape[-1]
         if self._order()[0] is None:  # in cluster order already: the products write the result itself
-            out = np.zeros((v, 3), dtype=np.float32)
+            out = np.zeros((v, width), dtype=np.float32)
             self._products_and_gather(G, out, None)
             return out
         # the cluster-order scratch is kept between relights: faulting in 12 bytes a vertex of fresh pages
@@ -359,10 +402,10 @@ class CompressedTransfer:
         # the same object finds it taken and uses its own
         owned = self._scratch_lock.acquire(blocking=False)
         try:
-            if owned and self._scratch is None:
-                self._scratch = np.zeros((v, 3), dtype=np.float32)
-            sorted_out = self._scratch if owned else np.zeros((v, 3), dtype=np.float32)
-            out = np.zeros((v, 3), dtype=np.float32)
+            if owned and (self._scratch is None or self._scratch.shape[1] != width):
+                self._scratch = np.zeros((v, width), dtype=np.float32)
+            sorted_out = self._scratch if owned else np.zeros((v, width), dtype=np.float32)
+            out = np.zeros((v, width), dtype=np.float32)
             self._products_and_gather(G, sorted_out, out)
         finally:
             if owned:
@@ -397,6 +440,8 @@ class CompressedTransfer:
         x = self.means[k].astype(np.float64)
         x += np.einsum("vp,vpm->vm", self.weights[idx].astype(np.float64), self.basis[k].astype(np.float64))
         x = x.astype(np.float32)
+        if self.matrix:
+            return x.reshape(len(idx), self.n_coeffs, self.n_coeffs)
         if self.channels == 1:
             return x
         x = x.reshape(len(idx), 3, -1)
@@ -651,7 +696,8 @@ def band_metric(lights, channels: int = 1) -> np.ndarray:
 
 
 def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, refine: int = REFINE,
-             albedo=None, weight_bits: int = 32, notes: list | None = None) -> CompressedTransfer:
+             albedo=None, weight_bits: int = 32, notes: list | None = None,
+             matrix: bool = False) -> CompressedTransfer:
     """CPCA of a transfer: ``clusters`` clusters of ``pca`` principal directions each.
 
     Parameters
@@ -682,6 +728,11 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
         (:func:`quantise_weights`).
     notes : list, optional
         Receives one-line notes about what was adjusted.
+    matrix : bool
+        ``transfer`` is a glossy transfer's (v, c, c) matrices: they are
+        clustered as (v, c²) rows (row-major, so row i of M is values
+        i·c .. i·c + c − 1), and the result relights to L_in = M L
+        (:attr:`CompressedTransfer.matrix`).  Use :func:`matrix_metric`.
 
     Returns
     -------
@@ -695,9 +746,11 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
     """
     from .parallel import one_blas_thread
 
-    X, ch = _flat(transfer)
+    X, ch = _flat(_matrix_rows(transfer) if matrix else transfer)
     v, m = X.shape
     scale = None
+    if matrix and albedo is not None:
+        raise ValueError("albedo factors a coloured (v, 3, c) transfer, not a matrix")
     if albedo is not None:
         if ch != 3:
             raise ValueError("albedo factors a coloured (v, 3, c) transfer only")
@@ -742,8 +795,29 @@ def compress(transfer, clusters: int, pca: int, *, seed: int = 0, metric=None, r
                     d = (X[rows].astype(np.float64) - means[k]) * w
                     weights[rows] = (d @ Bw.T).astype(np.float32)
     ct = CompressedTransfer(cluster=ids.astype(_id_dtype(K_eff)), weights=weights, means=means, basis=stored,
-                            channels=ch, scale=scale)
+                            channels=ch, scale=scale, matrix=bool(matrix))
     return quantise_weights(ct, weight_bits)
+
+
+def _matrix_rows(matrix) -> np.ndarray:
+    """(v, c²) row-major view of (v, c, c) glossy transfer matrices (no copy for a contiguous array)."""
+    M = np.asarray(matrix)
+    if M.ndim != 3 or M.shape[1] != M.shape[2]:
+        raise ValueError(f"matrix must have shape (v, c, c), got {M.shape}")
+    return M.reshape(M.shape[0], -1)
+
+
+def matrix_metric(lights) -> np.ndarray:
+    """(c²,) weights of a flattened matrix's values: value (i, j) gets column j's :func:`band_metric` weight.
+
+    The error of L_in = M L under a uniformly random rotation of a light is
+    Σ_i Σ_l A_l Σ_{j in band l} ΔM_ij² (the rotation makes the light's
+    coefficients uncorrelated, each of band l with mean square A_l), so
+    scaling column j by √A_band(j) is :func:`band_metric`'s argument again,
+    with every row i of M counted alike, as L_in's RMSE counts them.
+    """
+    w = band_metric(lights, 1)
+    return np.tile(w, w.shape[0])
 
 
 #: an albedo below this (float16's smallest normal number) is stored as 0: the channel's transfer,
@@ -874,7 +948,7 @@ def cluster_grid(v: int, max_clusters: int = 256) -> list:
 
 def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, metric=None,
                           refine: int = REFINE, albedo=None, clusters=None, max_clusters: int = 256,
-                          weight_bits=32) -> SizeChoice:
+                          weight_bits=32, matrix: bool = False) -> SizeChoice:
     """The smallest stored CPCA form whose worst relit error over ``lights`` is at most ``tol``.
 
     Two passes.  First every K of ``clusters`` (default :func:`cluster_grid`)
@@ -901,17 +975,28 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         every (K, P) is then a candidate at each width, with its own bytes
         and error (the clustering is shared, only the weights' rounding
         differs).
+    matrix : bool
+        ``transfer`` is (v, c, c) glossy matrices (:func:`compress`'s
+        ``matrix``): the error is then that of the incident radiance L_in
+        (relative RMSE over vertices, coefficients and channels).
     """
     from .relight import relight
 
-    X, ch = _flat(transfer)
+    X, ch = _flat(_matrix_rows(transfer) if matrix else transfer)
     v, m = X.shape
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (tol > 0 and math.isfinite(tol)):
         raise ValueError(f"tol must be a positive number, got {tol!r}")
     if not lights:
         raise ValueError("lights must hold at least one light")
-    T = X if ch == 1 else X.reshape(v, 3, m // 3)
-    refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
+    if matrix:
+        from .glossy import incident_radiance
+
+        T = X.reshape(v, math.isqrt(m), math.isqrt(m))
+        refs = [incident_radiance(T, np.asarray(L, dtype=np.float64)).reshape(v, -1).astype(np.float64)
+                for L in lights]
+    else:
+        T = X if ch == 1 else X.reshape(v, 3, m // 3)
+        refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
     full = 4 * v * m
     ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
     extra = 0 if albedo is None else 6 * v  # the float16 albedo factor
@@ -925,7 +1010,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             P_max += 1
         if stored_bytes(v, K, 0, m, widths[0]) + extra >= full:
             continue
-        base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo)
+        base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo, matrix=matrix)
         for bits in widths:
             # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
             errs = _errors_by_pca(quantise_weights(base, bits), refs, lights)
@@ -938,7 +1023,8 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
 
     def final(K, P, bits):
         if (K, P) not in refined:
-            refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo)
+            refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo,
+                                       matrix=matrix)
         ct = quantise_weights(refined[(K, P)], bits)
         e = float(_errors_by_pca(ct, refs, lights)[P])
         grid.append((K, ct.n_clusters, P, ct.nbytes, e, True, bits))
@@ -966,6 +1052,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
 # files
 # ----------------------------------------------------------------------------
 _KEYS = ("cpca_cluster", "cpca_weights", "cpca_means", "cpca_basis")
+_MATRIX_KEYS = ("cpcm_cluster", "cpcm_weights", "cpcm_means", "cpcm_basis")
 _MESH_KEYS = ("vertices", "faces", "normals", "albedo", "vertex_node", "vertex_index")
 
 
@@ -976,7 +1063,9 @@ class CompressedTransferFile(TransferFile):
     It carries the mesh arrays and meta of a transfer file (the meta adds
     ``compression``), validates the compressed arrays, and relights itself
     from the compressed form: :func:`prtbake.relight.relight_transfer` calls
-    :meth:`relight`.
+    :meth:`relight`.  A glossy file's ``matrix`` is a :class:`CompressedTransfer`
+    of its matrices (``matrix`` True), relit to L_in by
+    :func:`prtbake.glossyrender.relight_glossy` from that form.
     """
 
     @property
@@ -1000,6 +1089,16 @@ class CompressedTransferFile(TransferFile):
             raise PrtbakeError(f"{where}: faces has shape {self.faces.shape}, expected (f, 3)")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise PrtbakeError(f"{where}: faces index vertices out of range")
+        glossy = self.meta.get("mode") == "glossy"
+        if glossy != (self.matrix is not None):
+            raise PrtbakeError(f"{where}: a glossy transfer needs its compressed matrix, and only a glossy one has one")
+        if glossy:
+            mt = self.matrix
+            if not isinstance(mt, CompressedTransfer) or not mt.matrix:
+                raise PrtbakeError(f"{where}: a compressed glossy transfer's matrix must be a compressed matrix")
+            mt.validate(f"{where} (matrix)")
+            if mt.n_vertices != v or mt.n_coeffs != c:
+                raise PrtbakeError(f"{where}: the compressed matrix is {mt.shape}, expected ({v}, {c}, {c})")
         return self
 
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
@@ -1009,7 +1108,7 @@ class CompressedTransferFile(TransferFile):
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
                            seed: int = 0, refine: int = REFINE, factor_albedo: bool = True,
-                           weight_bits=None, sort_vertices: bool = False):
+                           weight_bits=None, sort_vertices: bool = False, matrix_clusters=None, matrix_pca=None):
     """Compress a loaded :class:`prtbake.transfer.TransferFile`: explicit (clusters, pca) or the smallest
     size meeting ``tol``.
 
@@ -1022,6 +1121,11 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     the smallest of 8 and 16 bits meeting it) is how the weights are stored.
     ``sort_vertices``: store the mesh in cluster order
     (:func:`sort_vertices_by_cluster`).
+
+    A glossy file's matrices are compressed too, as (v, c²) rows under
+    :func:`matrix_metric` (``matrix_clusters`` and ``matrix_pca``, default
+    ``clusters`` and ``pca``; or the smallest size whose L_in error meets
+    ``tol``); ``meta["compression"]["matrix"]`` describes them.
 
     Returns
     -------
@@ -1041,31 +1145,59 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     metric = band_metric(lights, ch)
     albedo = tf.albedo if ch == 3 and factor_albedo else None
     notes: list = []
-    if tol is None:
-        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, albedo=albedo,
-                      weight_bits=DEFAULT_WEIGHT_BITS if weight_bits is None else weight_bits, notes=notes)
-        from .relight import relight
-
-        err = max(relit_error(relight(T, L, on_mismatch="ignore"), ct.relight(L, on_mismatch="ignore"))
-                  for L in lights)
-        met = None
-    else:
-        choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine, albedo=albedo,
-                                       weight_bits=(8, 16) if weight_bits is None else weight_bits)
-        ct, err, met = choice.compressed, choice.error, choice.met
-        if choice.note:
-            notes.append(choice.note)
+    ct, err, met = _compress_part(T, clusters, pca, tol, lights, metric, seed=seed, refine=refine, albedo=albedo,
+                                  weight_bits=weight_bits, notes=notes)
+    mt, minfo = None, None
+    if tf.matrix is not None:
+        mmetric = matrix_metric(lights)
+        mnotes: list = []
+        mt, merr, mmet = _compress_part(tf.matrix, clusters if matrix_clusters is None else matrix_clusters,
+                                        pca if matrix_pca is None else matrix_pca, tol, lights, mmetric, seed=seed,
+                                        refine=refine, albedo=None, weight_bits=weight_bits, notes=mnotes,
+                                        matrix=True)
+        notes.extend(f"glossy matrix: {n}" for n in mnotes)
+        minfo = {"clusters": mt.n_clusters, "pca": mt.n_pca, "weight_bits": mt.weight_bits,
+                 "stored_bytes": mt.nbytes, "uncompressed_bytes": 4 * int(np.prod(mt.shape)),
+                 "layout": "rows of M (c, c) flattened row-major; relit to L_in = M L",
+                 "metric": "matrix_metric: column j weighted by the band_metric of its band",
+                 "error": "relative RMSE of L_in (v, c, 3) against the uncompressed matrix's, worst over the lights",
+                 "relit_error": float(merr), "tol_met": mmet}
     meta = dict(tf.meta)
     meta["compression"] = {"method": METHOD, "clusters": ct.n_clusters, "pca": ct.n_pca, "channels": ct.channels,
                            "weight_bits": ct.weight_bits,
                            "albedo_factored": ct.scale is not None, "stored_bytes": ct.nbytes, "uncompressed_bytes": 4 * int(np.prod(ct.shape)),
                            "seed": int(seed), "refine": int(refine), "metric": [float(x) for x in metric],
                            "lights": light_label or f"{len(lights)} given lights", "relit_error": float(err),
-                           "tol": None if tol is None else float(tol), "tol_met": met}
+                           "tol": None if tol is None else float(tol), "tol_met": met,
+                           **({} if minfo is None else {"matrix": minfo})}
     ctf = CompressedTransferFile(transfer=ct, vertices=tf.vertices, faces=tf.faces, normals=tf.normals,
                                  albedo=tf.albedo, vertex_node=tf.vertex_node, vertex_index=tf.vertex_index,
-                                 meta=meta).validate()
+                                 meta=meta, matrix=mt).validate()
     return (sort_vertices_by_cluster(ctf) if sort_vertices else ctf), notes
+
+
+def _compress_part(T, clusters, pca, tol, lights, metric, *, seed, refine, albedo, weight_bits, notes,
+                   matrix: bool = False):
+    """(compressed, worst error over the lights, tol met or None) of a transfer, or of glossy matrices."""
+    if tol is None:
+        ct = compress(T, clusters, pca, seed=seed, metric=metric, refine=refine, albedo=albedo,
+                      weight_bits=DEFAULT_WEIGHT_BITS if weight_bits is None else weight_bits, notes=notes,
+                      matrix=matrix)
+        if matrix:
+            from .glossy import incident_radiance
+
+            err = max(relit_error(incident_radiance(T, L), ct.relight(L)) for L in lights)
+        else:
+            from .relight import relight
+
+            err = max(relit_error(relight(T, L, on_mismatch="ignore"), ct.relight(L, on_mismatch="ignore"))
+                      for L in lights)
+        return ct, err, None
+    choice = compress_to_tolerance(T, tol, lights, seed=seed, metric=metric, refine=refine, albedo=albedo,
+                                   weight_bits=(8, 16) if weight_bits is None else weight_bits, matrix=matrix)
+    if choice.note:
+        notes.append(choice.note)
+    return choice.compressed, choice.error, choice.met
 
 
 def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferFile:
@@ -1090,6 +1222,10 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     sct = CompressedTransfer(cluster=ct.cluster[order], weights=ct.weights[order], means=ct.means, basis=ct.basis,
                              channels=ct.channels, scale=None if ct.scale is None else ct.scale[order],
                              weight_bits=ct.weight_bits, weight_step=ct.weight_step)
+    mt = ctf.matrix
+    if mt is not None:  # the matrix's own clusters differ: its relight gathers back into (the new) vertex order
+        mt = CompressedTransfer(cluster=mt.cluster[order], weights=mt.weights[order], means=mt.means,
+                                basis=mt.basis, weight_bits=mt.weight_bits, weight_step=mt.weight_step, matrix=True)
     vertices, faces = np.asarray(ctf.vertices)[order], inverse[np.asarray(ctf.faces)]
     meta = dict(ctf.meta)
     meta["compression"] = {**meta["compression"], "vertex_order": "cluster",
@@ -1098,7 +1234,7 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     return CompressedTransferFile(transfer=sct, vertices=vertices, faces=faces,
                                   normals=np.asarray(ctf.normals)[order], albedo=np.asarray(ctf.albedo)[order],
                                   vertex_node=np.asarray(ctf.vertex_node)[order],
-                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta).validate()
+                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta, matrix=mt).validate()
 
 
 def save_compressed(path, ctf) -> None:
@@ -1113,6 +1249,8 @@ def save_compressed(path, ctf) -> None:
     ctf.validate()
     if ctf.meta.get("mesh_hash") != mesh_hash(ctf.vertices, ctf.faces):
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
+    if path.suffix.lower() == ".glb" and ctf.matrix is not None:
+        raise PrtbakeError(f"-o {path}: a compressed glossy transfer is written as .npz only")
     if path.suffix.lower() == ".glb":
         from .compress_glb import compressed_glb_bytes
 
@@ -1126,6 +1264,7 @@ def save_compressed(path, ctf) -> None:
               "cpca_basis": ct.basis,
               **({} if ct.weight_step is None else {"cpca_weight_step": ct.weight_step}),
               **({} if ct.scale is None else {"cpca_scale": ct.scale}),
+              **({} if ctf.matrix is None else _matrix_arrays(ctf.matrix)),
               "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
               "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
               "normals": np.ascontiguousarray(ctf.normals, dtype=np.float64),
@@ -1135,6 +1274,12 @@ def save_compressed(path, ctf) -> None:
     with atomic_output(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, meta=np.array(meta), **arrays)
+
+
+def _matrix_arrays(mt: CompressedTransfer) -> dict:
+    """The npz arrays of a compressed glossy matrix (keys ``cpcm_*``, as the ``cpca_*`` of the vector)."""
+    return {"cpcm_cluster": mt.cluster, "cpcm_weights": mt.weight_codes(), "cpcm_means": mt.means,
+            "cpcm_basis": mt.basis, **({} if mt.weight_step is None else {"cpcm_weight_step": mt.weight_step})}
 
 
 def compressed_from_arrays(path, info: dict, *, cluster, codes, step, means, basis, scale) -> CompressedTransfer:
@@ -1176,7 +1321,19 @@ def load_compressed(path, z):
                                 step=z["cpca_weight_step"] if "cpca_weight_step" in z.files else None,
                                 means=z["cpca_means"], basis=z["cpca_basis"],
                                 scale=z["cpca_scale"] if "cpca_scale" in z.files else None)
-    ctf = CompressedTransferFile(transfer=ct, meta=meta, **{k: z[k] for k in _MESH_KEYS}).validate(path)
+    mt = None
+    if meta.get("mode") == "glossy":
+        minfo = info.get("matrix")
+        lacking = [k for k in _MATRIX_KEYS if k not in z.files]
+        if not isinstance(minfo, dict) or lacking:
+            raise PrtbakeError(f"{path}: a compressed glossy transfer without its compressed matrix "
+                               f"(no {', '.join(lacking) or 'meta compression.matrix'})")
+        mt = compressed_from_arrays(path, {**minfo, "channels": 1}, cluster=z["cpcm_cluster"],
+                                    codes=z["cpcm_weights"],
+                                    step=z["cpcm_weight_step"] if "cpcm_weight_step" in z.files else None,
+                                    means=z["cpcm_means"], basis=z["cpcm_basis"], scale=None)
+        mt.matrix = True
+    ctf = CompressedTransferFile(transfer=ct, meta=meta, matrix=mt, **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")
     return ctf

@@ -4,7 +4,8 @@ Per light (and rotation R of it, the SH rotation D(R) of the coefficients):
 
 * per vertex, the diffuse radiance T · (D L) (:func:`prtbake.relight.relight`;
   the transfer carries the diffuse albedo) and the incident radiance
-  L_in = M (D L), (v, c, 3) (:func:`prtbake.glossy.incident_radiance`);
+  L_in = M (D L), (v, c, 3) (:func:`prtbake.glossy.incident_radiance`, or
+  :meth:`prtbake.compress.CompressedTransfer.relight` of a compressed file);
 * per pixel, both interpolated barycentrically at the primary hit, the
   shading normal n likewise (normalised), the reflection r of the direction
   to the eye about n, and the specular F0 Σ ĝ_l y_lm(r) L_in,lm
@@ -59,6 +60,10 @@ def relight_glossy(tf, light_coeffs, rotation=None, *, on_sharp: str = "warn") -
         L = rotate_light(L, rotation)
     if on_sharp != "ignore":
         check_lobe(n, mat.roughness, on_sharp=on_sharp)
+    if hasattr(tf.matrix, "project_light"):
+        # a compressed file (prtbake.compress): both terms from the compressed form, K·(P + 1) products of
+        # the light per term and P multiply-adds per vertex, no matrix decompressed
+        return GlossyRelit(diffuse=tf.transfer.relight(L, on_mismatch="ignore"), incident=tf.matrix.relight(L))
     return GlossyRelit(diffuse=relight(tf.transfer, L), incident=incident_radiance(tf.matrix, L))
 
 

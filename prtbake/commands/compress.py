@@ -48,6 +48,10 @@ def add_compress_arguments(p):
     p.add_argument("--weight-bits", type=int, default=None, metavar="{8,16,32}",
                    help="store the per-vertex weights as 8- or 16-bit codes with a step per cluster, or float32 "
                         "(default 16 with --clusters/--pca; with --tol, whichever of 8 and 16 is smaller)")
+    p.add_argument("--matrix-clusters", type=int, default=None, metavar="K",
+                   help="glossy transfer: clusters of the matrices (default --clusters)")
+    p.add_argument("--matrix-pca", type=int, default=None, metavar="P",
+                   help="glossy transfer: basis matrices per cluster (default --pca)")
     p.add_argument("--sort-vertices", action="store_true",
                    help="store the mesh's vertices in cluster order (vertex_index still maps them to the source): "
                         "relighting then needs no gather back into vertex order")
@@ -76,7 +80,8 @@ def check_compress_arguments(clusters, pca, tol, seed, refine, weight_bits=None)
 
 
 def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, probe_flip=False,
-                      probe_convention=None, weight_bits=None, sort_vertices=False, log=print):
+                      probe_convention=None, weight_bits=None, sort_vertices=False, matrix_clusters=None,
+                      matrix_pca=None, log=print):
     """Compress a loaded transfer and write it atomically to ``out``; print a summary and any notes."""
     from ..compress import REFINE, TURNS, CompressedTransferFile, compress_transfer_file, save_compressed, turned
 
@@ -93,9 +98,22 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
     values = int(np.prod(tf.transfer.shape[1:]))
     if pca is not None and pca > values:
         raise PrtbakeError(f"--pca {pca} is more than the {values} values per vertex")
+    glossy = getattr(tf, "matrix", None) is not None
+    if not glossy and (matrix_clusters is not None or matrix_pca is not None):
+        raise PrtbakeError("--matrix-clusters and --matrix-pca take a glossy transfer (bake --mode glossy)")
+    if glossy:
+        if tol is not None and (matrix_clusters is not None or matrix_pca is not None):
+            raise PrtbakeError("give either --tol T or --matrix-clusters/--matrix-pca, not both")
+        mvalues = int(np.prod(tf.matrix.shape[1:]))
+        mp = pca if matrix_pca is None else matrix_pca
+        if mp is not None and not 0 <= mp <= mvalues:
+            raise PrtbakeError(f"--matrix-pca must be between 0 and the {mvalues} matrix values per vertex, got {mp}")
+        if matrix_clusters is not None and matrix_clusters < 1:
+            raise PrtbakeError(f"--matrix-clusters must be >= 1, got {matrix_clusters}")
     ctf, notes = compress_transfer_file(tf, clusters=clusters, pca=pca, tol=tol, lights=lights, light_label=label,
                                         seed=seed, refine=REFINE if refine is None else refine,
-                                        weight_bits=weight_bits, sort_vertices=sort_vertices)
+                                        weight_bits=weight_bits, sort_vertices=sort_vertices,
+                                        matrix_clusters=matrix_clusters, matrix_pca=matrix_pca)
     for n in notes:
         print(f"prtbake: note: {n}", file=sys.stderr)
     save_compressed(out, ctf)
@@ -105,6 +123,11 @@ def compress_and_save(tf, out, *, clusters, pca, tol, seed, refine, probe=None, 
         f"{c['stored_bytes'] / 1e6:.3g} MB of {c['uncompressed_bytes'] / 1e6:.3g} MB "
         f"({c['stored_bytes'] / c['uncompressed_bytes']:.1%}), relit error {c['relit_error']:.3g} "
         f"(worst over {c['lights']})")
+    if "matrix" in c:
+        m = c["matrix"]
+        log(f"glossy matrix: {m['clusters']} clusters x {m['pca']} pca ({m['weight_bits']}-bit weights): "
+            f"{m['stored_bytes'] / 1e6:.3g} MB of {m['uncompressed_bytes'] / 1e6:.3g} MB "
+            f"({m['stored_bytes'] / m['uncompressed_bytes']:.1%}), incident-radiance error {m['relit_error']:.3g}")
     log(f"wrote {out}")
     return ctf
 
@@ -119,13 +142,14 @@ def run(args) -> int:
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
-    if getattr(tf, "matrix", None) is not None:
-        raise PrtbakeError(f"{args.transfer}: a glossy transfer's matrix has no compressed form yet (docs/glossy.md)")
+    if getattr(tf, "matrix", None) is not None and out.suffix.lower() == ".glb":
+        raise PrtbakeError(f"-o {args.output}: a compressed glossy transfer is written as .npz only")
     if tf.textured:
         raise PrtbakeError(f"{args.transfer} is a texture bake (--albedo texture): compression does not keep its "
                            "texture yet; compress a bake made with --albedo vertex")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
                       probe_convention=args.probe_convention, weight_bits=args.weight_bits,
-                      sort_vertices=args.sort_vertices)
+                      sort_vertices=args.sort_vertices, matrix_clusters=args.matrix_clusters,
+                      matrix_pca=args.matrix_pca)
     return 0
