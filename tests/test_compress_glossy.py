@@ -205,3 +205,27 @@ def test_a_compressed_glossy_file_without_its_matrix_is_refused(tmp_path):
     np.savez(broken, **arrays)
     with pytest.raises(PrtbakeError, match="without its compressed matrix"):
         load_transfer(broken)
+
+
+def test_bake_compress_takes_a_glossy_bake(tmp_path):
+    import trimesh
+
+    obj = tmp_path / "s.obj"
+    trimesh.creation.icosphere(subdivisions=1).export(obj)
+    out = tmp_path / "g.npz"
+    assert main(["bake", str(obj), "-o", str(out), "--mode", "glossy", "--roughness", "0.6", "--bands", "3",
+                 "--samples", "16", "--quiet", "--compress", "3,2"]) == 0
+    ctf = load_transfer(tmp_path / "g.cpca.npz")
+    assert ctf.matrix.matrix and ctf.meta["compression"]["matrix"]["clusters"] == 3
+    assert load_transfer(out).matrix.shape == ctf.matrix.shape
+
+
+def test_viewer_glossy_payload_of_a_compressed_file_is_its_decompressed_matrices(tmp_path):
+    from prtbake.viewer.server import _glossy_payload
+
+    tf = load_transfer(_glossy_file(tmp_path))
+    ctf, _ = compress_transfer_file(tf, clusters=2, pca=1, matrix_pca=4, lights=turned(np.eye(9, 3), 1))
+    _, (body, _) = _glossy_payload(ctf, 0)
+    v = len(tf.vertices)
+    sent = np.frombuffer(body[:v * 81 * 4], dtype="<f4").reshape(v, 9, 9)
+    assert np.array_equal(sent, ctf.matrix.decompress())

@@ -251,8 +251,6 @@ def run(args) -> int:
         material = glossy_material(args.mesh, *material_args, log=log)
         if out.suffix.lower() != ".npz":
             raise PrtbakeError(f"-o {out}: a glossy transfer (c² floats a vertex) is saved as .npz only")
-        if compress is not None:
-            raise PrtbakeError("--compress does not take a glossy transfer yet (the matrix has no compressed form)")
     light = None
     probe_meta = None
     if args.probe is not None:

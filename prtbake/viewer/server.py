@@ -252,7 +252,9 @@ def _glossy_payload(tf, k: int):
     vert = np.zeros((v, 2, 4), dtype="<f4")
     vert[:, 0, :3] = tf.normals
     vert[:, 1, :3] = specular_colour(tf.albedo, mat.metallic)
-    body = np.ascontiguousarray(tf.matrix, dtype="<f4").tobytes() + vert.tobytes()
+    # the page's glossy shader reads whole matrices: a compressed file's are decompressed here, once at load
+    matrix = tf.matrix.decompress() if hasattr(tf.matrix, "decompress") else tf.matrix
+    body = np.ascontiguousarray(matrix, dtype="<f4").tobytes() + vert.tobytes()
     rec = {"url": f"/api/glossy/{k}.bin", "n_bands": tf.n_bands, "roughness": mat.roughness,
            "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist(),
            "layout": "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"}
