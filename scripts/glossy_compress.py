@@ -5,7 +5,7 @@
 
 For each probe (default Grace Cathedral and Kerner from ../shared/data/probes) the matrices are
 compressed as ``prtbake compress --probe PROBE`` does (``matrix_metric`` of the probe unturned and
-under 3 seeded rotations, seed 0; 8 CPCA refinement iterations; 16-bit weights), once per K with the
+under 3 seeded rotations, seed 0; 8 CPCA refinement iterations; 16- and 8-bit weights), once per K with the
 largest P of the grid, and each smaller P is that clustering's nested truncation (``truncated``:
 the clusters were refined for the largest P, so a smaller P is at most as good as compressing with
 it directly).  The errors are measured under the probe unturned and under 7 other seeded rotations
@@ -35,6 +35,8 @@ sys.path.insert(0, str(ROOT))
 
 CLUSTERS = (8, 16, 32, 64, 128)
 PCA = (4, 8, 12, 16, 24)
+#: the weights' storage, as `prtbake compress --weight-bits` (--tol chooses between 8 and 16)
+WEIGHT_BITS = (16, 8)
 
 
 def main(argv) -> int:
@@ -72,16 +74,16 @@ def main(argv) -> int:
             t0 = time.perf_counter()
             top = compress(M, K, max(PCA), metric=matrix_metric(fit_lights), refine=REFINE, matrix=True)
             secs = time.perf_counter() - t0
-            for P in PCA:
-                ct = quantise_weights(top.truncated(P), DEFAULT_WEIGHT_BITS)
+            for P, bits in ((P, bits) for P in PCA for bits in WEIGHT_BITS):
+                ct = quantise_weights(top.truncated(P), bits)
                 lin = [ct.relight(L).astype(np.float64) for L in test_lights]
                 e_lin = max(relit_error(r, a) for r, a in zip(refs, lin))
                 e_spec = max(relit_error(s, specular_radiance(a, n_sh, f0, gains)) for s, a in zip(spec_refs, lin))
-                row = {"probe": Path(probe).name, "K": ct.n_clusters, "P": P, "bytes": ct.nbytes,
+                row = {"probe": Path(probe).name, "K": ct.n_clusters, "P": P, "bits": bits, "bytes": ct.nbytes,
                        "bytes_ratio": ct.nbytes / M.nbytes, "total_ratio": (ct.nbytes + diff.nbytes) / total_full,
                        "lin": e_lin, "spec": e_spec, "compress_s_for_K": secs}
                 rows.append(row)
-                print(f"{row['probe']:22s} K={row['K']:4d} P={P:3d}  1/{1 / row['bytes_ratio']:6.1f} of the matrix "
+                print(f"{row['probe']:22s} K={row['K']:4d} P={P:3d} {bits:2d}-bit  1/{1 / row['bytes_ratio']:6.1f} of the matrix "
                       f"bytes (1/{1 / row['total_ratio']:5.1f} total)  L_in {e_lin:.4f}  spec {e_spec:.4f}",
                       flush=True)
     with open(out / "glossy_compress.csv", "w", newline="") as fh:
