@@ -348,17 +348,11 @@ class CompressedTransfer:
         have at least c coefficients: the first c are used, exact for the
         matrix (its columns stop at band n − 1).
         """
-        from .relight import rotate_light
+        from .glossy import matrix_light
 
         K, P1 = self.n_clusters, self.n_pca + 1
         c = self.n_coeffs
-        L = np.asarray(light_coeffs, dtype=np.float64)
-        if L.ndim != 2 or L.shape[1] != 3 or L.shape[0] < c:
-            raise ValueError(f"light_coeffs must have shape (c', 3) with c' >= {c} (the matrix's bands), "
-                             f"got {L.shape}")
-        L = L[:c]
-        if rotation is not None:
-            L = rotate_light(L, rotation)  # (c, 3) or (R, c, 3)
+        L = matrix_light(light_coeffs, c, rotation, what="the matrix")  # (c, 3) or (R, c, 3)
         B = rows.astype(np.float64).reshape(K * P1 * c, c)
         if L.ndim == 3:
             G = np.einsum("xj,rjn->rxn", B, L).reshape(L.shape[0], K, P1, 3 * c)

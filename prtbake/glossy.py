@@ -46,7 +46,8 @@ from . import sh
 
 __all__ = ["DIELECTRIC_F0", "LOBE_MODEL", "LOBE_LOSS_WARN", "Material", "LobeBandLimitWarning", "ggx_ndf",
            "reflection_lobe", "ggx_zonal", "lobe_gains", "lobe_band_loss", "check_lobe", "specular_colour",
-           "diffuse_colour", "reflect", "incident_radiance", "specular_radiance", "glossy_meta", "material_of"]
+           "diffuse_colour", "reflect", "matrix_light", "incident_radiance", "specular_radiance", "glossy_meta",
+           "material_of"]
 
 #: F0 of a dielectric in the glTF metallic-roughness model (4 % at normal incidence)
 DIELECTRIC_F0 = 0.04
@@ -207,6 +208,19 @@ def reflect(view_to_eye, normals) -> np.ndarray:
     v = np.asarray(view_to_eye, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     return 2.0 * np.einsum("ij,ij->i", n, v)[:, None] * n - v
+
+
+def matrix_light(light_coeffs, c: int, rotation=None, *, what: str = "the transfer") -> np.ndarray:
+    """The (c, 3) float64 SH-frame light a (c, c) matrix applies to: the first c of ``light_coeffs``
+    (c' ≥ c, exact for the matrix, B.25), turned by ``rotation`` ((3, 3), or (R, 3, 3) for (R, c, 3))."""
+    from .relight import rotate_light
+
+    L = np.asarray(light_coeffs, dtype=np.float64)
+    if L.ndim != 2 or L.shape[1] != 3 or L.shape[0] < c:
+        raise ValueError(f"light_coeffs must have shape (c', 3) with c' >= {c} ({what}'s {math.isqrt(c)} bands), "
+                         f"got {L.shape}")
+    L = L[:c]
+    return L if rotation is None else rotate_light(L, rotation)
 
 
 def incident_radiance(matrix, light_coeffs) -> np.ndarray:

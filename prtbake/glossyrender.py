@@ -20,8 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .frames import sh_frame_matrix
-from .glossy import check_lobe, incident_radiance, lobe_gains, material_of, reflect, specular_colour, \
-    specular_radiance
+from .glossy import check_lobe, incident_radiance, lobe_gains, material_of, matrix_light, reflect, \
+    specular_colour, specular_radiance
 
 __all__ = ["GlossyRelit", "relight_glossy", "render_glossy", "PIXEL_BLOCK"]
 
@@ -44,20 +44,14 @@ def relight_glossy(tf, light_coeffs, rotation=None, *, on_sharp: str = "warn") -
     Warns (:class:`~prtbake.glossy.LobeBandLimitWarning`) when the material's
     lobe is sharper than the bands (``on_sharp``: "warn", "raise", "ignore").
     """
-    from .relight import relight, rotate_light
+    from .relight import relight
 
     if tf.matrix is None:
         raise ValueError("not a glossy transfer (no transfer_matrix): bake it with --mode glossy")
     mat = material_of(tf.meta)
     n = tf.n_bands
     c = n * n
-    L = np.asarray(light_coeffs, dtype=np.float64)
-    if L.ndim != 2 or L.shape[1] != 3 or L.shape[0] < c:
-        raise ValueError(f"light_coeffs must have shape (c', 3) with c' >= {c} (the transfer's {n} bands), "
-                         f"got {L.shape}")
-    L = L[:c]
-    if rotation is not None:
-        L = rotate_light(L, rotation)
+    L = matrix_light(light_coeffs, c, rotation)
     if on_sharp != "ignore":
         check_lobe(n, mat.roughness, on_sharp=on_sharp)
     if hasattr(tf.matrix, "project_light"):
