@@ -1,7 +1,7 @@
 """Glossy matrix CPCA on a real bake: incident-radiance error against stored bytes over a K × P grid.
 
     python cli.py bake MESH --mode glossy --roughness 0.5 --bands 4 -o g.npz
-    python scripts/glossy_compress.py g.npz OUT_DIR [PROBE ...]
+    python scripts/glossy_compress.py g.npz OUT_DIR [PROBE ...] [--clusters 8,16,32 --pca 12,16 --bits 8]
 
 For each probe (default Grace Cathedral and Kerner from ../shared/data/probes) the matrices are
 compressed as ``prtbake compress --probe PROBE`` does (``matrix_metric`` of the probe unturned and
@@ -47,8 +47,19 @@ def main(argv) -> int:
     from prtbake.scenes import resolve_probe
     from prtbake.transfer import load_transfer
 
-    src, out = Path(argv[0]), Path(argv[1])
-    probes = argv[2:] or [str(ROOT.parent / "shared/data/probes" / n)
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("transfer")
+    ap.add_argument("out")
+    ap.add_argument("probes", nargs="*")
+    ap.add_argument("--clusters", default=",".join(map(str, CLUSTERS)))
+    ap.add_argument("--pca", default=",".join(map(str, PCA)))
+    ap.add_argument("--bits", default=",".join(map(str, WEIGHT_BITS)))
+    a = ap.parse_args(argv)
+    clusters, pcas, widths = ([int(x) for x in t.split(",")] for t in (a.clusters, a.pca, a.bits))
+    src, out = Path(a.transfer), Path(a.out)
+    probes = a.probes or [str(ROOT.parent / "shared/data/probes" / n)
                           for n in ("grace_latlong.exr", "KernerEnvLatLong.exr")]
     out.mkdir(parents=True, exist_ok=True)
     tf = load_transfer(src)
@@ -70,11 +81,11 @@ def main(argv) -> int:
         ch = 3 if tf.transfer.ndim == 3 else 1
         diff = compress(tf.transfer, 32, 8, metric=band_metric(fit_lights, ch),
                         albedo=tf.albedo if ch == 3 else None, weight_bits=DEFAULT_WEIGHT_BITS)
-        for K in CLUSTERS:
+        for K in clusters:
             t0 = time.perf_counter()
-            top = compress(M, K, max(PCA), metric=matrix_metric(fit_lights), refine=REFINE, matrix=True)
+            top = compress(M, K, max(pcas), metric=matrix_metric(fit_lights), refine=REFINE, matrix=True)
             secs = time.perf_counter() - t0
-            for P, bits in ((P, bits) for P in PCA for bits in WEIGHT_BITS):
+            for P, bits in ((P, bits) for P in pcas for bits in widths):
                 ct = quantise_weights(top.truncated(P), bits)
                 lin = [ct.relight(L).astype(np.float64) for L in test_lights]
                 e_lin = max(relit_error(r, a) for r, a in zip(refs, lin))
