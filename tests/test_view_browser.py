@@ -585,3 +585,59 @@ def test_compact_lights_through_the_visibility_maps(page):
         d.execute_script("window.prtbakeView.setCompactLights(false)")
         off = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))
         assert float(np.abs(off - sh_only).max() / np.abs(sh_only).max()) <= VIEWER_RADIANCE_RTOL
+
+
+# ----------------------------------------------------------------------------
+# a texture bake: the base colour per fragment
+# ----------------------------------------------------------------------------
+def test_texture_bake_samples_the_texture_per_fragment(page):
+    """A texture bake of a procedural scene (a floor with random st under a repeating 8 × 8 noise
+    texture, a box under a clamp/mirror 16 × 4 one, an untextured top) against `prtbake render` with
+    ``texturing=``, on both render paths; the vertex bake of the same mesh, a second mode of the same
+    page, still matches the plain render; and the per-vertex fold would be far off."""
+    from test_texture import _scene
+
+    mesh, tx = _scene()
+    kw = dict(n_bands=4, mode="shadowed", samples=64, seed=2, workers=2)
+    tb, vb = bake(mesh, albedo="texture", **kw), bake(mesh, **kw)
+    lighting = resolve_probe(str(SKY), n_bands=4, up="y")
+    rot = (30.0, 10.0, 0.0)
+    cam = Camera((1.6, 1.3, 2.0), (0.0, 0.2, 0.0), (0.0, 1.0, 0.0), 45.0, W, H)
+    R = rotation_matrix(*rot)
+    rs = RayScene(tb.vertices, tb.faces)
+    hits = rs.intersect(*cam.rays())
+    # besides the silhouettes and occlusions: the seams between the quads, each with its own st (and
+    # texture), where the albedo jumps with no depth jump and a rasterised pixel on the shared edge
+    # may take the other face than the ray through its centre (measured: 4 such pixels, up to 213
+    # levels, all on a seam)
+    quad = np.where(np.asarray(hits.hit), np.asarray(hits.prim) // 2, -1).reshape(H, W)
+    qp = np.pad(quad, 1, mode="edge")
+    seam = np.zeros((H, W), dtype=bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            seam |= qp[1 + dy:1 + dy + H, 1 + dx:1 + dx + W] != quad
+    edge = _edges(hits, cam) | seam
+    bg = lighting.background(R)
+    ref_tex = to_display(render(rs, tb.faces, relight(tb.transfer, lighting.coeffs, R, on_mismatch="ignore"), cam, bg,
+                                texturing=tx), -1.0, "aces").astype(np.int64)
+    ref_vert = to_display(render(rs, vb.faces, relight(vb.transfer, lighting.coeffs, R, on_mismatch="ignore"), cam,
+                                 bg), -1.0, "aces").astype(np.int64)
+    with ViewerServer([tb, vb], lighting, exposure=-1.0) as server:
+        d = page(server)
+        names = d.execute_script("return window.prtbakeView.modes")
+        d.execute_script("const v = window.prtbakeView; v.setProbeRotation(...arguments[0]);"
+                         "v.setCamera({eye: arguments[1], target: arguments[2], up: arguments[3], fov: arguments[4]});",
+                         list(rot), list(cam.eye), list(cam.target), list(cam.up), cam.fov)
+        shots = {}
+        for path in ("deferred", "forward"):
+            d.execute_script("window.prtbakeView.setRenderPath(arguments[0])", path)
+            shots[path] = _snapshot(d)
+            _check(shots[path], ref_tex, edge, f"texture bake, {path}")
+        assert np.abs(shots["deferred"] - shots["forward"]).max() <= VIEWER_PATHS_8BIT
+        d.execute_script("window.prtbakeView.setRenderPath(null); window.prtbakeView.setMode(arguments[0])", names[1])
+        _check(_snapshot(d), ref_vert, edge, "vertex bake beside it")
+    # the texture detail is what the per-vertex route loses: tens of levels on the mesh pixels
+    mesh_px = ~edge & np.asarray(hits.hit).reshape(H, W)
+    lost = np.abs(ref_tex - ref_vert)[mesh_px].mean()
+    print(f"texture vs vertex route: {lost:.1f} levels on average over {int(mesh_px.sum())} mesh pixels")
+    assert lost > VIEWER_MOVED_8BIT

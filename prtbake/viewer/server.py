@@ -24,6 +24,11 @@ path                       Content-Type                   body
 ``/api/glossy/K.bin``      application/octet-stream       a glossy mode K: float32 matrices (v, c, c), then
                                                           (v, 2, 4) normal and F0 (docs/glossy.md)
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
+``/api/texturing.bin``     application/octet-stream       only for a texture bake: float32 (v, 8) per vertex
+                                                          s, t (image frame, after KHR_texture_transform),
+                                                          texture index (−1: none), 0, multiplier r, g, b, 0
+``/api/texture/K.bin``     application/octet-stream       texture K of a texture bake: uint8 RGBA (H, W, 4),
+                                                          sRGB as stored, alpha 255, row 0 the top
 ``/api/vismap.bin``        application/octet-stream       only with ``lights`` and visibility maps: float32
                                                           (v, 8) SH-frame normal, 0, albedo/π, 0; then
                                                           uint32 (v, 4T) the maps' bytes, T = ⌈bytes/16⌉
@@ -43,6 +48,15 @@ angles); an analytic light has no image, so its band-limited expansion,
 clamped at 0, is drawn into a :data:`ANALYTIC_PROBE_HEIGHT`-row lat-long
 image for the background (what ``prtbake render``'s ``sh_background``
 evaluates per ray, sampled on a grid).
+
+A texture bake (``meta["albedo"] == "texture"``) is sent as baked: its
+mode's transfer is the unit-albedo one, its record in ``scene.json`` says
+``"textured": true``, and ``scene.json`` gains ``texturing`` ({url,
+textures: [{url, width, height, wrap_s, wrap_t}]}, the wrap modes as glTF
+and GL number them); the page multiplies the interpolated T · L by the
+base colour sampled at each fragment (prtbake/viewer/static/texture.js), as
+``prtbake render`` does at each pixel.  Neither key is written for other
+bakes, whose payloads are as before.
 
 When the server listens on a loopback address it also refuses (403) a
 request whose ``Host`` header names another host, so a web page elsewhere
@@ -64,7 +78,7 @@ import numpy as np
 from ..errors import PrtbakeError
 
 __all__ = ["ViewerServer", "STATIC_DIR", "MAX_PROBE_WIDTH", "ANALYTIC_PROBE_HEIGHT", "TONEMAPS",
-           "MAX_COMPACT_LIGHTS", "downsample_latlong", "load_modes", "is_loopback", "closed_surface",
+           "MAX_COMPACT_LIGHTS", "MAX_TEXTURES", "downsample_latlong", "load_modes", "is_loopback", "closed_surface",
            "check_lights"]
 
 #: The page's files, shipped as package data.
@@ -77,6 +91,9 @@ ANALYTIC_PROBE_HEIGHT = 256
 TONEMAPS = ("aces", "reinhard", "clip")
 #: Compact lights the page's shader adds through the visibility maps (vismap.js MAX_LIGHTS).
 MAX_COMPACT_LIGHTS = 4
+#: Base-colour textures the page binds (texture.js MAX_TEXTURES: one texture unit each, beside the
+#: ten the other passes use, within the sixteen a WebGL2 fragment shader is guaranteed).
+MAX_TEXTURES = 4
 
 _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                   ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml",
@@ -126,7 +143,8 @@ def load_modes(transfers) -> list:
     Several bakes become the page's transfer modes (e.g. a shadowed and an
     interreflected bake): they must share the mesh hash and the up axis.
     Names are the bake modes (``shadowed``, …), made unique with the file
-    name where two bakes share a mode.
+    name where two bakes share a mode.  A texture bake stays as baked (the
+    unit-albedo transfer and its texturing): the page samples the texture.
     """
     from ..transfer import TransferFile, load_transfer
 
@@ -152,7 +170,6 @@ def load_modes(transfers) -> list:
     names = [tf.meta["mode"] for tf, _ in loaded]
     out = []
     for i, (tf, p) in enumerate(loaded):
-        tf = tf.with_vertex_albedo()  # the page interpolates per-vertex radiance: a texture bake's ρ folded in
         name = names[i]
         if names.count(name) > 1:
             name = f"{name} ({p.name if p is not None else i})"
@@ -257,6 +274,46 @@ def _glossy_payload(tf, k: int):
            "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist(),
            "layout": "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"}
     return rec, (body, "application/octet-stream")
+
+
+def _texturing_payloads(modes) -> tuple:
+    """(scene.json ``texturing`` record, {path: payload}) of the textured modes, or (None, {}).
+
+    Bakes of one mesh share its texturing; two textured modes whose texturings differ are refused.
+    """
+    textured = [(name, tf) for name, tf in modes if tf.textured]
+    if not textured:
+        return None, {}
+    name0, tx = textured[0][0], textured[0][1].texturing
+    for name, tf in textured[1:]:
+        o = tf.texturing
+        same = (np.array_equal(o.st, tx.st) and np.array_equal(o.tex, tx.tex) and np.array_equal(o.base, tx.base)
+                and len(o.textures) == len(tx.textures)
+                and all(a.wrap_s == b.wrap_s and a.wrap_t == b.wrap_t and np.array_equal(a.image, b.image)
+                        for a, b in zip(o.textures, tx.textures)))
+        if not same:
+            raise PrtbakeError(f"transfer {name!r} has other textures than {name0!r}: the page shows one texturing")
+    if len(tx.textures) > MAX_TEXTURES:
+        raise PrtbakeError(f"the texture bake has {len(tx.textures)} textures, the viewer binds at most "
+                           f"{MAX_TEXTURES}")
+    v = tx.n_vertices
+    table = np.zeros((v, 8), dtype="<f4")
+    table[:, :2] = tx.st
+    table[:, 2] = tx.tex
+    table[:, 4:7] = tx.base
+    payloads = {"/api/texturing.bin": (table.tobytes(), "application/octet-stream")}
+    recs = []
+    for k, t in enumerate(tx.textures):
+        h, w = t.image.shape[:2]
+        rgba = np.full((h, w, 4), 255, dtype=np.uint8)
+        rgba[..., :3] = t.image
+        payloads[f"/api/texture/{k}.bin"] = (rgba.tobytes(), "application/octet-stream")
+        recs.append({"url": f"/api/texture/{k}.bin", "width": int(w), "height": int(h), "wrap_s": int(t.wrap_s),
+                     "wrap_t": int(t.wrap_t)})
+    rec = {"url": "/api/texturing.bin", "textures": recs,
+           "layout": "float32 (v, 8): s, t, texture (-1 none), 0, multiplier rgb, 0; textures uint8 RGBA (H, W, 4) "
+                     "sRGB, row 0 the top"}
+    return rec, payloads
 
 
 def _resolve_lighting(probe, n_bands, up, **kw):
@@ -500,6 +557,10 @@ class ViewerServer:
             modes[-1]["glossy"] = None
             if getattr(tf, "matrix", None) is not None:
                 modes[-1]["glossy"], payloads[f"/api/glossy/{k}.bin"] = _glossy_payload(tf, k)
+            if tf.textured:
+                modes[-1]["textured"] = True
+        texturing, texture_payloads = _texturing_payloads(self.modes)
+        payloads.update(texture_payloads)
         scene = {
             "format": "prtbake-viewer", "version": 1,
             "n_vertices": int(len(V)), "n_faces": int(len(F)), "up": up, "P": P.ravel().tolist(),
@@ -516,6 +577,8 @@ class ViewerServer:
             "rotation": angles, "exposure": exposure, "tonemap": tonemap,
             "visibility": None, "lights": self.lights,
         }
+        if texturing is not None:
+            scene["texturing"] = texturing
         if self.lights:
             body, T = _vismap_bytes(tf0, up)
             scene["visibility"] = {"res": tf0.visibility.res, "texels_per_vertex": T, "url": "/api/vismap.bin",

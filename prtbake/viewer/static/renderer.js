@@ -11,12 +11,14 @@
 //
 // Texture units: 0 the transfer (texture path), 1 the light (texture path), 2 the probe, 3 and 4
 // the hit buffer (faces, barycentrics), 5 the per-vertex radiance, 6 and 7 vismap.js's (the
-// visibility maps and the compact lights' cell weights), 8 and 9 glossy.js's (L_in, the vertex table).
+// visibility maps and the compact lights' cell weights), 8 and 9 glossy.js's (L_in, the vertex table),
+// 10 to 15 texture.js's (a texture bake's per-vertex st and multiplier, its images).
 
 import { cullBackFaces, viewProj } from "./camera.js";
 import { createCpcaMode } from "./cpca.js";
 import { capturePoints, floatTexture, program } from "./gl.js";
 import { createGlossy } from "./glossy.js";
+import { createTexturing } from "./texture.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
@@ -27,9 +29,10 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
 // the float-texture transfer path even where the vertex attributes would do (?transfer=texture);
 // vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null);
-// glossyBufs: per mode, its /api/glossy payload (a glossy mode) or null.
+// glossyBufs: per mode, its /api/glossy payload (a glossy mode) or null; texturingBufs: a texture
+// bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null.
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
-                                 vismapBuf = null, glossyBufs = [] }) {
+                                 vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
                lastPath: null, frames: 0, times: [], drawMs: [] };
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
@@ -77,7 +80,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   gl.bufferData(gl.ARRAY_BUFFER, radTex.width * radTex.height * 16, gl.DYNAMIC_COPY);
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
   // the indexed mesh for the forward path: positions and pass 1's radiance as vertex attributes
-  const meshProg = program(gl, MESH_VS, MESH_FS, null, ["aPos", "aRadiance"]);
+  const meshProg = program(gl, MESH_VS, MESH_FS, null, ["aPos", "aRadiance", "aTexST", "aTexBase"]);
+  const texturing = texturingBufs
+    ? createTexturing(gl, scene, texturingBufs.table, texturingBufs.images, radTex) : null;
   const posBuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
   gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
@@ -90,6 +95,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
     gl.enableVertexAttribArray(1);
     gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
+    if (texturing) texturing.bindAttributes();
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
     gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, faces, gl.STATIC_DRAW);
     gl.bindVertexArray(null);
@@ -294,6 +300,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const tm = TONEMAP_IDS[st.tonemap];
     // a glossy mode draws its moving-camera frames from a half-resolution hit buffer (st.lod)
     const gpass = glossy[st.mode];
+    const textured = texturing !== null && modes[st.mode].textured === true;
     const gHalf = gpass !== null && st.forcePath === null && st.lod && performance.now() < st.movingUntil;
     const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
     ensureHitTarget(hw, hh);
@@ -363,6 +370,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniformMatrix3fv(U.uM, false, M);
       gl.uniform1f(U.uScale, scaleExp);
       gl.uniform1i(U.uTonemap, tm);
+      if (texturing) texturing.setUniforms(resolveProg, textured, true);
       gl.bindVertexArray(fullVao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
     }
@@ -391,6 +399,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniformMatrix4fv(meshProg.u.uViewProj, false, vp);
       gl.uniform1f(meshProg.u.uScale, scaleExp);
       gl.uniform1i(meshProg.u.uTonemap, tm);
+      if (texturing) texturing.setUniforms(meshProg, textured, false);
       gl.bindVertexArray(coarse ? proxyVao : meshVao);
       gl.drawElements(gl.TRIANGLES, coarse ? proxy.faces.length : nf * 3, gl.UNSIGNED_INT, 0);
       gl.disable(gl.CULL_FACE);

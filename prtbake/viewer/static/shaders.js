@@ -4,7 +4,10 @@
 // prtAttribSource(K, coloured) for the vertex-attribute one, PRT_FS), pass 2 (the hit buffer:
 // HIT_VS, HIT_FS), pass 3 and the forward path (FULL_VS, RESOLVE_FS, MESH_VS, MESH_FS), the display
 // transform shared by both fragment shaders (DISPLAY_GLSL: exposure, tone map, sRGB) and the tone
-// maps' uniform ids (TONEMAP_IDS).  renderer.js compiles and drives them.
+// maps' uniform ids (TONEMAP_IDS).  renderer.js compiles and drives them.  A texture bake's base
+// colour per fragment is texture.js's GLSL, included in both fragment shaders.
+
+import { ALBEDO_GLSL, ALBEDO_HIT_GLSL } from "./texture.js";
 
 export const TONEMAP_IDS = { aces: 0, reinhard: 1, clip: 2 };
 
@@ -129,9 +132,16 @@ export const MESH_FS = `#version 300 es
 precision highp float;
 precision highp int;
 in vec3 vRadiance;
+in vec2 vST;
+in vec3 vBase;
+flat in int vTexK;
 out vec4 outColor;
 ${DISPLAY_GLSL}
-void main() { outColor = vec4(display(vRadiance), 1.0); }`;
+${ALBEDO_GLSL}
+void main() {
+  vec3 b = uTextured == 1 ? vRadiance * albedoOf(vST, vBase, vTexK) : vRadiance;
+  outColor = vec4(display(b), 1.0);
+}`;
 
 // Pass 3 (every frame the camera is still): one full-screen triangle.  A pixel that hit triangle
 // f at (u, v) shows (1 - u - v) B0 + u B1 + v B2 (prtbake.render.render); a miss shows the rotated
@@ -150,9 +160,17 @@ precision highp float;
 uniform mat4 uViewProj;
 in vec3 aPos;
 in vec3 aRadiance;
+in vec4 aTexST;                // a texture bake's (s, t, texture, 0) and (multiplier, 0); else unset
+in vec4 aTexBase;
 out vec3 vRadiance;
+out vec2 vST;
+out vec3 vBase;
+flat out int vTexK;            // all three corners of a face name the same texture
 void main() {
   vRadiance = aRadiance;
+  vST = aTexST.xy;
+  vBase = aTexBase.rgb;
+  vTexK = int(floor(aTexST.z + 0.5));
   gl_Position = uViewProj * vec4(aPos, 1.0);
 }`;
 
@@ -174,6 +192,8 @@ uniform mat3 uM;               // R^T P: world direction -> SH-frame direction b
 uniform sampler2D uProbe;      // RGB32F lat-long, texel row 0 = image row 0 (the top)
 out vec4 outColor;
 ${DISPLAY_GLSL}
+${ALBEDO_GLSL}
+${ALBEDO_HIT_GLSL}
 const float PI = 3.14159265358979323846;
 vec3 px(int r, int c) { return texelFetch(uProbe, ivec2(c, r), 0).rgb; }
 vec3 radianceOf(uint v) {
@@ -213,6 +233,7 @@ void main() {
     uvec2 uv = texelFetch(uHitUV, p, 0).xy;
     float u = uintBitsToFloat(uv.x), v = uintBitsToFloat(uv.y);
     b = (1.0 - u - v) * radianceOf(f.x) + u * radianceOf(f.y) + v * radianceOf(f.z);
+    if (uTextured == 1) b *= albedoAtHit(f.xyz, u, v, uRadShift);
   } else if (uBackground == 1) {
     b = background();
   }

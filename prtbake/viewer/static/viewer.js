@@ -11,6 +11,8 @@
 //  * while the camera moves, frames may be drawn at half resolution and with a coarse proxy of a
 //    large mesh (vertex clustering, an index buffer into the same vertices and radiance); the exact
 //    frame follows 150 ms after the camera stops;
+//  * a texture bake (unit-albedo T) multiplies that by the base colour sampled at each fragment's
+//    interpolated st (prtbake.render.render(..., texturing=));
 //  * rays that miss show the probe: L'(w) = L(R^T P w), bilinear in the lat-long image with the azimuth
 //    wrapped and the rows clamped (prtbake.render.latlong_lookup), texel by texel with texelFetch;
 //  * exposure 2^stops, the tone map (aces | reinhard | clip) and the sRGB curve of prtbake.image;
@@ -25,6 +27,7 @@
 //   camera.js    the pinhole camera: view-projection, orbit, dolly, the culling rule
 //   renderer.js  every GL resource and the passes that draw a frame
 //   glossy.js    a glossy transfer's specular lobe per fragment
+//   texture.js   a texture bake's base colour per fragment (SRGB8_ALPHA8 textures, the sampler's wraps)
 //   controls.js  the panel, the mouse and the frame loop
 //   vismap.js    compact lights through the baked visibility maps (sharp shadows)
 //   api.js       the hook window.prtbakeView
@@ -61,6 +64,10 @@ async function main() {
   const vismapBuf = scene.visibility && scene.lights && scene.lights.length
     ? await fetchBytes(scene.visibility.url.replace(/^\//, "")) : null;
   const glossyBufs = await Promise.all(scene.modes.map((m) => (m.glossy ? fetchBytes(m.glossy.url.replace(/^\//, "")) : null)));
+  const texturingBufs = scene.texturing ? {
+    table: await fetchBytes(scene.texturing.url.replace(/^\//, "")),
+    images: await Promise.all(scene.texturing.textures.map((t) => fetchBytes(t.url.replace(/^\//, "")))),
+  } : null;
 
   const canvas = document.getElementById("view");
   const gl = createContext(canvas, showError);
@@ -83,7 +90,7 @@ async function main() {
 
   const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st,
                                     forceTexture: url.searchParams.get("transfer") === "texture", vismapBuf,
-                                    glossyBufs });
+                                    glossyBufs, texturingBufs });
   const panel = createPanel({ doc: document, st, renderer });
   const loop = createLoop({ st, renderer, panel });
   const api = createApi({ st, scene, renderer, loop, panel, sh });
