@@ -467,13 +467,15 @@ def test_cornell_box_light_is_noted():
     assert any("'light'" in n and "emission" in n for n in m.notes)
 
 
-def test_viewer_gets_the_texture_bake_with_its_vertex_albedo_folded_in():
+def test_vertex_albedo_folded_in_is_the_vertex_bake_and_the_viewer_keeps_the_texture_bake():
     from prtbake.viewer.server import load_modes
 
     mesh, _ = _scene()
     kw = dict(n_bands=2, samples=16, seed=0, workers=1)
     vb, tb = bake(mesh, **kw), bake(mesh, albedo="texture", **kw)
-    (_, folded), = load_modes(tb)
+    (_, kept), = load_modes(tb)  # the page samples the texture per fragment: the bake goes as baked
+    assert kept is tb
+    folded = tb.with_vertex_albedo()
     assert not folded.textured and folded.transfer.shape == vb.transfer.shape
     tol = F32_REL * (np.abs(vb.transfer) + np.abs(folded.transfer)) + 1e-12 * np.abs(vb.transfer).max()
     assert np.all(np.abs(folded.transfer - vb.transfer) <= tol)

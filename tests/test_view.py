@@ -496,3 +496,51 @@ def test_compact_lights_payload_and_checks(bakes):
     with ViewerServer(tf, str(SKY)) as server:  # no lights: no payload, the viewer as before
         assert json.loads(_get(server, "/api/scene.json")[2])["lights"] == []
         assert _get(server, "/api/vismap.bin")[0] == 404
+
+
+# ----------------------------------------------------------------------------
+# a texture bake: the unit-albedo transfer as baked, the texturing beside it
+# ----------------------------------------------------------------------------
+def test_texture_bake_payloads(tmp_path, server):
+    import dataclasses
+
+    from test_texture import _scene
+
+    from prtbake.texture import Texturing
+    from prtbake.transfer import load_transfer
+
+    mesh, tx = _scene()
+    tb = load_transfer(save_transfer(tmp_path / "tex.npz", bake(mesh, 2, "shadowed", albedo="texture", samples=16,
+                                                                 seed=0, workers=1)))
+    vb = bake(mesh, 2, "shadowed", samples=16, seed=0, workers=1)
+    v = len(tb.vertices)
+    with ViewerServer([tb, vb], str(SKY)) as s:
+        scene = json.loads(_get(s, "/api/scene.json")[2])
+        t0 = np.frombuffer(_get(s, "/api/transfer/0.bin")[2], "<f4").reshape(v, 4)
+        t1 = np.frombuffer(_get(s, "/api/transfer/1.bin")[2], "<f4").reshape(v, 3, 4)
+        status, h, table = _get(s, "/api/texturing.bin")
+        images = [_get(s, t["url"])[2] for t in scene["texturing"]["textures"]]
+        assert _get(s, f"/api/texture/{len(images)}.bin")[0] == 404
+    # the texture bake's mode is its unit-albedo transfer (v, c), no albedo folded in; the vertex bake's as before
+    assert np.array_equal(t0, tb.transfer) and np.array_equal(t1, vb.transfer)
+    assert scene["modes"][0]["textured"] is True and "textured" not in scene["modes"][1]
+    assert status == 200 and h["content-type"] == "application/octet-stream"
+    table = np.frombuffer(table, "<f4").reshape(v, 8)
+    assert np.array_equal(table[:, :2], tx.st.astype(np.float32))  # after KHR_texture_transform, as loaded
+    assert np.array_equal(table[:, 2], tx.tex) and set(np.unique(tx.tex)) == {-1, 0, 1}
+    assert np.array_equal(table[:, 4:7], tx.base.astype(np.float32)) and not table[:, [3, 7]].any()
+    recs = scene["texturing"]["textures"]
+    assert [(r["wrap_s"], r["wrap_t"]) for r in recs] == [(10497, 10497), (33071, 33648)]  # glTF = GL enums
+    for r, body, t in zip(recs, images, tx.textures, strict=True):
+        rgba = np.frombuffer(body, np.uint8).reshape(r["height"], r["width"], 4)
+        assert np.array_equal(rgba[..., :3], t.image) and (rgba[..., 3] == 255).all()
+    # a bake without a texture: no texturing key, no payload
+    assert "texturing" not in json.loads(_get(server, "/api/scene.json")[2])
+    assert _get(server, "/api/texturing.bin")[0] == 404
+    # more textures than the page binds, or two textured modes with other textures: one-line refusals
+    many = dataclasses.replace(tb, texturing=Texturing(tx.st, tx.tex, tx.base, tx.textures * 3))
+    with pytest.raises(PrtbakeError, match="at most 4"):
+        ViewerServer(many, str(SKY))
+    moved = dataclasses.replace(tb, texturing=Texturing(tx.st + 0.5, tx.tex, tx.base, tx.textures))
+    with pytest.raises(PrtbakeError, match="other textures"):
+        ViewerServer([tb, moved], str(SKY))

@@ -628,6 +628,13 @@ def test_texture_bake_samples_the_texture_per_fragment(page):
         d.execute_script("const v = window.prtbakeView; v.setProbeRotation(...arguments[0]);"
                          "v.setCamera({eye: arguments[1], target: arguments[2], up: arguments[3], fov: arguments[4]});",
                          list(rot), list(cam.eye), list(cam.target), list(cam.up), cam.fov)
+        # VIEWER_* bounds as for the untextured bakes: the 8-bit output quantisation (a value near a
+        # rounding boundary lands one level away), now also of a product with the texture, which the
+        # GPU decodes from sRGB and filters in its own precision (ES 3.0 asks for the decode before
+        # the filter, as Texture.sample does; a filter weight rounded to 1/256 of a texel moves the
+        # albedo by at most 1/512 of a neighbour difference, half a level at most before the tone
+        # map compresses it).  Measured (SwiftShader): mean 0.019, p99 1, max 2; a texture sampled
+        # at the vertices instead, or a wrong wrap, st or sRGB step, is tens of levels (below).
         shots = {}
         for path in ("deferred", "forward"):
             d.execute_script("window.prtbakeView.setRenderPath(arguments[0])", path)
