@@ -648,3 +648,22 @@ def test_texture_bake_samples_the_texture_per_fragment(page):
     lost = np.abs(ref_tex - ref_vert)[mesh_px].mean()
     print(f"texture vs vertex route: {lost:.1f} levels on average over {int(mesh_px.sum())} mesh pixels")
     assert lost > VIEWER_MOVED_8BIT
+
+
+def test_bench_view_of_a_texture_bake_measures_its_vertex_route_beside_it(browser, capsys, tmp_path):
+    """`bench view` on a texture bake serves its vertex route as a second mode and prints the paired
+    ratio (the numbers themselves are not checked: no timed tests)."""
+    from test_texture import _scene
+
+    from prtbake.cli import main
+
+    mesh, _ = _scene()
+    src = save_transfer(tmp_path / "tex.npz", bake(mesh, 2, "shadowed", albedo="texture", samples=16, seed=0,
+                                                   workers=1))
+    rc = main(["bench", "view", "--transfer", str(src), "--probe", str(SKY), "--repeats", "1", "--seconds", "0.2",
+               "--size", "160x120", "--browser-size", "640x400"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    for case in ("light, vertex rho", "orbit, vertex rho", "texture bake, light turning: ",
+                 "texture bake, camera orbiting: "):
+        assert case in out, case

@@ -37,6 +37,12 @@ a coloured 8-band bake) and, when that is the attribute path, for the texture pa
 the 30 fps target.  The browser caps frames at the display's 60 Hz, so 2.0 is the largest ratio.
 The cores are shared with other work: quote the median, and rerun at a quiet moment.
 
+A texture bake (``bake --albedo texture``), whose page samples the base-colour texture per
+fragment, is served with its vertex route beside it as a second mode of the same page (the vertex
+albedo folded in, :meth:`prtbake.transfer.TransferFile.with_vertex_albedo`): ``light turning`` and
+``camera orbiting`` are measured for that mode too, interleaved with the texture bake's, and the
+median of the paired ratios is printed (what sampling the texture costs).
+
 A compressed ``--transfer`` (``prtbake compress``) has one path, ``cpca``: the page holds the
 clusters, weights and bases and projects the light per frame (``viewer/static/cpca.js``).
 
@@ -217,7 +223,8 @@ def run(args) -> int:
 
             s = to_sh_frame(np.array([0.5, 0.8, 0.3]) / np.linalg.norm([0.5, 0.8, 0.3]), tf.up)
             lights = [{"direction": s.tolist(), "radius": SUN_RADIUS, "irradiance": [3.0, 2.9, 2.7]}]
-        with ViewerServer(tf, probe, exposure=args.exposure, window=args.window, lights=lights) as server:
+        served = [tf, tf.with_vertex_albedo()] if tf.textured else tf  # the texture's peer: its vertex route
+        with ViewerServer(served, probe, exposure=args.exposure, window=args.window, lights=lights) as server:
             base = f"{server.url}?size={w}x{h}"
             load_page(driver, base)
             info = driver.execute_script("return window.prtbakeView.glInfo()")
@@ -258,6 +265,12 @@ def run(args) -> int:
                                                   case == "light + sun turning")
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
                     driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
+                    if tf.textured:
+                        names = driver.execute_script("return window.prtbakeView.modes")
+                        driver.execute_script("window.prtbakeView.setMode(arguments[0])", names[1])
+                        for case, spin in (("light, vertex rho", "light"), ("orbit, vertex rho", "camera")):
+                            results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
+                        driver.execute_script("window.prtbakeView.setMode(arguments[0])", names[0])
             print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
@@ -281,6 +294,12 @@ def run(args) -> int:
                       f"{sun / TARGET_FPS:.2f} x the {TARGET_FPS:.0f} fps target ("
                       f"{'meets' if sun >= TARGET_FPS else 'misses'} it); {statistics.median(ratios):.2f} x the "
                       f"SH-only frame rate (median of paired repeats)")
+            if tf.textured:
+                for case, peer in (("light turning", "light, vertex rho"), ("camera orbiting", "orbit, vertex rho")):
+                    ratios = [a[0] / b[0] for a, b in zip(results[(case, default)], results[(peer, default)],
+                                                          strict=True)]
+                    print(f"texture bake, {case}: {statistics.median(ratios):.2f} x the frame rate of its vertex "
+                          f"route in the same page (median of paired repeats, {min(ratios):.2f}-{max(ratios):.2f})")
             orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
             print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
                   f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
