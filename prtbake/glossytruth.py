@@ -28,7 +28,7 @@ import numpy as np
 from .frames import sh_frame_matrix
 from .glossy import Material, diffuse_colour, reflect, specular_colour
 from .groundtruth import ProbeSampler, ground_truth_radiance
-from .pixeltruth import TILE, PixelTruth, surface_at_hits
+from .pixeltruth import PixelTruth, surface_at_hits, tiled_truth
 
 __all__ = ["sample_lobe", "specular_truth", "glossy_radiance", "glossy_pixel_truth"]
 
@@ -132,28 +132,12 @@ def glossy_pixel_truth(scene, vertices, faces, normals, albedo, probe, camera, m
     F = np.asarray(faces, dtype=np.int64)
     N = np.asarray(normals, dtype=np.float64)
     A = np.asarray(albedo, dtype=np.float64)
-    o, d = camera.rays()
-    hits = scene.intersect(o, d)
-    h = np.flatnonzero(hits.hit)
-    img = np.zeros((len(d), 3))
-    half_diff = np.zeros((len(d), 3))
-    for t, s in enumerate(range(0, len(h), TILE)):
-        sel = h[s:s + TILE]
-        sub = type(hits)(hit=hits.hit[sel], prim=hits.prim[sel], u=hits.u[sel], v=hits.v[sel], t=hits.t[sel],
-                         front=hits.front[sel])
+
+    def halves(sub, dirs, t):
         p, n, rho, od = surface_at_hits(sub, V, F, N, A, scene.face_normals)
-        halves = [glossy_radiance(scene, p, n, -d[sel], rho, probe, material, up=up, rotation=rotation,
-                                  samples=samples // 2,
-                                  seed=int(np.random.SeedSequence([int(seed), t, half]).generate_state(1)[0]),
-                                  origin_dirs=od, workers=workers) for half in (0, 1)]
-        img[sel] = 0.5 * (halves[0] + halves[1])
-        half_diff[sel] = 0.5 * (halves[0] - halves[1])
-        if progress:
-            progress(len(sel))
-    if background is not None and len(h) < len(d):
-        miss = np.flatnonzero(~hits.hit)
-        img[miss] = background(d[miss])
-    shape = (camera.height, camera.width)
-    return PixelTruth(image=img.reshape(shape + (3,)).astype(np.float32),
-                      half_difference=half_diff.reshape(shape + (3,)).astype(np.float32),
-                      mask=hits.hit.reshape(shape), samples=int(samples), bounces=0, paths=0)
+        return [glossy_radiance(scene, p, n, -dirs, rho, probe, material, up=up, rotation=rotation,
+                                samples=samples // 2,
+                                seed=int(np.random.SeedSequence([int(seed), t, half]).generate_state(1)[0]),
+                                origin_dirs=od, workers=workers) for half in (0, 1)]
+
+    return tiled_truth(scene, camera, halves, background=background, progress=progress, samples=samples)

@@ -225,19 +225,37 @@ def pixel_ground_truth(scene, vertices, faces, normals, albedo, probe, camera, *
     A = np.asarray(albedo, dtype=np.float64)
     if N.shape != V.shape or A.shape != V.shape:
         raise ValueError(f"normals {N.shape} and albedo {A.shape} must have the shape of vertices {V.shape}")
+    kw = dict(up=up, rotation=rotation, workers=workers)
+
+    def halves(sub, _dirs, t):
+        surf = surface_at_hits(sub, V, F, N, A, scene.face_normals, texturing)
+        return [_estimate(scene, surf, (V, F, N, A, texturing), probe, kw, samples // 2, bounces, paths // 2,
+                          (int(seed), t, half)) for half in (0, 1)]
+
+    return tiled_truth(scene, camera, halves, background=background, progress=progress, samples=samples,
+                       bounces=bounces, paths=paths)
+
+
+def tiled_truth(scene, camera, halves, *, background=None, progress=None, samples: int, bounces: int = 0,
+                paths: int = 0) -> PixelTruth:
+    """The :class:`PixelTruth` through ``camera``, its mesh pixels estimated a tile at a time.
+
+    ``halves(hits, directions, t)`` gives the two independent half
+    estimates, (k, 3) each, for tile ``t``'s hits and their camera rays'
+    directions; their mean is the image and half
+    their difference the noise estimate.  Pixels that miss take
+    ``background(directions)`` (or 0).
+    """
     o, d = camera.rays()
     hits = scene.intersect(o, d)
     h = np.flatnonzero(hits.hit)
     img = np.zeros((len(d), 3))
     half_diff = np.zeros((len(d), 3))
-    kw = dict(up=up, rotation=rotation, workers=workers)
     for t, s in enumerate(range(0, len(h), TILE)):
         sel = h[s:s + TILE]
-        surf = surface_at_hits(_take(hits, sel), V, F, N, A, scene.face_normals, texturing)
-        halves = [_estimate(scene, surf, (V, F, N, A, texturing), probe, kw, samples // 2, bounces, paths // 2,
-                            (int(seed), t, half)) for half in (0, 1)]
-        img[sel] = 0.5 * (halves[0] + halves[1])
-        half_diff[sel] = 0.5 * (halves[0] - halves[1])
+        h0, h1 = halves(_take(hits, sel), d[sel], t)
+        img[sel] = 0.5 * (h0 + h1)
+        half_diff[sel] = 0.5 * (h0 - h1)
         if progress:
             progress(len(sel))
     if background is not None and len(h) < len(d):
@@ -246,7 +264,7 @@ def pixel_ground_truth(scene, vertices, faces, normals, albedo, probe, camera, *
     shape = (camera.height, camera.width)
     return PixelTruth(image=img.reshape(shape + (3,)).astype(np.float32),
                       half_difference=half_diff.reshape(shape + (3,)).astype(np.float32),
-                      mask=hits.hit.reshape(shape), samples=int(samples), bounces=int(bounces), paths=paths)
+                      mask=hits.hit.reshape(shape), samples=int(samples), bounces=int(bounces), paths=int(paths))
 
 
 def relative_rmse(image, truth: PixelTruth, *, denoise: bool = True) -> float:

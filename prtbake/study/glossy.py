@@ -168,10 +168,9 @@ def viewer_fps(glossy_path, shadowed_path, repeats: int = 2, seconds: float = 3.
 
 
 def chart(rows, out: Path):
-    import matplotlib
+    from .kit import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot(NAME)
 
     keys = sorted({(r[0], r[1]) for r in rows})
     fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.0), sharey=True, squeeze=False)

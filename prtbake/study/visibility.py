@@ -231,6 +231,7 @@ def chart(rows, path, chosen):
 
 
 def run(args) -> int:
+    kit.pyplot(NAME)  # a missing matplotlib costs nothing
     quick = args.quick
     resolutions = _parse_res(args.res, quick)
     n_vertices = args.vertices if args.vertices is not None else (300 if quick else 3000)
