@@ -90,11 +90,11 @@ def compiled(saves_s: float = 0.0):
     for numba; one that evaluates 10⁸ values, or rotates 10⁵ times, loads.
     :func:`load` loads at once.
     """
-    if _state["tried"] and _state["mode"] != "numpy" and (_state["mode"] or _ENV) != "numpy":
-        return _state["module"]
     m = mode()
     if m == "numpy":
         return None
+    if _state["tried"]:
+        return _state["module"]
     if m == "compiled":
         return load()
     with _lock:
