@@ -86,6 +86,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
+from .io.obj import NOT_PLAIN, UNKNOWN, read_plain_obj
 from .material_files import (gltf_accessor, gltf_material_notes, gltf_texture_bindings, gltf_triangle_primitives,
                         mtl_material_notes)
 from .texture import REPEAT, Texture, Texturing, apply_texture_transform
@@ -314,10 +315,19 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.nd
     fnc = fn[face]
     comp = np.stack([np.bincount(label, weights=fnc[:, a], minlength=3 * F) for a in range(3)], axis=1)
     # the distinct (vertex, fan) pairs, sorted by vertex then fan, as one int64 key each
-    pair = np.unique(f.ravel().astype(np.int64) * (3 * F) + label)
+    pair = _sorted_unique(f.ravel().astype(np.int64) * (3 * F) + label)
     pv, pl = pair // (3 * F), pair % (3 * F)
     cp = comp[pl]
     return np.stack([np.bincount(pv, weights=cp[:, a], minlength=len(v)) for a in range(3)], axis=1)
+
+
+def _sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a)`` of a 1-d array by one sort: numpy 2's hashing route is several times slower on
+    int64 keys, and its first call imports ``numpy.ma``."""
+    s = np.sort(a)
+    keep = np.ones(len(s), dtype=bool)
+    keep[1:] = s[1:] != s[:-1]
+    return s[keep]
 
 
 def _weld_ids(v: np.ndarray, node: np.ndarray) -> np.ndarray:
@@ -411,30 +421,17 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
     renumbered to them, no normals, the default albedo, named after the
     file.  Any other record (``vt``, ``vn``, ``usemtl``, ``g``, a polygon, a
     ``v`` with colours) returns None, and trimesh reads the file.
+    ASCII text with ``\n`` line breaks is read by
+    :func:`prtbake.io.obj.read_plain_obj` (the same arrays, a third of the
+    time); other text line by line here.
     """
-    v_lines, f_lines = [], []
-    for line in text.splitlines():
-        head = line[:2]
-        if head == "v ":
-            v_lines.append(line)
-        elif head == "f ":
-            f_lines.append(line)
-        elif line.strip() and not line.lstrip().startswith("#"):
-            return None
-    if not f_lines:
+    found = read_plain_obj(text.encode("ascii")) if text.isascii() else UNKNOWN
+    if found is UNKNOWN:
+        found = _plain_obj_lines(text)
+    if found is NOT_PLAIN:
         return None
-    v_body = " ".join(line[2:] for line in v_lines)
-    f_body = " ".join(line[2:] for line in f_lines)
-    if "/" in f_body or len(v_body.split()) != 3 * len(v_lines) or len(f_body.split()) != 3 * len(f_lines):
-        return None
-    with warnings.catch_warnings():
-        # numpy's C text parser; it warns and stops at a token that is not a number
-        warnings.simplefilter("error")
-        try:
-            records = np.fromstring(v_body, dtype=np.float64, sep=" ").reshape(-1, 3)
-            f = np.fromstring(f_body, dtype=np.int64, sep=" ").reshape(-1, 3) - 1
-        except (ValueError, DeprecationWarning):
-            return None
+    records, f = found
+    f = f - 1
     if f.min() < 0 or f.max() >= len(records):
         return None  # negative (relative) indices are rewritten first; trimesh words a face past the records
     used = np.zeros(len(records), dtype=bool)
@@ -444,6 +441,34 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
     v = records[keep]
     return _Part(vertices=v, faces=renumber[f], normals=None, albedo=np.full((len(v), 3), DEFAULT_ALBEDO),
                  vertex_index=_first_equal(records)[keep], name=path.stem)
+
+
+def _plain_obj_lines(text: str):
+    """:func:`prtbake.io.obj.read_plain_obj` of any text, line by line: (records, 1-based faces) or NOT_PLAIN."""
+    v_lines, f_lines = [], []
+    for line in text.splitlines():
+        head = line[:2]
+        if head == "v ":
+            v_lines.append(line)
+        elif head == "f ":
+            f_lines.append(line)
+        elif line.strip() and not line.lstrip().startswith("#"):
+            return NOT_PLAIN
+    if not f_lines:
+        return NOT_PLAIN
+    v_body = " ".join(line[2:] for line in v_lines)
+    f_body = " ".join(line[2:] for line in f_lines)
+    if "/" in f_body or len(v_body.split()) != 3 * len(v_lines) or len(f_body.split()) != 3 * len(f_lines):
+        return NOT_PLAIN
+    with warnings.catch_warnings():
+        # numpy's C text parser; it warns and stops at a token that is not a number
+        warnings.simplefilter("error")
+        try:
+            records = np.fromstring(v_body, dtype=np.float64, sep=" ").reshape(-1, 3)
+            f = np.fromstring(f_body, dtype=np.int64, sep=" ").reshape(-1, 3)
+        except (ValueError, DeprecationWarning):
+            return NOT_PLAIN
+    return records, f
 
 
 def _first_equal(records: np.ndarray) -> np.ndarray:

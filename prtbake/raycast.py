@@ -196,7 +196,9 @@ class RayScene:
             raise ValueError(f"faces index vertices out of range [0, {v.shape[0]})")
         if v.shape[0] >= 2**31 or f.shape[0] >= 2**31:
             raise ValueError("meshes over 2**31 vertices or faces are not supported by Embree's int32 ids")
-        used = v[np.unique(f)]
+        in_face = np.zeros(v.shape[0], dtype=bool)
+        in_face[f.ravel()] = True
+        used = v[in_face]
         lo, hi = used.min(axis=0), used.max(axis=0)
         diag = float(np.linalg.norm(hi - lo))
         if not diag > 0 or not np.isfinite(diag):
