@@ -259,6 +259,17 @@ def area_weighted_normals(vertices, faces) -> np.ndarray:
     return acc
 
 
+def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(F, 3) float64 cross(v1 − v0, v2 − v0) of each face: ``np.cross``'s products and differences, bit for bit,
+    a coordinate column at a time (a third of its time: it gathers no (F, 3) rows)."""
+    x, y, z = np.ascontiguousarray(v.T)
+    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+    x0, y0, z0 = x[f0], y[f0], z[f0]
+    ax, ay, az = x[f1] - x0, y[f1] - y0, z[f1] - z0
+    bx, by, bz = x[f2] - x0, y[f2] - y0, z[f2] - z0
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
+
+
 def _unit(a: np.ndarray):
     """Rows normalised; (unit rows, ok mask) with ok = finite and non-zero."""
     norm = np.linalg.norm(a, axis=1)
@@ -268,7 +279,7 @@ def _unit(a: np.ndarray):
     return out, ok
 
 
-def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.ndarray:
+def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted vertex normals in which split vertices (same position,
     same node: UV or normal seams) are joined across smooth edges.
 
@@ -278,10 +289,11 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.nd
     area-weighted sum over every fan that holds one of its own faces.  A
     vertex that is not split gets exactly the plain area-weighted normal
     (all its faces); a split one gets the faces across a smooth seam too,
-    while a hard edge (a box's 90° corner) stays hard.
+    while a hard edge (a box's 90° corner) stays hard.  ``fn``: the faces'
+    :func:`_face_cross`, when the caller has it.
     """
     F = len(f)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = _face_cross(v, f) if fn is None else fn
     fu, _ = _unit(fn)
     w = _weld_ids(v, node)
     wf = w[f]
@@ -291,8 +303,14 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.nd
     ca = face * 3 + np.tile([0, 1, 2], F)
     cb = face * 3 + np.tile([1, 2, 0], F)
     lo, hi = np.minimum(ea, eb), np.maximum(ea, eb)
-    # one int64 key per welded edge, stably sorted: the order lexsort((hi, lo)) gives, at a tenth of the time
-    order = np.argsort(lo * (int(w.max()) + 1) + hi, kind="stable")
+    # one int64 key per welded edge in the order a stable sort gives (lexsort((hi, lo))'s): made distinct by
+    # the entry's index, a plain sort of the keys is that order at half the time of a stable argsort
+    key = lo * (int(w.max()) + 1) + hi
+    n_e = len(key)
+    if n_e and int(key.max()) < (2**63 - 1) // n_e - 1:
+        order = np.sort(key * n_e + np.arange(n_e)) % n_e
+    else:
+        order = np.argsort(key, kind="stable")
     lo_s, hi_s = lo[order], hi[order]
     same = (lo_s[1:] == lo_s[:-1]) & (hi_s[1:] == hi_s[:-1])
     i, j = order[:-1][same], order[1:][same]
@@ -340,10 +358,13 @@ def _weld_ids(v: np.ndarray, node: np.ndarray) -> np.ndarray:
     n = len(v)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    order = np.lexsort((node, v[:, 2], v[:, 1], v[:, 0]))
+    one_node = node.min() == node.max()  # then the node key changes nothing: the sort is stable
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]) if one_node else (node, v[:, 2], v[:, 1], v[:, 0]))
     s, sn = v[order], node[order]
     new = np.ones(n, dtype=bool)
-    new[1:] = (s[1:] != s[:-1]).any(axis=1) | (sn[1:] != sn[:-1])
+    new[1:] = (s[1:] != s[:-1]).any(axis=1)
+    if not one_node:
+        new[1:] |= sn[1:] != sn[:-1]
     w = np.zeros(n, dtype=np.int64)
     w[order] = np.cumsum(new) - 1
     return w
@@ -769,7 +790,7 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -
         repairs["albedo_clamped"] = int(clamp.any(axis=1).sum())
         alb = np.clip(alb, 0.0, 1.0)
 
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = _face_cross(v, f)
     degenerate = ~(np.linalg.norm(fn, axis=1) > 0)
     if degenerate.any():
         repairs["degenerate_faces"] = int(degenerate.sum())
@@ -778,7 +799,7 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -
         raise PrtbakeError(f"{source}: every face is degenerate (zero area)")
     used = np.zeros(nv, dtype=bool)
     used[good_f.ravel()] = True
-    computed = _seam_aware_normals(v, good_f, node)
+    computed = _seam_aware_normals(v, good_f, node, fn[~degenerate] if degenerate.any() else fn)
     cu, cok = _unit(computed)
 
     have_file = [p.normals is not None for p in parts]

@@ -20,7 +20,11 @@ For each mesh (the Stanford bunny, armadillo and dragon of ../shared/data, or
 6. with ``--command``, runs the whole ``prtbake bake MESH -o OUT`` in a
    fresh interpreter at the same settings and prints its wall time against
    the ``bake()`` call inside it (the meta's ``wall_seconds``, same run):
-   start-up, loading the mesh and writing the file are the difference;
+   start-up, loading the mesh and writing the file are the difference.
+   The target's line reads compiled modules from a bytecode cache, as an
+   installed prtbake does; where the environment sets
+   ``PYTHONDONTWRITEBYTECODE`` (a checkout run so compiles every module
+   at each start), a second line times that, interleaved run by run;
 7. with ``--orders``, times bare Embree on the bake's rays of the first
    mesh in other orders (each chunk's rays direction-major: the same rays,
    so the same per-vertex decorrelation; direction-major in blocks of 8
@@ -138,7 +142,17 @@ def _bare_threads(plan, workers):
     return sum(len(rays[k][0]) for k in chunks) / (time.perf_counter() - t0)
 
 
-def _command(path, n_bands, samples, workers):
+def _command_env(cache: Path | None) -> dict:
+    """The environment of a timed ``prtbake bake``: with ``cache``, compiled modules are read from and written to
+    that folder (what an installed prtbake does: pip compiles its bytecode); with None, this process's own."""
+    env = dict(os.environ)
+    if cache is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(cache)
+    return env
+
+
+def _command(path, n_bands, samples, workers, env=None):
     """(whole-command seconds, its bake() call's seconds from the meta) of ``prtbake bake`` in a fresh interpreter."""
     import json
     import subprocess
@@ -150,11 +164,34 @@ def _command(path, n_bands, samples, workers):
         cmd = [sys.executable, "-m", "prtbake", "bake", str(path), "-o", str(out), "--samples", str(samples),
                "--bands", str(n_bands), "--workers", str(workers)]
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         wall = time.perf_counter() - t0
         with np.load(out, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
     return wall, meta["timing"]["wall_seconds"]
+
+
+def _command_rows(path, n_bands, samples, workers, repeats):
+    """The ``--command`` lines: whole command ÷ its bake(), with bytecode cached (as installed), and, where this
+    environment sets PYTHONDONTWRITEBYTECODE, as it runs here (every prtbake module compiled from source at each
+    start), interleaved run by run."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        routes = {"bytecode cached": _command_env(Path(cache))}
+        if os.environ.get("PYTHONDONTWRITEBYTECODE"):
+            routes["PYTHONDONTWRITEBYTECODE=1 as set here"] = _command_env(None)
+        _command(path, n_bands, samples, workers, routes["bytecode cached"])  # writes the cache; not timed
+        runs = {k: [] for k in routes}
+        for _ in range(repeats):
+            for k, env in routes.items():
+                runs[k].append(_command(path, n_bands, samples, workers, env))
+    lines = []
+    for k, rs in runs.items():
+        whole, inner = np.array([r[0] for r in rs]), np.array([r[1] for r in rs])
+        lines.append(f"command {path.name}, S={samples} ({k}): whole 'prtbake bake' {np.median(whole):.2f} s, its "
+                     f"bake() {np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} (target <= 1.3)")
+    return lines
 
 
 def _orders(plan, repeats, block=8):
@@ -369,11 +406,8 @@ def run(args) -> int:
     if args.command:
         for path in paths:
             for S in sample_list:
-                runs = [_command(path, args.bands, S, workers) for _ in range(args.repeats)]
-                whole = np.array([r[0] for r in runs])
-                inner = np.array([r[1] for r in runs])
-                print(f"command {path.name}, S={S}: whole 'prtbake bake' {np.median(whole):.2f} s, its bake() "
-                      f"{np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} (target <= 1.3)")
+                for line in _command_rows(path, args.bands, S, workers, args.repeats):
+                    print(line)
     if args.orders and paths:
         mesh = load_mesh(paths[0])
         res = _orders(bake_plan(mesh, args.bands, sample_list[0]), max(args.repeats, 5))
