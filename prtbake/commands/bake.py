@@ -212,10 +212,11 @@ def run(args) -> int:
                            "(use --dask-workers for a local cluster)")
     if args.resume and args.checkpoint is False:
         raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
-    from ..refine import REFINE_MODES
+    if args.refine != "off":  # the default needs no refine module (its import is start-up time)
+        from ..refine import REFINE_MODES
 
-    if args.refine not in REFINE_MODES:
-        raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
+        if args.refine not in REFINE_MODES:
+            raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
     visibility = parse_visibility(args.visibility, args.mode)
     if visibility != "off" and args.refine == "auto":
         raise PrtbakeError("--visibility cannot be combined with --refine auto (the refined mesh's maps are not "
