@@ -146,36 +146,44 @@ def rotation_bands(r, sign, n, tab, buf):
             pj = (j + 1) % 3
             buf[1 + 3 * i + j] = r[3 * pi + pj]
     P = np.zeros(3 * (2 * n - 3) * (2 * n - 1))
+    rows = np.zeros(5, dtype=np.int64)  # a row's terms present (f ≠ 0): where their P rows start
+    fs = np.zeros(5)  # and their factors
     for l in range(2, n):
         L = 2 * l - 1  # width of band l−1
         w = 2 * l + 1
         o = _offset(l)
         po = _offset(l - 1)
         tb = 11 * l * l  # band l's part of tab: rows (5, w), f (5, w), g (w)
-        g0 = tab[tb + 10 * w]
-        gl = tab[tb + 10 * w + w - 1]
+        g = tab[tb + 10 * w:tb + 11 * w]
+        g0 = g[0]
+        gl = g[w - 1]
         for i3 in range(3):
             r1 = 1 + 3 * i3  # band 1's row i = i3 − 1: columns −1, 0, +1
             cm = buf[r1]
             c0 = buf[r1 + 1]
             cp = buf[r1 + 2]
             for a in range(L):
-                row = po + a * L
-                pr = (i3 * L + a) * w
+                prev = buf[po + a * L:po + (a + 1) * L]  # band l−1's row a
+                pr = P[(i3 * L + a) * w:(i3 * L + a + 1) * w]
                 for nn in range(1, w - 1):
-                    P[pr + nn] = c0 * tab[tb + 10 * w + nn] * buf[row + nn - 1]
-                P[pr + w - 1] = (cp * buf[row + L - 1] - cm * buf[row]) * gl
-                P[pr] = (cp * buf[row] + cm * buf[row + L - 1]) * g0
+                    pr[nn] = c0 * g[nn] * prev[nn - 1]
+                pr[w - 1] = (cp * prev[L - 1] - cm * prev[0]) * gl
+                pr[0] = (cp * prev[0] + cm * prev[L - 1]) * g0
         for mi in range(w):
-            at = o + mi * w
-            for nn in range(w):
-                buf[at + nn] = 0.0
+            nt = 0
             for t in range(5):
                 f = tab[tb + 5 * w + t * w + mi]
                 if f != 0.0:
-                    rr = int(tab[tb + t * w + mi]) * w
-                    for nn in range(w):
-                        buf[at + nn] += f * P[rr + nn]
+                    rows[nt] = int(tab[tb + t * w + mi]) * w
+                    fs[nt] = f
+                    nt += 1
+            # each entry summed in a register, terms in table order from 0.0: the sums of the numpy path
+            d = buf[o + mi * w:o + (mi + 1) * w]
+            for nn in range(w):
+                acc = 0.0
+                for t in range(nt):
+                    acc += fs[t] * P[rows[t] + nn]
+                d[nn] = acc
     if sign < 0:
         for l in range(1, n, 2):
             for t in range(_offset(l), _offset(l + 1)):
