@@ -311,14 +311,20 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.n
         order = np.sort(key * n_e + np.arange(n_e)) % n_e
     else:
         order = np.argsort(key, kind="stable")
+    # (the dels hold the peak memory of a large mesh down: each of these is 24 bytes a face)
+    del key, wf, eb
     lo_s, hi_s = lo[order], hi[order]
+    del lo, hi
     same = (lo_s[1:] == lo_s[:-1]) & (hi_s[1:] == hi_s[:-1])
+    del lo_s, hi_s
     i, j = order[:-1][same], order[1:][same]
+    del order, same
     smooth = np.einsum("ij,ij->i", fu[face[i]], fu[face[j]]) >= np.cos(np.radians(CREASE_ANGLE_DEG))
     i, j = i[smooth], j[smooth]
     aligned = ea[i] == ea[j]
     join_a = np.concatenate([ca[i], cb[i]])
     join_b = np.concatenate([np.where(aligned, ca[j], cb[j]), np.where(aligned, cb[j], ca[j])])
+    del ea, ca, cb, i, j, aligned, smooth
     label = np.arange(3 * F)
     while len(join_a):
         m = np.minimum(label[join_a], label[join_b])
@@ -330,13 +336,15 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.n
             break
         label = new
     # bincount adds in input order, as ufunc.at does: the same sums, bit for bit
-    fnc = fn[face]
-    comp = np.stack([np.bincount(label, weights=fnc[:, a], minlength=3 * F) for a in range(3)], axis=1)
+    del join_a, join_b
+    # one coordinate at a time: the same weights in the same order as whole (3F, 3) rows, a third of the memory
+    comp = np.stack([np.bincount(label, weights=fn[:, a][face], minlength=3 * F) for a in range(3)], axis=1)
+    del face
     # the distinct (vertex, fan) pairs, sorted by vertex then fan, as one int64 key each
     pair = _sorted_unique(f.ravel().astype(np.int64) * (3 * F) + label)
+    del label
     pv, pl = pair // (3 * F), pair % (3 * F)
-    cp = comp[pl]
-    return np.stack([np.bincount(pv, weights=cp[:, a], minlength=len(v)) for a in range(3)], axis=1)
+    return np.stack([np.bincount(pv, weights=comp[:, a][pl], minlength=len(v)) for a in range(3)], axis=1)
 
 
 def _sorted_unique(a: np.ndarray) -> np.ndarray:
@@ -433,7 +441,7 @@ def _obj_v_records(text: str) -> np.ndarray:
         raise PrtbakeError("OBJ has a v record that is not three numbers") from None
 
 
-def _plain_obj(text: str, path: Path) -> _Part | None:
+def _plain_obj(text: str, path: Path, data: bytes | None = None) -> _Part | None:
     """The one part of an OBJ that holds only ``v x y z`` and triangle ``f a b c`` records (and comments), or None.
 
     What trimesh makes of such a file with ``process=False`` (checked
@@ -444,9 +452,13 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
     ``v`` with colours) returns None, and trimesh reads the file.
     ASCII text with ``\n`` line breaks is read by
     :func:`prtbake.io.obj.read_plain_obj` (the same arrays, a third of the
-    time); other text line by line here.
+    time); other text line by line here.  ``data``: the file's bytes, when
+    ``text`` is their decoding (saves an ASCII copy of a large file).
     """
-    found = read_plain_obj(text.encode("ascii")) if text.isascii() else UNKNOWN
+    if text.isascii():
+        found = read_plain_obj(data if data is not None else text.encode("ascii"))
+    else:
+        found = UNKNOWN
     if found is UNKNOWN:
         found = _plain_obj_lines(text)
     if found is NOT_PLAIN:
@@ -872,9 +884,11 @@ def load_mesh(path, up: str = "y", texture=None) -> Mesh:
     v_records = None
     try:
         if kind == "obj":
-            text = path.read_bytes().decode("utf-8", errors="replace")
+            data = path.read_bytes()
+            text = data.decode("utf-8", errors="replace")
             # a plain OBJ needs no repair (one with negative indices is not plain: f.min() < 0)
-            part = None if "\t" in text else _plain_obj(text, path)
+            part = None if "\t" in text else _plain_obj(text, path, data)
+            del data
             if part is not None:
                 if image is not None:  # v and f records only: no texture coordinates
                     raise PrtbakeError(f"{path}: --texture needs a mesh with texture coordinates, and this one has "

@@ -62,22 +62,28 @@ def read_plain_obj(data: bytes):
     n = len(arr)
     nl = np.flatnonzero(arr == _NL)
     starts = np.concatenate(([0], nl + 1))
-    ends = np.concatenate((nl, [n]))
-    padded = np.concatenate((arr, [_NL, _NL]))  # a line's first two bytes exist even at the end of the file
-    c0, c1 = padded[starts], padded[starts + 1]
+    lens = np.concatenate((nl, [n])) - starts
+    del nl
+    # a line's first two bytes, or a newline past its end (never "v " or "f ")
+    c0 = np.where(lens > 0, arr[np.minimum(starts, n - 1)], _NL) if n else np.full(len(starts), _NL, np.uint8)
+    c1 = np.where(lens > 1, arr[np.minimum(starts + 1, n - 1)], _NL) if n else c0
     is_v = (c0 == _V) & (c1 == _SPACE)
     is_f = (c0 == _F) & (c1 == _SPACE)
+    del c0, c1
     if not is_f.any():
         return NOT_PLAIN
     for k in np.flatnonzero(~(is_v | is_f)):  # any other line must be blank or a comment
-        rest = data[starts[k]:ends[k]].lstrip(b" ")
+        rest = data[starts[k]:starts[k] + lens[k]].lstrip(b" ")
         if rest and rest[0] != _HASH:
             return NOT_PLAIN
-    # each byte's line class (0 other, 1 v, 2 f); a line owns its newline
-    cls = np.repeat(is_v.astype(np.int8) + 2 * is_f.astype(np.int8), ends - starts + 1)[:n]
-    buf = arr.copy()
-    buf[starts[is_v | is_f]] = _SPACE  # the record letter is no number
-    v_body, f_body = buf[cls == 1], buf[cls == 2]
+    bodies = []
+    for is_r in (is_v, is_f):
+        # the bytes of these lines, each with its newline; the record letter blanked (it is no number)
+        body = arr[np.repeat(is_r, lens + 1)[:n]]
+        width = lens[is_r] + 1
+        body[np.cumsum(width) - width] = _SPACE
+        bodies.append(body)
+    v_body, f_body = bodies
     n_v, n_f = int(is_v.sum()), int(is_f.sum())
     if (f_body == _SLASH).any() or _tokens(v_body) != 3 * n_v or _tokens(f_body) != 3 * n_f:
         return NOT_PLAIN
