@@ -279,7 +279,8 @@ def _unit(a: np.ndarray):
     return out, ok
 
 
-def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.ndarray | None = None) -> np.ndarray:
+def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.ndarray | None = None,
+                        w: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted vertex normals in which split vertices (same position,
     same node: UV or normal seams) are joined across smooth edges.
 
@@ -290,12 +291,12 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.n
     vertex that is not split gets exactly the plain area-weighted normal
     (all its faces); a split one gets the faces across a smooth seam too,
     while a hard edge (a box's 90° corner) stays hard.  ``fn``: the faces'
-    :func:`_face_cross`, when the caller has it.
+    :func:`_face_cross`, and ``w``: :func:`_weld_ids` of ``(v, node)``, when the caller has them.
     """
     F = len(f)
     fn = _face_cross(v, f) if fn is None else fn
     fu, _ = _unit(fn)
-    w = _weld_ids(v, node)
+    w = _weld_ids(v, node) if w is None else w
     wf = w[f]
     # one entry per (face, edge k→k+1), keyed by the welded edge
     ea, eb = wf.ravel(), wf[:, [1, 2, 0]].ravel()
@@ -472,8 +473,9 @@ def _plain_obj(text: str, path: Path, data: bytes | None = None) -> _Part | None
     keep = np.flatnonzero(used)
     renumber = np.cumsum(used) - 1
     v = records[keep]
+    first, weld = _record_groups(records, used)
     return _Part(vertices=v, faces=renumber[f], normals=None, albedo=np.full((len(v), 3), DEFAULT_ALBEDO),
-                 vertex_index=_first_equal(records)[keep], name=path.stem)
+                 vertex_index=first[keep], name=path.stem, weld=weld)
 
 
 def _plain_obj_lines(text: str):
@@ -507,9 +509,18 @@ def _plain_obj_lines(text: str):
 def _first_equal(records: np.ndarray) -> np.ndarray:
     """(n,) int64: for each row of ``records`` (n, 3), the first row equal to it (float compare, as
     :func:`_index_by_position` does)."""
+    return _record_groups(records, None)[0]
+
+
+def _record_groups(records: np.ndarray, used: np.ndarray | None):
+    """(:func:`_first_equal` of ``records``, :func:`_weld_ids` of ``records[used]`` with one node or None).
+
+    One lexsort serves both: restricted to the used rows, the records' stable
+    order is the order of ``records[used]``'s own stable sort.
+    """
     n = len(records)
     if n == 0:
-        return np.zeros(0, dtype=np.int64)
+        return np.zeros(0, dtype=np.int64), (None if used is None else np.zeros(0, dtype=np.int64))
     order = np.lexsort((records[:, 2], records[:, 1], records[:, 0]))  # stable: equal rows stay in file order
     s = records[order]
     start = np.ones(n, dtype=bool)
@@ -517,7 +528,16 @@ def _first_equal(records: np.ndarray) -> np.ndarray:
     group_first = order[np.flatnonzero(start)]
     out = np.zeros(n, dtype=np.int64)
     out[order] = group_first[np.cumsum(start) - 1]
-    return out
+    if used is None:
+        return out, None
+    kept = order[used[order]]  # the used records in sorted order
+    renumber = np.cumsum(used) - 1
+    sk = records[kept]
+    new = np.ones(len(kept), dtype=bool)
+    new[1:] = (sk[1:] != sk[:-1]).any(axis=1)
+    weld = np.zeros(len(kept), dtype=np.int64)
+    weld[renumber[kept]] = np.cumsum(new) - 1
+    return out, weld
 
 
 def _index_by_position(records: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -577,6 +597,7 @@ class _Part:
     vertex_index: np.ndarray
     name: str
     texturing: Texturing | None = None
+    weld: np.ndarray | None = None  # (v,) its vertices' _weld_ids, when the reader has them
 
 
 class _Context:
@@ -811,7 +832,8 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -
         raise PrtbakeError(f"{source}: every face is degenerate (zero area)")
     used = np.zeros(nv, dtype=bool)
     used[good_f.ravel()] = True
-    computed = _seam_aware_normals(v, good_f, node, fn[~degenerate] if degenerate.any() else fn)
+    weld = parts[0].weld if len(parts) == 1 else None  # one part: one node
+    computed = _seam_aware_normals(v, good_f, node, fn[~degenerate] if degenerate.any() else fn, weld)
     cu, cok = _unit(computed)
 
     have_file = [p.normals is not None for p in parts]

@@ -65,3 +65,17 @@ def test_real_meshes_read_bit_for_bit(mesh, plain):
     assert (fast is NOT_PLAIN) != plain  # suzanne.obj has normals and texture coordinates
     if plain:
         assert len(fast[0]) > 0 and np.isfinite(fast[0]).all()
+
+
+def test_one_sort_gives_the_weld_of_the_used_records():
+    """The plain-OBJ reader's weld ids (from the records' sort) are :func:`_weld_ids` of the kept vertices."""
+    from prtbake.mesh import _record_groups, _weld_ids
+
+    rng = np.random.default_rng(7)
+    records = rng.integers(0, 4, size=(300, 3)).astype(np.float64)  # many equal rows
+    records[::17] = -0.0  # -0.0 and 0.0 weld, as in the float compare
+    used = rng.random(300) < 0.7
+    first, weld = _record_groups(records, used)
+    assert np.array_equal(weld, _weld_ids(records[used], np.zeros(int(used.sum()), dtype=np.int64)))
+    assert np.array_equal(first, _record_groups(records, None)[0])
+    assert all(np.array_equal(records[first[k]], records[k]) and first[k] <= k for k in range(300))
