@@ -668,7 +668,7 @@ def test_bench_bake_times_the_command_and_the_bounces(tmp_path, capsys):
     assert main(["bench", "bake", "--mesh", str(p), "--samples", "8", "--command", "--bounces", "1", "--orders"]) == 0
     out = capsys.readouterr().out
     assert "orders on ico.ply, S=8" in out and "direction-major, blocks of 8" in out
-    assert "thr-ceil" in out and "command ico.ply, S=8: whole 'prtbake bake'" in out
+    assert "thr-ceil" in out and "command ico.ply, S=8: whole 'prtbake bake'" in out and "bytecode cached" in out
     assert "bounces ico.ply, S=8, 1 bounces: shadowed" in out and "traced again" in out
 
 

@@ -21,6 +21,7 @@ CASES = {
     "three numbers a record in total only": "v 0 0\nv 0 1 0 0\nv 0 1 0\nf 1 2 3\n",
     "exponents, signs, nan": "v -0 +1 1e-300\nv nan 1 2\nv 0 1 0\nf 1 2 3\n",
     "no faces": "v 0 0 0\nv 1 0 0\n",
+    "faces without vertices": "f 1 2 3\n",
     "texture coordinates": _TET + "vt 0 0\n",
     "a quad": _TET + "f 1 2 3 4\n",
     "slashes": _TET + "f 1/1 2/2 3/3\n",

@@ -178,10 +178,10 @@ def _command_rows(path, n_bands, samples, workers, repeats):
     import tempfile
 
     with tempfile.TemporaryDirectory() as cache:
-        routes = {"bytecode cached": _command_env(Path(cache))}
+        routes = {"": _command_env(Path(cache))}
         if os.environ.get("PYTHONDONTWRITEBYTECODE"):
-            routes["PYTHONDONTWRITEBYTECODE=1 as set here"] = _command_env(None)
-        _command(path, n_bands, samples, workers, routes["bytecode cached"])  # writes the cache; not timed
+            routes[", with PYTHONDONTWRITEBYTECODE=1 as set here"] = _command_env(None)
+        _command(path, n_bands, samples, workers, routes[""])  # writes the cache; not timed
         runs = {k: [] for k in routes}
         for _ in range(repeats):
             for k, env in routes.items():
@@ -189,8 +189,9 @@ def _command_rows(path, n_bands, samples, workers, repeats):
     lines = []
     for k, rs in runs.items():
         whole, inner = np.array([r[0] for r in rs]), np.array([r[1] for r in rs])
-        lines.append(f"command {path.name}, S={samples} ({k}): whole 'prtbake bake' {np.median(whole):.2f} s, its "
-                     f"bake() {np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} (target <= 1.3)")
+        what = "target <= 1.3; bytecode cached, as installed" if not k else "every prtbake module compiled at start"
+        lines.append(f"command {path.name}, S={samples}{k}: whole 'prtbake bake' {np.median(whole):.2f} s, its "
+                     f"bake() {np.median(inner):.2f} s, ratio {np.median(whole / inner):.2f} ({what})")
     return lines
 
 
