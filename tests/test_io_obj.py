@@ -1,5 +1,6 @@
 """The whole-file plain-OBJ reader gives what the line-by-line reader gives, array for array or refusal for refusal."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 from prtbake.io.obj import NOT_PLAIN, UNKNOWN, read_plain_obj
 from prtbake.mesh import _plain_obj_lines
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes"
+DATA = Path(os.environ.get("PRTBAKE_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data")) / "meshes"
 
 _TET = "v 0 0 0\nv 1 0 0\nv 0.5 -2.5e-3 7\nv 0 0 1\nf 1 2 3\nf 1 3 4\n"
 
@@ -54,6 +55,7 @@ def test_other_bytes_go_to_the_line_reader():
     assert read_plain_obj(b"v 0 0 0\nvn 0 0 1\n") is NOT_PLAIN
 
 
+@pytest.mark.data
 @pytest.mark.parametrize("mesh, plain", [("stanford-bunny.obj", True), ("teapot.obj", True),
                                          ("armadillo.obj", True), ("suzanne.obj", False)])
 def test_real_meshes_read_bit_for_bit(mesh, plain):
