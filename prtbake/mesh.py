@@ -326,18 +326,24 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.n
     join_a = np.concatenate([ca[i], cb[i]])
     join_b = np.concatenate([np.where(aligned, ca[j], cb[j]), np.where(aligned, cb[j], ca[j])])
     del ea, ca, cb, i, j, aligned, smooth
+    # the fans: connected components of the joins, each labelled by its smallest corner.  Every label
+    # points to a smaller corner of its own component (a forest); each round hooks the larger root of
+    # every join still between two roots under the smaller one, then points every corner at its root
     label = np.arange(3 * F)
     while len(join_a):
-        m = np.minimum(label[join_a], label[join_b])
-        new = label.copy()
-        np.minimum.at(new, join_a, m)
-        np.minimum.at(new, join_b, m)
-        new = new[new]  # pointer jumping
-        if np.array_equal(new, label):
+        ra, rb = label[join_a], label[join_b]
+        apart = ra != rb
+        if not apart.any():
             break
-        label = new
-    # bincount adds in input order, as ufunc.at does: the same sums, bit for bit
+        join_a, join_b, ra, rb = join_a[apart], join_b[apart], ra[apart], rb[apart]
+        np.minimum.at(label, np.maximum(ra, rb), np.minimum(ra, rb))
+        while True:
+            root = label[label]
+            if np.array_equal(root, label):
+                break
+            label = root
     del join_a, join_b
+    # bincount adds in input order, as ufunc.at does: the same sums, bit for bit
     # one coordinate at a time: the same weights in the same order as whole (3F, 3) rows, a third of the memory
     comp = np.stack([np.bincount(label, weights=fn[:, a][face], minlength=3 * F) for a in range(3)], axis=1)
     del face
