@@ -7,7 +7,7 @@ checkout without installing.  It is not installed: an install has the
 """
 import sys
 
-from prtbake.cli import main
+from prtbake.cli import program
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(program())

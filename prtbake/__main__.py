@@ -2,7 +2,7 @@
 
 import sys
 
-from prtbake.cli import main
+from prtbake.cli import program
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(program())

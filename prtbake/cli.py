@@ -15,6 +15,7 @@ disagree with ``pyproject.toml``).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import pkgutil
@@ -228,5 +229,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def program() -> int:
+    """The ``prtbake`` command and ``python -m prtbake``: :func:`main` in a process that ends when it returns.
+
+    Freezing the process's objects once the work is done spares the
+    interpreter's last garbage collections a pass over all of them (numpy,
+    prtbake and the results): the exit after a bake of the 35k-vertex bunny
+    took 14 ms instead of 51 (docs/baking.md).  Only here, never in
+    :func:`main`, which tests and other programs call in their own process.
+    """
+    rc = main()
+    gc.freeze()
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(program())
