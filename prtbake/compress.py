@@ -193,6 +193,7 @@ class CompressedTransfer:
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
     _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+    _coded: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -301,25 +302,34 @@ class CompressedTransfer:
         scatter through the order itself).
         """
         if self._sorted is None:
+            inverse, groups, offsets = self._layout()
             order = np.argsort(self.cluster, kind="stable")
-            inverse = np.zeros(self.n_vertices, dtype=np.intp)
-            inverse[order] = np.arange(self.n_vertices)
-            if self.n_vertices < 2 or bool((self.cluster[1:] >= self.cluster[:-1]).all()):
-                # the vertices are already in cluster order (a file written with sort_vertices): the
-                # products write the result in vertex order, with no gather
-                inverse = None
-            counts = np.bincount(self.cluster, minlength=self.n_clusters)
-            offsets = np.concatenate([[0], np.cumsum(counts)])
             # one (P + 1)-column block per vertex, the leading 1 picking up the mean's projection
             ws = np.ones((self.n_vertices, self.n_pca + 1), dtype=np.float32)
             ws[:, 1:] = self.weights[order]
-            # clusters grouped into about _GROUPS runs of similar row counts, one thread task each
-            bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
-            groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
             # the albedo factor widened once: converting float16 on every relight cost a pass of its own
             scale = None if self.scale is None else self.scale.astype(np.float32)
             self._sorted = (inverse, groups, offsets, ws, scale)
         return self._sorted
+
+    def _layout(self):
+        """(inverse order or None, cluster groups, offsets) of the vertices in cluster order.
+
+        ``inverse`` is None when the vertices are already in cluster order (a
+        file written with sort_vertices): the products then write the result
+        in vertex order, with no gather.  The clusters are grouped into about
+        _GROUPS runs of similar row counts, one thread task each.
+        """
+        order = np.argsort(self.cluster, kind="stable")
+        inverse = np.zeros(self.n_vertices, dtype=np.intp)
+        inverse[order] = np.arange(self.n_vertices)
+        if self.n_vertices < 2 or bool((self.cluster[1:] >= self.cluster[:-1]).all()):
+            inverse = None
+        counts = np.bincount(self.cluster, minlength=self.n_clusters)
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
+        groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
+        return inverse, groups, offsets
 
     def project_light(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """The light's double product with every cluster's mean and basis vectors.
@@ -329,6 +339,10 @@ class CompressedTransfer:
         (K, P + 1, 3) float32, or (R, K, P + 1, 3) for R rotations: index 0
         of the second-to-last axis is the mean's projection.
         """
+        return self._project(light_coeffs, rotation, on_mismatch).astype(np.float32)
+
+    def _project(self, light_coeffs, rotation, on_mismatch) -> np.ndarray:
+        """:meth:`project_light` in float64 (the compiled relight folds the steps in before rounding)."""
         from .relight import relight
 
         K, P, m = self.basis.shape
@@ -338,7 +352,7 @@ class CompressedTransfer:
         if self.channels == 3:
             rows = rows.reshape(K * (P + 1), 3, m // 3)
         G = relight(rows.astype(np.float64), light_coeffs, rotation, on_mismatch=on_mismatch)
-        return G.reshape(G.shape[:-2] + (K, P + 1, 3)).astype(np.float32)
+        return G.reshape(G.shape[:-2] + (K, P + 1, 3))
 
     def _project_matrix(self, rows, light_coeffs, rotation) -> np.ndarray:
         """(K, P + 1, 3c) or (R, K, P + 1, 3c): each cluster's mean and basis matrices applied to the light.
@@ -358,7 +372,7 @@ class CompressedTransfer:
             G = np.einsum("xj,rjn->rxn", B, L).reshape(L.shape[0], K, P1, 3 * c)
         else:
             G = (B @ L).reshape(K, P1, 3 * c)
-        return G.astype(np.float32)
+        return G
 
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """Exit radiance per vertex from the compressed form, as :func:`prtbake.relight.relight`; for a
@@ -368,13 +382,72 @@ class CompressedTransfer:
         -------
         (v, 3) float32, or (R, v, 3) for R rotations; a matrix's (v, c, 3), or (R, v, c, 3).
         """
-        G = self.project_light(light_coeffs, rotation, on_mismatch=on_mismatch)
-        if G.ndim == 4:
-            out = np.stack([self._scaled(self._expand(g)) for g in G])
+        G = self._project(light_coeffs, rotation, on_mismatch)
+        gs = G if G.ndim == 4 else G[None]
+        from .kernels import cpca as kernel
+
+        fast = kernel.compiled(self.n_vertices * gs.shape[0] * gs.shape[-1] * kernel.SAVES_NS_PER_VALUE * 1e-9)
+        if fast is not None:
+            outs = [self._expand_compiled(fast, g) for g in gs]
         else:
-            out = self._scaled(self._expand(G))
+            outs = [self._scaled(self._expand(g.astype(np.float32))) for g in gs]
+        out = np.stack(outs) if G.ndim == 4 else outs[0]
         return out.reshape(out.shape[:-1] + (self.n_coeffs, 3)) if self.matrix else out
 
+    def _coded_order(self):
+        """(inverse order or None, runs of clusters (k0, k1), offsets, codes (P, v) in cluster order, float32
+        scale in cluster order or (0, 0)): what the compiled relight reads, made once.
+
+        The codes are transposed so that one basis vector's codes of a run of
+        vertices are contiguous (:func:`prtbake.kernels.cpca.expand_sorted`);
+        float32 weights stand in as codes with a step of 1.
+        """
+        if self._coded is None:
+            inverse, _, offsets = self._layout()
+            codes = self.weight_codes()
+            order = None if inverse is None else np.argsort(self.cluster, kind="stable")
+            codes_t = np.ascontiguousarray((codes if order is None else codes[order]).T)
+            if self.scale is None:
+                scale = np.zeros((0, 0), dtype=np.float32)
+            else:
+                scale = (self.scale if order is None else self.scale[order]).astype(np.float32)
+            # one run of clusters of similar row counts per core: each is one kernel call
+            from .parallel import thread_count
+
+            n = min(thread_count(), self.n_clusters)
+            bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, n + 1)[1:-1])
+            runs = [(int(g[0]), int(g[-1]) + 1) for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
+            self._coded = (inverse, runs, offsets.astype(np.int64), codes_t, scale)
+        return self._coded
+
+    def _expand_compiled(self, fast, G: np.ndarray) -> np.ndarray:
+        """[1, w] @ G[k(v)] per vertex (times the albedo factor) by the compiled kernel, from the codes.
+
+        The steps are folded into G in float64 and rounded once: G'[k, p] =
+        s_kp · G[k, p], so that code × G' is the decoded weight's product.
+        """
+        from .kernels.cpca import run_parts
+
+        inverse, runs, offsets, codes_t, scale = self._coded_order()
+        Gf = G.copy()
+        if self.weight_step is not None:
+            Gf[:, 1:, :] *= self.weight_step.astype(np.float64)[:, :, None]
+        Gf = np.ascontiguousarray(Gf, dtype=np.float32)
+        v, width = self.n_vertices, G.shape[-1]
+        dst = np.zeros((v, width), dtype=np.float32)
+        run_parts(lambda r: fast(offsets, codes_t, Gf, scale, dst, r[0], r[1]), runs)
+        if inverse is None:
+            return dst
+        out = np.zeros((v, width), dtype=np.float32)
+        step = -(-v // len(runs))
+
+        def gather(a):
+            np.take(dst, inverse[a:a + step], axis=0, out=out[a:a + step], mode="clip")
+
+        run_parts(gather, range(0, v, step))
+        return out
+
+    # -- numpy's route ------------------------------------------------------
     def _scaled(self, out: np.ndarray) -> np.ndarray:
         if self.scale is not None:
             out *= self._order()[4]
@@ -427,6 +500,7 @@ class CompressedTransfer:
             for _ in thread_map(gather, range(0, v, _ROWS)):
                 pass
 
+    # -- the transfer it stands for ------------------------------------------
     def decompress(self, rows=None) -> np.ndarray:
         """The transfer it stands for, (v, c) or (v, 3, c) float32 (``rows``: only those vertices)."""
         idx = np.arange(self.n_vertices) if rows is None else np.asarray(rows)
@@ -448,7 +522,7 @@ class CompressedTransfer:
             raise ValueError(f"pca must be between 0 and {self.n_pca}, got {pca}")
         step = None if self.weight_step is None else np.ascontiguousarray(self.weight_step[:, :pca])
         return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]), weight_step=step,
-                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _scratch=None,
+                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _coded=None, _scratch=None,
                        _scratch_lock=threading.Lock())
 
 
@@ -488,7 +562,7 @@ def quantise_weights(ct: "CompressedTransfer", weight_bits: int) -> "CompressedT
     with np.errstate(invalid="ignore", divide="ignore"):
         codes = np.clip(np.rint(np.where(s > 0, ct.weights / np.where(s > 0, s, 1.0), 0.0)), -lim, lim)
     weights = (codes * s).astype(np.float32)
-    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _scratch=None,
+    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _coded=None, _scratch=None,
                    _scratch_lock=threading.Lock())
 
 

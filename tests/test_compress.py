@@ -195,7 +195,7 @@ def test_bench_compress_times_a_real_file_against_its_decompression(tmp_path, ca
     assert main(["bench", "compress", "--transfer", str(p), "--repeats", "1", "--batch", "2"]) == 0
     said = capsys.readouterr().out
     assert "200 vertices, (200, 3, 16), 4 clusters x 3 pca, 16-bit weights" in said
-    assert "single-rotation speed-up:" in said and "batch of 2" in said
+    assert "single-rotation speed-up, numpy:" in said and "batch of 2, numpy" in said
     save_transfer(tmp_path / "plain.npz", tf)
     assert main(["bench", "compress", "--transfer", str(tmp_path / "plain.npz"), "--repeats", "1"]) == 2
     assert "not a compressed transfer" in capsys.readouterr().err

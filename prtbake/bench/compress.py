@@ -32,7 +32,9 @@ def add_arguments(p):
     p.add_argument("--clusters", type=int, default=256, help="clusters K (default 256)")
     p.add_argument("--pca", type=int, nargs="+", default=[4, 8], help="basis vectors P (default 4 8)")
     p.add_argument("--repeats", type=int, default=15, help="timed pairs; medians are reported (default 15)")
-    p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8)")
+    p.add_argument("--batch", type=int, default=8, help="rotations in the batched case (default 8; 0: none)")
+    p.add_argument("--weight-bits", type=int, nargs="+", default=[8, 16], choices=(8, 16, 32),
+                   help="stored weight widths of the synthetic forms (default 8 16)")
     p.add_argument("--transfer", default=None, metavar="FILE",
                    help="a compressed file from `prtbake compress`: time it against its decompression instead")
 
@@ -60,58 +62,94 @@ def _real(args, R, Rs) -> int:
     print(f"compress: {args.transfer}: {ct.n_vertices} vertices, {ct.shape}, {ct.n_clusters} clusters x {ct.n_pca} "
           f"pca, {ct.weight_bits}-bit weights; median of {args.repeats} interleaved pairs")
     print(f"{'case':44s} {'bytes':>15s} {'full ms':>8s} {'cpca ms':>8s} {'speed-up':>8s}")
-    worst = np.inf
-    for sub, rot, k in (("one rotation", R, 1), (f"batch of {args.batch}", Rs, args.batch)):
-        tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), lambda rot=rot: ct.relight(L, rot), args.repeats)
-        if k == 1:
-            worst = ratio
-        print(f"{sub:44s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB {tb * 1e3:8.2f} {tc * 1e3:8.2f} {ratio:7.2f}x")
-    print(f"single-rotation speed-up: {worst:.2f}x ({'meets' if worst >= 3 else 'misses'} the >= 3x target)")
+    worst: dict = {}
+    rotations = (("one rotation", R, 1),) + (((f"batch of {args.batch}", Rs, args.batch),) if args.batch else ())
+    for path in _paths():
+        for sub, rot, k in rotations:
+            tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), _on(path, lambda rot=rot: ct.relight(L, rot)),
+                                   args.repeats)
+            if k == 1:
+                worst[path] = ratio
+            print(f"{sub + ', ' + path:44s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB {tb * 1e3:8.2f} "
+                  f"{tc * 1e3:8.2f} {ratio:7.2f}x")
+    for path, r in worst.items():
+        print(f"single-rotation speed-up, {path}: {r:.2f}x ({'meets' if r >= 3 else 'misses'} the >= 3x target)")
     return 0
 
 
+#: the relight paths of the compressed form: prtbake.kernels.use's names
+PATHS = ("numpy", "compiled")
+
+
+def _paths():
+    """The paths this process can time: numpy's, and the compiled kernel where numba is installed."""
+    from ..kernels import cpca, use
+
+    with use("compiled"):
+        return PATHS if cpca.load() is not None else PATHS[:1]
+
+
+def _on(path, fn):
+    from ..kernels import use
+
+    def call():
+        with use(path):
+            return fn()
+
+    return call
+
+
 def run(args) -> int:
-    from ..compress import CompressedTransfer
+    from ..compress import CompressedTransfer, quantise_weights
     from ..errors import PrtbakeError
     from ..relight import relight, rotation_matrix
 
-    if min(args.vertices, args.bands, args.clusters, args.repeats, args.batch) < 1 or min(args.pca) < 0:
-        raise PrtbakeError("--vertices, --bands, --clusters, --repeats and --batch must be >= 1, --pca >= 0")
+    if min(args.vertices, args.bands, args.clusters, args.repeats) < 1 or min(args.pca) < 0 or args.batch < 0:
+        raise PrtbakeError("--vertices, --bands, --clusters and --repeats must be >= 1, --pca and --batch >= 0")
     if args.clusters > 2**16:
         raise PrtbakeError(f"--clusters must be at most {2**16}, got {args.clusters}")
     rng = np.random.default_rng(0)
     v, c, K = args.vertices, args.bands**2, args.clusters
     L = rng.normal(size=(c, 3))
     R = rotation_matrix(30.0, 20.0, 10.0)
-    Rs = np.stack([rotation_matrix(360.0 * k / args.batch, 15.0, 0.0) for k in range(args.batch)])
+    Rs = np.stack([rotation_matrix(360.0 * k / max(args.batch, 1), 15.0, 0.0) for k in range(max(args.batch, 1))])
     if args.transfer is not None:
         return _real(args, R, Rs)
     ids_dtype = np.uint8 if K <= 256 else np.uint16
     layouts = {"random ids": rng.integers(0, K, v).astype(ids_dtype),
                "ids in runs": (np.arange(v) * K // v).astype(ids_dtype)}
+    paths = _paths()
     print(f"compress: {v} vertices, n_bands {args.bands} ({c} coefficients), RGB light, {K} clusters; "
-          f"median of {args.repeats} interleaved pairs")
-    print(f"{'case':44s} {'bytes':>15s} {'full ms':>8s} {'cpca ms':>8s} {'speed-up':>8s}")
-    worst = np.inf
-    for label, shape in (("grey (v, c)", (v, c)), ("coloured (v, 3, c)", (v, 3, c))):
+          f"median of {args.repeats} interleaved pairs; compressed paths: {', '.join(paths)}")
+    print(f"{'case':58s} {'bytes':>15s} {'full ms':>8s} {'cpca ms':>8s} {'speed-up':>8s}")
+    worst: dict = {}
+    rotations = (("", R, 1),) + (((f", batch of {args.batch}", Rs, args.batch),) if args.batch else ())
+    for label, shape in (("grey", (v, c)), ("coloured", (v, 3, c))):
         T = rng.random(shape, dtype=np.float32)
         m = int(np.prod(shape[1:]))
         for P in args.pca:
-            for layout, ids in layouts.items():
-                ct = CompressedTransfer(cluster=ids, weights=rng.random((v, P), dtype=np.float32),
-                                        means=rng.random((K, m), dtype=np.float32),
-                                        basis=rng.random((K, P, m), dtype=np.float32),
-                                        channels=1 if len(shape) == 2 else 3,
-                                        scale=None if len(shape) == 2 else  # the albedo factor
-                                        rng.uniform(0.1, 1.0, (v, 3)).astype(np.float16))
-                for sub, rot, k in (("", R, 1), (f", batch of {args.batch}", Rs, args.batch)):
-                    tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot), lambda rot=rot: ct.relight(L, rot),
-                                           args.repeats)
-                    if k == 1:
-                        worst = min(worst, ratio)
-                    print(f"{label + f', P={P}, ' + layout + sub:44s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB "
-                          f"{tb * 1e3:8.2f} {tc * 1e3:8.2f} {ratio:7.2f}x")
-                del ct
+            for bits in args.weight_bits:
+                for layout, ids in layouts.items():
+                    ct = CompressedTransfer(cluster=ids, weights=rng.uniform(-1, 1, (v, P)).astype(np.float32),
+                                            means=rng.random((K, m), dtype=np.float32),
+                                            basis=rng.random((K, P, m), dtype=np.float32),
+                                            channels=1 if len(shape) == 2 else 3,
+                                            scale=None if len(shape) == 2 else  # the albedo factor
+                                            rng.uniform(0.1, 1.0, (v, 3)).astype(np.float16))
+                    ct = quantise_weights(ct, bits)
+                    for path in paths:
+                        for sub, rot, k in rotations:
+                            tb, tc, ratio = _pairs(lambda rot=rot: relight(T, L, rot),
+                                                   _on(path, lambda rot=rot: ct.relight(L, rot)), args.repeats)
+                            if k == 1:
+                                key = (label, layout == "ids in runs", path)
+                                worst[key] = min(worst.get(key, np.inf), ratio)
+                            case = f"{label}, P={P}, {bits}-bit, {layout}, {path}{sub}"
+                            print(f"{case:58s} {ct.nbytes / 1e6:6.1f}/{T.nbytes / 1e6:5.1f}MB "
+                                  f"{tb * 1e3:8.2f} {tc * 1e3:8.2f} {ratio:7.2f}x")
+                    del ct
     print("speed-up = uncompressed relight time / compressed relight time, one rotation (or a batch), per pair")
-    print(f"smallest single-rotation speed-up: {worst:.2f}x ({'meets' if worst >= 3 else 'misses'} the >= 3x target)")
+    for (label, runs, path), r in worst.items():
+        print(f"smallest single-rotation speed-up, {label}, {'ids in runs' if runs else 'random ids'}, {path}: "
+              f"{r:.2f}x ({'meets' if r >= 3 else 'misses'} the >= 3x target)")
     return 0
