@@ -109,6 +109,7 @@ __all__ = [
     "load_compressed",
     "compressed_from_arrays",
     "sort_vertices_by_cluster",
+    "TransferMinus",
 ]
 
 #: rows per block of the k-means distances, the covariance and the weights
@@ -524,6 +525,32 @@ class CompressedTransfer:
         return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]), weight_step=step,
                        basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _coded=None, _scratch=None,
                        _scratch_lock=threading.Lock())
+
+
+class TransferMinus:
+    """A compressed transfer minus an uncompressed one of the same shape, relit as the difference of the two
+    relights (the bounce part of an interreflected compressed bake: T − T_direct, with no decompression).
+
+    >>> t = np.random.default_rng(0).random((20, 9)).astype(np.float32)
+    >>> TransferMinus(compress(t, 2, 1), t).relight(np.eye(9, 3)).shape
+    (20, 3)
+    """
+
+    def __init__(self, compressed: CompressedTransfer, minus):
+        self.compressed = compressed
+        self.minus = np.asarray(minus)
+        if self.minus.shape != compressed.shape:
+            raise ValueError(f"minus has shape {self.minus.shape}, the compressed transfer {compressed.shape}")
+
+    @property
+    def shape(self) -> tuple:
+        return self.compressed.shape
+
+    def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
+        from .relight import relight
+
+        a = self.compressed.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
+        return a - relight(self.minus, light_coeffs, rotation, on_mismatch=on_mismatch)
 
 
 def stored_bytes(v: int, K: int, P: int, m: int, weight_bits: int = 32) -> int:
@@ -1157,6 +1184,7 @@ class CompressedTransferFile(TransferFile):
             raise PrtbakeError(f"{where}: faces has shape {self.faces.shape}, expected (f, 3)")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise PrtbakeError(f"{where}: faces index vertices out of range")
+        _check_maps_and_texturing(self, v, path, where)
         glossy = self.meta.get("mode") == "glossy"
         if glossy != (self.matrix is not None):
             raise PrtbakeError(f"{where}: a glossy transfer needs its compressed matrix, and only a glossy one has one")
@@ -1172,6 +1200,24 @@ class CompressedTransferFile(TransferFile):
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """Exit radiance from the compressed form (:meth:`CompressedTransfer.relight`)."""
         return self.transfer.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
+
+
+def _check_maps_and_texturing(ctf, v: int, path, where: str) -> None:
+    """The bake's visibility maps and texturing, kept uncompressed beside the CPCA form, as a transfer file's."""
+    from .visibility import from_meta
+
+    vis = ctf.visibility
+    if vis is not None:
+        from_meta(vis.bits, ctf.meta.get("visibility"), v, path)
+        if int(ctf.meta["visibility"]["res"]) != vis.res:
+            raise PrtbakeError(f"{where}: meta visibility res {ctf.meta['visibility']['res']} is not the maps' "
+                               f"{vis.res}")
+    elif "visibility" in ctf.meta:
+        raise PrtbakeError(f"{where}: meta describes visibility maps that the file does not hold")
+    if ctf.textured and ctf.texturing is None:
+        raise PrtbakeError(f"{where}: meta albedo is 'texture' but the file holds no texture")
+    if ctf.texturing is not None and ctf.texturing.n_vertices != v:
+        raise PrtbakeError(f"{where}: texturing has {ctf.texturing.n_vertices} vertices, the mesh {v}")
 
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
@@ -1211,7 +1257,8 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     T = tf.transfer
     ch = 3 if T.ndim == 3 else 1
     metric = band_metric(lights, ch)
-    albedo = tf.albedo if ch == 3 and factor_albedo else None
+    # a texture bake's transfer holds no receiver albedo (it is applied where each point is seen): nothing to factor
+    albedo = tf.albedo if ch == 3 and factor_albedo and not tf.textured else None
     notes: list = []
     ct, err, met = _compress_part(T, clusters, pca, tol, lights, metric, seed=seed, refine=refine, albedo=albedo,
                                   weight_bits=weight_bits, notes=notes)
@@ -1240,7 +1287,7 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
                            **({} if minfo is None else {"matrix": minfo})}
     ctf = CompressedTransferFile(transfer=ct, vertices=tf.vertices, faces=tf.faces, normals=tf.normals,
                                  albedo=tf.albedo, vertex_node=tf.vertex_node, vertex_index=tf.vertex_index,
-                                 meta=meta, matrix=mt).validate()
+                                 meta=meta, matrix=mt, visibility=tf.visibility, texturing=tf.texturing).validate()
     return (sort_vertices_by_cluster(ctf) if sort_vertices else ctf), notes
 
 
@@ -1294,6 +1341,13 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     if mt is not None:  # the matrix's own clusters differ: its relight gathers back into (the new) vertex order
         mt = CompressedTransfer(cluster=mt.cluster[order], weights=mt.weights[order], means=mt.means,
                                 basis=mt.basis, weight_bits=mt.weight_bits, weight_step=mt.weight_step, matrix=True)
+    vis, tex = ctf.visibility, ctf.texturing
+    if vis is not None:
+        from .visibility import VisibilityMaps
+
+        vis = VisibilityMaps(np.ascontiguousarray(vis.bits[order]), vis.res)
+    if tex is not None:
+        tex = replace(tex, st=tex.st[order], tex=tex.tex[order], base=tex.base[order])
     vertices, faces = np.asarray(ctf.vertices)[order], inverse[np.asarray(ctf.faces)]
     meta = dict(ctf.meta)
     meta["compression"] = {**meta["compression"], "vertex_order": "cluster",
@@ -1302,7 +1356,8 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     return CompressedTransferFile(transfer=sct, vertices=vertices, faces=faces,
                                   normals=np.asarray(ctf.normals)[order], albedo=np.asarray(ctf.albedo)[order],
                                   vertex_node=np.asarray(ctf.vertex_node)[order],
-                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta, matrix=mt).validate()
+                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta, matrix=mt,
+                                  visibility=vis, texturing=tex).validate()
 
 
 def save_compressed(path, ctf) -> None:
@@ -1319,6 +1374,8 @@ def save_compressed(path, ctf) -> None:
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
     if path.suffix.lower() == ".glb" and ctf.matrix is not None:
         raise PrtbakeError(f"-o {path}: a compressed glossy transfer is written as .npz only")
+    if path.suffix.lower() == ".glb" and ctf.texturing is not None:
+        raise PrtbakeError(f"-o {path}: a compressed texture bake is written as .npz only")
     if path.suffix.lower() == ".glb":
         from .compress_glb import compressed_glb_bytes
 
@@ -1333,6 +1390,8 @@ def save_compressed(path, ctf) -> None:
               **({} if ct.weight_step is None else {"cpca_weight_step": ct.weight_step}),
               **({} if ct.scale is None else {"cpca_scale": ct.scale}),
               **({} if ctf.matrix is None else _matrix_arrays(ctf.matrix)),
+              **({} if ctf.visibility is None else {"visibility": np.ascontiguousarray(ctf.visibility.bits)}),
+              **({} if ctf.texturing is None else ctf.texturing.to_arrays()),
               "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
               "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
               "normals": np.ascontiguousarray(ctf.normals, dtype=np.float64),
@@ -1401,7 +1460,16 @@ def load_compressed(path, z):
                                     step=z["cpcm_weight_step"] if "cpcm_weight_step" in z.files else None,
                                     means=z["cpcm_means"], basis=z["cpcm_basis"], scale=None)
         mt.matrix = True
-    ctf = CompressedTransferFile(transfer=ct, meta=meta, matrix=mt, **{k: z[k] for k in _MESH_KEYS}).validate(path)
+    from .texture import Texturing
+    from .visibility import from_meta
+
+    vis = None
+    if "visibility" in z.files:
+        if not isinstance(meta.get("visibility"), dict):
+            raise PrtbakeError(f"{path}: the file holds visibility maps but its meta has no visibility entry")
+        vis = from_meta(z["visibility"], meta["visibility"], z["vertices"].shape[0], path)
+    ctf = CompressedTransferFile(transfer=ct, meta=meta, matrix=mt, visibility=vis, texturing=Texturing.from_arrays(z),
+                                 **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")
     return ctf

@@ -10,6 +10,8 @@ and the compressed form as
   FLOAT for float32 weights;
 * ``_CPCA_SCALE`` — VEC3 float32 albedo factor (the float16 values,
   exactly), only when the albedo was factored out;
+* ``_VISIBILITY0``, … — the bake's visibility maps, when it has them, as a
+  transfer ``.glb`` stores them (VEC4 uint8, the map's bytes, zero-padded);
 * the per-cluster buffer in the scene's ``extras["prtbake_cpca"]``: the
   (K, P) float32 weight steps and the (K, P + 1, m) float32 means and basis
   vectors, each base64 of its little-endian bytes with its shape.
@@ -69,10 +71,21 @@ def compressed_glb_bytes(ctf) -> bytes:
     if int(np.max(ctf.vertex_index, initial=0)) < _F32_EXACT_INT:
         attrs["_VERTEX_NODE"] = np.asarray(ctf.vertex_node).astype(np.float32)
         attrs["_VERTEX_INDEX"] = np.asarray(ctf.vertex_index).astype(np.float32)
+    vis_names = []
+    if ctf.visibility is not None:  # the maps' bytes, 4 per attribute, zero-padded: as a transfer .glb stores them
+        bits = ctf.visibility.bits
+        nb = -(-bits.shape[1] // 4)
+        vpad = np.zeros((v, 4 * nb), dtype=np.uint8)
+        vpad[:, :bits.shape[1]] = bits
+        vis_names = [f"_VISIBILITY{i}" for i in range(nb)]
+        for i, name in enumerate(vis_names):
+            attrs[name] = np.ascontiguousarray(vpad[:, 4 * i:4 * i + 4])
     meta = dict(ctf.meta)
     meta["glb_layout"] = {"cpca": {"cluster": "_CPCA_CLUSTER", "weights": names, "pca": P,
                                    "weight_type": str(codes.dtype), "scale": "_CPCA_SCALE" if ct.scale is not None
                                    else None, "cluster_buffer": "extras.prtbake_cpca (base64 little-endian)"}}
+    if vis_names:
+        meta["glb_layout"]["visibility_attributes"] = vis_names
     buffer = {"rows": _b64(np.concatenate([ct.means[:, None, :], ct.basis], axis=1))}
     if ct.weight_step is not None:
         buffer["steps"] = _b64(ct.weight_step)
@@ -127,11 +140,23 @@ def load_compressed_glb(path: Path, scene, meta: dict):
                                 means=np.ascontiguousarray(rows[:, 0]), basis=np.ascontiguousarray(rows[:, 1:]),
                                 scale=scale)
     node, index = attrs.get("_VERTEX_NODE"), attrs.get("_VERTEX_INDEX")
+    vis = None
+    vis_names = (meta.get("glb_layout") or {}).get("visibility_attributes")
+    if vis_names is not None or "visibility" in meta:
+        from .visibility import from_meta, map_bytes
+
+        if not vis_names or any(n not in attrs for n in vis_names):
+            raise PrtbakeError(f"{path}: missing visibility attributes {vis_names}")
+        flat = np.concatenate([np.asarray(attrs[n]).reshape(v, -1) for n in vis_names], axis=1)
+        res = (meta.get("visibility") or {}).get("res") if isinstance(meta.get("visibility"), dict) else None
+        nbytes = map_bytes(res) if isinstance(res, int) and not isinstance(res, bool) and res > 0 else flat.shape[1]
+        vis = from_meta(np.ascontiguousarray(flat[:, :nbytes]), meta.get("visibility"), v, path)
     ctf = CompressedTransferFile(
         transfer=ct, meta=meta,
         vertices=np.asarray(m.vertices, dtype=np.float64), faces=np.asarray(m.faces, dtype=np.int64),
         normals=np.asarray(m.vertex_normals, dtype=np.float64),
         albedo=np.asarray(attrs.get("_ALBEDO", np.full((v, 3), np.nan)), dtype=np.float32).reshape(v, 3),
         vertex_node=np.zeros(v, np.int64) if node is None else np.rint(np.ravel(node)).astype(np.int64),
-        vertex_index=np.arange(v, dtype=np.int64) if index is None else np.rint(np.ravel(index)).astype(np.int64))
+        vertex_index=np.arange(v, dtype=np.int64) if index is None else np.rint(np.ravel(index)).astype(np.int64),
+        visibility=vis)
     return ctf.validate(path)

@@ -120,7 +120,8 @@ def relight(transfer, light_coeffs, rotation=None, *, on_mismatch: str = "warn")
     ----------
     transfer : (v, c) or (v, 3, c) float32 or float64
         Transfer vectors in the SH frame, ρ/π folded in (``docs/conventions.md``);
-        (v, 3, c) is per colour channel.
+        (v, 3, c) is per colour channel.  A compressed transfer
+        (:class:`prtbake.compress.CompressedTransfer`) relights itself.
     light_coeffs : (c', 3) or (c',) float
         Light coefficients in the SH frame, linear RGB ((c',) is grey).
     rotation : (3, 3) or (K, 3, 3) float, optional
@@ -141,6 +142,9 @@ def relight(transfer, light_coeffs, rotation=None, *, on_mismatch: str = "warn")
     >>> relight(t, np.eye(4, 3)).tolist()
     [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
     """
+    if not isinstance(transfer, np.ndarray) and hasattr(transfer, "relight"):
+        # a compressed transfer (prtbake.compress.CompressedTransfer) relights from its own form
+        return transfer.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
     T = _check_transfer(transfer)
     L = _check_light(light_coeffs)
     if on_mismatch not in ("warn", "ignore", "raise"):

@@ -458,8 +458,14 @@ def relighter_for_transfer(tf, split, visibility=None) -> SplitRelighter:
         n = math.isqrt(np.shape(tf.transfer)[-1])
         unit = direct_transfer(vis, to_sh_frame(np.asarray(tf.normals, dtype=np.float64), tf.up), n)
         rho = np.asarray(tf.albedo, dtype=np.float64)
-        T = np.asarray(tf.transfer, dtype=np.float64)
-        bounce = T - (unit * rho[:, :1] if T.ndim == 2 else unit[:, None, :] * rho[:, :, None])
+        T = tf.transfer
+        direct = unit * rho[:, :1] if len(T.shape) == 2 else unit[:, None, :] * rho[:, :, None]
+        if hasattr(T, "relight"):  # compressed (prtbake.compress): relit as its own relight minus the direct's
+            from .compress import TransferMinus
+
+            bounce = TransferMinus(T, direct)
+        else:
+            bounce = np.asarray(T, dtype=np.float64) - direct
     return SplitRelighter(tf.transfer, tf.normals, tf.albedo, split, vis, up=tf.up, bounce=bounce)
 
 

@@ -493,16 +493,19 @@ def test_vertex_albedo_folded_in_is_the_vertex_bake_and_the_viewer_keeps_the_tex
     assert np.all(np.abs(folded.transfer - vb.transfer) <= tol)
 
 
-def test_compress_refuses_a_texture_bake(tmp_path, capsys):
+def test_compress_keeps_a_texture_bake_in_npz_and_refuses_glb(tmp_path, capsys):
     from prtbake.cli import main
 
     mesh, _ = _scene()
     src = save_transfer(tmp_path / "t.npz", bake(mesh, albedo="texture", n_bands=2, samples=16, workers=1))
-    out = tmp_path / "c.npz"
+    out = tmp_path / "c.glb"
     assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("prtbake: error: ") and "texture bake" in err[0]
     assert not out.exists()
+    assert main(["compress", str(src), "-o", str(tmp_path / "c.npz"), "--clusters", "2", "--pca", "2"]) == 0
+    back = load_transfer(tmp_path / "c.npz")
+    assert back.textured and np.array_equal(back.texturing.tex, load_transfer(src).texturing.tex)
 
 
 def test_a_scene_with_a_texture_bake_renders_and_truths_per_pixel(tmp_path):

@@ -68,7 +68,7 @@ def relight_with_notes(tf, lighting, R, *, up, split: bool = True, window: str =
     from ..relight import BandMismatchWarning, relight_transfer
 
     pre = []
-    if split and getattr(tf, "visibility", None) is not None and not hasattr(tf, "relight"):
+    if split and getattr(tf, "visibility", None) is not None:
         from ..sunlight import relighter_for_transfer, split_for_transfer
 
         tf.validate()

@@ -237,9 +237,9 @@ def run(args) -> int:
         log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
     elif args.resume and not folder.is_dir():
         log(f"--resume: no {folder}; baking from the start")
-    if args.albedo == "texture" and (args.refine == "auto" or compress is not None):
-        raise PrtbakeError("--albedo texture does not combine with --refine auto or --compress yet: "
-                           "bake with --albedo vertex for those")
+    if args.albedo == "texture" and args.refine == "auto":
+        raise PrtbakeError("--albedo texture does not combine with --refine auto yet: "
+                           "bake with --albedo vertex for that")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up, texture=args.texture)
     for note in mesh.notes:

@@ -144,9 +144,8 @@ def run(args) -> int:
     tf = load_transfer(args.transfer)
     if getattr(tf, "matrix", None) is not None and out.suffix.lower() == ".glb":
         raise PrtbakeError(f"-o {args.output}: a compressed glossy transfer is written as .npz only")
-    if tf.textured:
-        raise PrtbakeError(f"{args.transfer} is a texture bake (--albedo texture): compression does not keep its "
-                           "texture yet; compress a bake made with --albedo vertex")
+    if tf.textured and out.suffix.lower() == ".glb":
+        raise PrtbakeError(f"-o {args.output}: a compressed texture bake is written as .npz only")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
                       refine=args.refine, probe=args.probe, probe_flip=args.probe_flip,
                       probe_convention=args.probe_convention, weight_bits=args.weight_bits,

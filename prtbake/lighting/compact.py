@@ -376,7 +376,8 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     full split does: a light that rings is split whatever its RMS error.  If
     the full light meets both it stays pure SH.
     """
-    T = np.asarray(transfer, dtype=np.float64)
+    compressed = not isinstance(transfer, np.ndarray) and hasattr(transfer, "relight")  # prtbake.compress
+    T = transfer if compressed else np.asarray(transfer, dtype=np.float64)
     n = math.isqrt(T.shape[-1])
     cand = find_compact_lights(lighting, window=window)
     if max_lights is not None and len(cand.lights) > max_lights:
@@ -388,6 +389,8 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
     full[:k] = cand.full[:k]
     parts = [np.pad(p[:k], ((0, n * n - k), (0, 0))) for p in cand.parts]
     relit = (lambda L: T @ L) if T.ndim == 2 else (lambda L: np.einsum("vkc,ck->vk", T, L))  # noqa: E731
+    if compressed:
+        relit = lambda L: np.asarray(T.relight(L, on_mismatch="ignore"), dtype=np.float64)  # noqa: E731
     errors = {}
     notes_ring = False
     chosen = 0
