@@ -124,6 +124,11 @@ REFINE = 8
 #: --tol refines only the sizes whose k-means-only error is within this factor of the tolerance (the
 #: refinement lowers the relit error by up to about 1.7×: docs/compression.md)
 REFINE_REACH = 2.0
+#: --tol's first pass measures the k-means-only errors on at most this many vertices (a seeded subsample)
+SCREEN_ROWS = 8192
+#: --tol's first pass stops growing P at a K once its k-means-only error is within this factor below the
+#: tolerance: the refinement, measured over every vertex, then meets it with room for the subsample's error
+SCREEN_MARGIN = 1.25
 #: a principal direction carrying at most this fraction of its cluster's variance is noise: stored as zero
 ZERO_VARIANCE = 1e-12
 #: thread tasks of the per-cluster products, and rows per task of the gather into vertex order
@@ -675,10 +680,13 @@ def _means(X: np.ndarray, w: np.ndarray, ids: np.ndarray, K: int):
     sums = np.zeros((K, m), dtype=np.float64)
     counts = np.bincount(ids, minlength=K)
     for a, b in _blocks(X.shape[0]):
-        x = _rows(X, slice(a, b), w)
         i = ids[a:b]
-        for j in range(m):
-            sums[:, j] += np.bincount(i, weights=x[:, j], minlength=K)
+        order = np.argsort(i, kind="stable")
+        x = _rows(X, slice(a, b), w)[order]
+        ends = np.cumsum(np.bincount(i, minlength=K))
+        # each cluster's rows of the block, contiguous after the stable sort, summed in row order
+        for k in np.flatnonzero(np.diff(ends, prepend=0)):
+            sums[k] += x[ends[k - 1] if k else 0:ends[k]].sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return sums / counts[:, None], counts
 
@@ -994,19 +1002,31 @@ def relit_error(reference, approx) -> float:
     return num / den if den > 0 else (0.0 if num == 0 else math.inf)
 
 
-def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list) -> np.ndarray:
-    """(P_max + 1,) worst relit error over the lights for every P = 0..P_max of one clustering."""
+def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list, *, rows=None, stop_at=None) -> np.ndarray:
+    """(P_max + 1,) worst relit error over the lights for every P = 0..P_max of one clustering.
+
+    ``rows``: measure on those vertices only (``refs`` are then the
+    references of those rows).  ``stop_at``: stop once the worst error is at
+    most this; the errors of the larger P are then NaN (not measured).
+    """
     P = ct.n_pca
-    worst = np.zeros(P + 1)
-    ids = ct.cluster.astype(np.intp)
-    for ref, L in zip(refs, lights):
-        G = ct.project_light(L, on_mismatch="ignore").astype(np.float64)  # (K, P+1, 3)
-        s = 1.0 if ct.scale is None else ct.scale.astype(np.float64)
-        B = G[ids, 0]
-        worst[0] = max(worst[0], relit_error(ref, B * s))
-        for p in range(P):
-            B += ct.weights[:, p:p + 1].astype(np.float64) * G[ids, p + 1]
-            worst[p + 1] = max(worst[p + 1], relit_error(ref, B * s))
+    worst = np.full(P + 1, np.nan)
+    idx = slice(None) if rows is None else rows
+    ids = ct.cluster[idx].astype(np.intp)
+    W = ct.weights[idx].astype(np.float64)
+    s = 1.0 if ct.scale is None else ct.scale[idx].astype(np.float64)
+    Gs, Bs = [], []
+    for L in lights:
+        G = ct._project(L, None, "ignore")  # (K, P+1, W) float64
+        Gs.append(G)
+        Bs.append(G[ids, 0].copy())
+    for p in range(P + 1):
+        if p:
+            for G, B in zip(Gs, Bs):
+                B += W[:, p - 1:p] * G[ids, p]
+        worst[p] = max(relit_error(ref, B * s) for ref, B in zip(refs, Bs))
+        if stop_at is not None and worst[p] <= stop_at:
+            break
     return worst
 
 
@@ -1094,24 +1114,50 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
     full = 4 * v * m
     ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
+    # the first pass measures a seeded subsample of the vertices: it only ranks the sizes to refine, each
+    # choice is measured again over every vertex
+    rows = None
+    if v > SCREEN_ROWS:
+        rows = np.sort(np.random.default_rng(seed).choice(v, SCREEN_ROWS, replace=False))
+    screen_refs = refs if rows is None else [r[rows] for r in refs]
     extra = 0 if albedo is None else 6 * v  # the float16 albedo factor
     widths = sorted({int(weight_bits)} if isinstance(weight_bits, (int, np.integer)) else {int(b) for b in weight_bits})
     if not widths or any(b not in WEIGHT_BITS for b in widths):
         raise ValueError(f"weight_bits must be among {WEIGHT_BITS}, got {weight_bits!r}")
-    grid = []  # (K asked, K kept, P, bytes, error, refined, weight bits)
-    for K in ks:
-        P_max = 0  # the largest P whose size is still below the uncompressed transfer's at the narrowest weights
-        while P_max < m and stored_bytes(v, K, P_max + 1, m, widths[0]) + extra < full:
-            P_max += 1
-        if stored_bytes(v, K, 0, m, widths[0]) + extra >= full:
-            continue
-        base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo, matrix=matrix)
-        for bits in widths:
-            # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
-            errs = _errors_by_pca(quantise_weights(base, bits), refs, lights)
-            grid.extend((K, base.n_clusters, P, stored_bytes(v, base.n_clusters, P, m, bits) + extra,
-                         float(errs[P]), False, bits)
-                        for P in range(P_max + 1) if stored_bytes(v, K, P, m, bits) + extra < full)
+    def first_pass(pruned: bool) -> list:
+        """(K asked, K kept, P, bytes, error, refined, weight bits) of every k-means-only size measured.
+
+        ``pruned``: per K and width, stop at the first P whose error is within
+        :data:`SCREEN_MARGIN` of ``tol`` (a larger P at that K is a larger
+        size), and skip the sizes at or above the smallest such one found so
+        far (the K go up, so a K whose P = 0 is already that large ends the
+        pass).
+        """
+        out = []
+        bound = full
+        for K in ks:
+            P_max = 0  # the largest P whose size is still below the bound at the narrowest weights
+            while P_max < m and stored_bytes(v, K, P_max + 1, m, widths[0]) + extra < bound:
+                P_max += 1
+            if stored_bytes(v, K, 0, m, widths[0]) + extra >= bound:
+                if pruned:
+                    break
+                continue
+            base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo, matrix=matrix)
+            for bits in widths:
+                # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
+                errs = _errors_by_pca(quantise_weights(base, bits), screen_refs, lights, rows=rows,
+                                      stop_at=tol / SCREEN_MARGIN if pruned else None)
+                for P in range(P_max + 1):
+                    nb = stored_bytes(v, base.n_clusters, P, m, bits) + extra
+                    if np.isnan(errs[P]) or stored_bytes(v, K, P, m, bits) + extra >= bound:
+                        continue
+                    out.append((K, base.n_clusters, P, nb, float(errs[P]), False, bits))
+                    if pruned and errs[P] <= tol / SCREEN_MARGIN:
+                        bound = min(bound, nb)
+        return out
+
+    grid = first_pass(pruned=True)
     if not grid:
         raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
     refined = {}  # (K, P) -> the refined float32 compression, shared by every weight width
@@ -1121,7 +1167,7 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo,
                                        matrix=matrix)
         ct = quantise_weights(refined[(K, P)], bits)
-        e = float(_errors_by_pca(ct, refs, lights)[P])
+        e = max(relit_error(ref, ct.relight(L, on_mismatch="ignore").reshape(ref.shape)) for ref, L in zip(refs, lights))
         grid.append((K, ct.n_clusters, P, ct.nbytes, e, True, bits))
         return ct, e
 
@@ -1135,6 +1181,16 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             break
     if choice is not None:
         return choice
+    if pruned_out := [g for g in first_pass(pruned=False) if g not in grid]:
+        # the pruned pass stopped short of what the tolerance needs (a screened error that promised more
+        # than the refined size kept): measure every size, as an unpruned search does
+        grid.extend(pruned_out)
+        for K, _, P, nb, e, _, bits in sorted(pruned_out, key=lambda g: (g[3], g[4])):
+            if e > REFINE_REACH * tol:
+                continue
+            ct, e_ref = final(K, P, bits)
+            if e_ref <= tol:
+                return SizeChoice(ct, K, P, e_ref, ct.nbytes, True, None, tuple(grid))
     K, _, P, nb, e, _, bits = min(grid, key=lambda g: (g[4], g[3]))
     ct, e_ref = final(K, P, bits)
     note = (f"no clusters × pca smaller than the uncompressed transfer reaches --tol {tol:g}: the most accurate "

@@ -532,3 +532,31 @@ def test_albedo_factored_file_round_trip(tmp_path):
     assert np.array_equal(back.relight(L), ctf.relight(L))
     off, _ = compress_transfer_file(tf, clusters=3, pca=2, factor_albedo=False)
     assert off.transfer.scale is None and not off.meta["compression"]["albedo_factored"]
+
+
+def test_tolerance_search_on_a_subsample_still_measures_its_choice_on_every_vertex(monkeypatch):
+    import prtbake.compress as cp
+
+    X = _clustered(np.random.default_rng(31), K=4, P=2, per=200)
+    X += np.random.default_rng(32).normal(size=X.shape).astype(np.float32) * 1e-3
+    lights = default_lights(4)
+    full = compress_to_tolerance(X, 0.01, lights)
+    monkeypatch.setattr(cp, "SCREEN_ROWS", 200)  # the first pass sees a quarter of the 800 rows
+    sub = compress_to_tolerance(X, 0.01, lights)
+    worst = max(relit_error(relight(X, L, on_mismatch="ignore"), sub.compressed.relight(L, on_mismatch="ignore"))
+                for L in lights)
+    assert sub.met and sub.error == worst <= 0.01
+    assert sub.bytes <= 1.1 * full.bytes
+
+
+def test_a_pruned_search_that_stops_short_falls_back_to_every_size(monkeypatch):
+    import prtbake.compress as cp
+
+    X = _clustered(np.random.default_rng(33), K=4, P=2, per=200)
+    X += np.random.default_rng(34).normal(size=X.shape).astype(np.float32) * 1e-3
+    lights = default_lights(4)
+    want = compress_to_tolerance(X, 0.01, lights)
+    # a margin that takes every P = 0 for good enough: the pruned pass keeps only sizes that cannot meet 1 %
+    monkeypatch.setattr(cp, "SCREEN_MARGIN", 1e-6)
+    got = compress_to_tolerance(X, 0.01, lights)
+    assert got.met and (got.clusters, got.pca, got.bytes) == (want.clusters, want.pca, want.bytes)
