@@ -136,3 +136,17 @@ def test_corrupt_maps_in_a_compressed_file_are_refused(mesh_path, tmp_path, caps
     np.savez(bad, **arrays)
     assert main(["relight", str(bad), "--probe", "sun-sky", "-o", str(tmp_path / "r.npz")]) == 2
     assert "visibility maps but its meta has no visibility entry" in capsys.readouterr().err
+
+
+def test_view_draws_a_compressed_file_with_maps_in_sh_alone(mesh_path, tmp_path, capsys):
+    import argparse
+
+    from prtbake.commands.view import _split
+
+    src = tmp_path / "t.npz"
+    _bake(mesh_path, src, "shadowed")
+    c = tmp_path / "c.npz"
+    assert main(["compress", str(src), "-o", str(c), "--clusters", "2", "--pca", "2"]) == 0
+    capsys.readouterr()
+    assert _split(argparse.Namespace(no_split=False, window="none"), load_transfer(c), None) == (None, None)
+    assert "drawn with SH alone" in capsys.readouterr().err

@@ -68,6 +68,10 @@ def _split(args, tf, lighting):
     """(compact lights, residual SH) the page draws: split when the transfer has visibility maps (not --no-split)."""
     if args.no_split or tf.visibility is None:
         return None, None
+    if hasattr(tf, "compressed"):  # the page's compressed mode (cpca.js) relights with SH alone
+        print("prtbake: note: a compressed transfer is drawn with SH alone: its visibility maps are not used by "
+              "the viewer", file=sys.stderr)
+        return None, None
     from ..sunlight import split_for_transfer
     from ..viewer.server import MAX_COMPACT_LIGHTS
 
