@@ -122,11 +122,12 @@ def test_kernel_result_does_not_depend_on_how_the_clusters_are_split(fast):
 def test_numpy_mode_and_the_auto_rule(monkeypatch):
     with kernels.use("numpy"):
         assert cpca.compiled(1e9) is None
-    # auto: numba is loaded only once the relights asking would have saved what loading costs
-    monkeypatch.setattr(cpca, "_state", {"module": None, "tried": False, "saved": 0.0, "pool": None})
+    # auto: numba is loaded only once the calls asking (these and the SH kernels') would have saved its load
+    monkeypatch.setattr(kernels, "_state", {"mode": None, "module": None, "tried": False, "saved": 0.0})
+    monkeypatch.setattr(kernels, "_build", lambda: "sh kernels")
+    monkeypatch.setattr(cpca, "_state", {"module": None, "tried": False, "pool": None})
     monkeypatch.setattr(cpca, "_build", lambda: "kernel")
     with kernels.use("auto"):
         assert cpca.compiled(kernels.LOAD_COST_S * 0.6) is None
         assert cpca.compiled(kernels.LOAD_COST_S * 0.6) == "kernel"
         assert cpca.compiled(0.0) == "kernel"
-

@@ -43,7 +43,7 @@ __all__ = ["TILE", "expand_sorted", "compiled", "load", "run_parts", "SAVES_NS_P
 SAVES_NS_PER_VALUE = 1.5
 
 _lock = threading.Lock()
-_state: dict = {"module": None, "tried": False, "saved": 0.0, "pool": None}
+_state: dict = {"module": None, "tried": False, "pool": None}
 
 
 #: vertices per tile of :func:`expand_sorted`: W rows of TILE float32 accumulators (6 KB for W = 3) stay in L1
@@ -149,32 +149,25 @@ def run_parts(fn, parts) -> None:
 def compiled(saves_s: float = 0.0):
     """The compiled :func:`expand_sorted`, or None: then the caller takes numpy's route.
 
-    None where numba is not installed or the numpy paths are chosen
-    (:func:`prtbake.kernels.mode`); in "auto" mode, until the calls that
-    asked would have saved (``saves_s`` each, their callers' estimate) as
-    much CPU time as loading costs.
+    One decision for the process with :func:`prtbake.kernels.compiled`
+    (``saves_s`` adds to the same estimate of what the compiled kernels would
+    have saved): None while that gives None — numba not installed, the numpy
+    paths chosen, or in "auto" mode until the savings repay numba's load.
     """
-    from . import LOAD_COST_S, mode
+    from . import compiled as kernels_compiled
 
-    m = mode()
-    if m == "numpy":
-        return None
-    if _state["tried"]:
-        return _state["module"]
-    if m == "compiled":
-        return load()
-    with _lock:
-        _state["saved"] += saves_s
-        if _state["saved"] < LOAD_COST_S:
-            return None
-    return load()
+    return None if kernels_compiled(saves_s) is None else load()
 
 
 def load():
-    """Compile (or load from numba's cache) :func:`expand_sorted` now; the compiled function, or None."""
-    from . import mode
+    """Compile (or load from numba's cache) :func:`expand_sorted` now; the compiled function, or None.
 
-    if mode() == "numpy":
+    None where :func:`prtbake.kernels.load` gives None (numba not installed,
+    the numpy paths chosen, or no writable cache location).
+    """
+    from . import load as kernels_load
+
+    if kernels_load() is None:
         return None
     with _lock:
         if not _state["tried"]:
@@ -184,11 +177,6 @@ def load():
 
 
 def _build():
-    try:
-        import numba
-    except ImportError:
-        return None
-    try:
-        return numba.njit(nogil=True, cache=True, error_model="numpy")(expand_sorted)
-    except RuntimeError:  # no writable cache location: compiling anew in every process costs more than it saves
-        return None
+    import numba
+
+    return numba.njit(nogil=True, cache=True, error_model="numpy")(expand_sorted)
