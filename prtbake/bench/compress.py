@@ -8,7 +8,10 @@ vertices): ids drawn at random are the worst case for the gather back into
 vertex order; ids in runs of consecutive vertices are sorted, the layout of
 a file written with ``prtbake compress --sort-vertices``, relit with no
 gather at all.  A coloured
-form carries its float16 albedo factor, as ``prtbake compress`` writes it.
+form carries its float16 albedo factor, as ``prtbake compress`` writes it,
+and the weights are stored as 8- and 16-bit codes (``--weight-bits``).
+Each compressed case runs on both relight paths where numba is installed:
+numpy's and the compiled kernel from the codes (:mod:`prtbake.kernels.cpca`).
 ``--transfer FILE`` times a real compressed file instead (its cluster ids as
 the compressor laid them over the mesh's vertices) against its own
 decompression, relit as an uncompressed transfer.  Target: one
