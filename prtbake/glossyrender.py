@@ -61,13 +61,26 @@ def relight_glossy(tf, light_coeffs, rotation=None, *, on_sharp: str = "warn") -
     return GlossyRelit(diffuse=relight(tf.transfer, L), incident=incident_radiance(tf.matrix, L))
 
 
-def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None) -> np.ndarray:
+def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env=None,
+                  route: str | None = None) -> np.ndarray:
     """(H, W, 3) float32 image of a glossy transfer's relit terms through ``camera`` (see the module docstring).
 
     ``scene`` the mesh's :class:`~prtbake.raycast.RayScene`; ``background``
-    as :func:`prtbake.render.render`.
+    as :func:`prtbake.render.render`.  ``env`` a
+    :class:`~prtbake.glossyenv.GlossyEnvironment` of the same light and turn
+    as ``relit``: the specular then comes from the prefiltered probe with
+    occlusion by ``route`` "difference" (the default with ``env``) or
+    "ratio" (:mod:`prtbake.glossyenv`); ``route="sh"`` (the default without
+    ``env``) is the SH-only zonal convolution of L_in.
     """
+    from .glossyenv import ROUTES, specular_environment, unshadowed_incident
     from .pixeltruth import surface_at_hits
+
+    route = route if route is not None else ("sh" if env is None else "difference")
+    if route not in ROUTES:
+        raise ValueError(f"route must be one of {ROUTES}, got {route!r}")
+    if route != "sh" and env is None:
+        raise ValueError(f"route {route!r} needs the probe's GlossyEnvironment (env=)")
 
     mat = material_of(tf.meta)
     n = tf.n_bands
@@ -82,6 +95,8 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None) -> np.
     h = np.flatnonzero(hits.hit)
     B = np.asarray(relit.diffuse, dtype=np.float64)
     Li = relit.incident
+    N_sh = np.asarray(tf.normals, dtype=np.float64) @ P.T
+    UL = unshadowed_incident(N_sh, env.light, n) if route != "sh" else None
     for s in range(0, len(h), PIXEL_BLOCK):
         rows = h[s:s + PIXEL_BLOCK]
         sub = type(hits)(hit=hits.hit[rows], prim=hits.prim[rows], u=hits.u[rows], v=hits.v[rows], t=hits.t[rows],
@@ -95,7 +110,11 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None) -> np.
         L_px = (w0[:, :, None] * Li[f[:, 0]] + u[:, :, None] * Li[f[:, 1]] + w[:, :, None] * Li[f[:, 2]])
         r = reflect(-d[rows], nrm)
         r /= np.linalg.norm(r, axis=1, keepdims=True)
-        out[rows] = diff + specular_radiance(L_px, r @ P.T, f0, gains)
+        if route == "sh":
+            out[rows] = diff + specular_radiance(L_px, r @ P.T, f0, gains)
+            continue
+        U_px = (w0[:, :, None] * UL[f[:, 0]] + u[:, :, None] * UL[f[:, 1]] + w[:, :, None] * UL[f[:, 2]])
+        out[rows] = diff + specular_environment(env, L_px, U_px, r @ P.T, nrm @ P.T, f0, n, route)
     if background is not None and len(h) < len(d):
         miss = np.flatnonzero(~hits.hit)
         out[miss] = background(d[miss])

@@ -36,6 +36,9 @@ def register(sub):
                    help="PNG tone-mapping operator (default aces)")
     p.add_argument("--background", choices=("probe", "black"), default="probe",
                    help="what rays that miss the mesh show (default: the rotated probe)")
+    p.add_argument("--glossy-route", choices=("ratio", "difference", "sh"), default="ratio",
+                   help="glossy transfer: the specular from the probe prefiltered with the lobe, occlusion by the "
+                        "ratio (default) or difference form, or the SH-only convolution (docs/glossy.md)")
     g = p.add_argument_group("ground truth (no SH: Monte Carlo at every pixel's hit, see docs/relighting.md)")
     g.add_argument("--ground-truth", action="store_true",
                    help="render the per-pixel ground truth instead of the relit transfer: direct light "
@@ -155,10 +158,25 @@ def _render_glossy(args, tf, lighting, R, cam, bg, scene):
     n = tf.n_bands
     if lighting.coeffs.shape[0] < n * n:
         raise PrtbakeError(f"the lighting has {int(np.sqrt(lighting.coeffs.shape[0]))} bands, the glossy transfer {n}")
-    note = check_lobe(n, material_of(tf.meta).roughness, on_sharp="ignore")
-    if note:
-        print(f"prtbake: note: {note}", file=sys.stderr)
-    return render_glossy(scene, tf, relight_glossy(tf, lighting.coeffs, R, on_sharp="ignore"), cam, bg)
+    route = args.glossy_route
+    if route != "sh" and lighting.image is None:
+        print(f"prtbake: note: {args.probe!r} has no probe image to prefilter: the glossy specular is the SH-only "
+              f"convolution (--glossy-route sh)", file=sys.stderr)
+        route = "sh"
+    if route == "sh":
+        note = check_lobe(n, material_of(tf.meta).roughness, on_sharp="ignore")
+        if note:
+            print(f"prtbake: note: {note}", file=sys.stderr)
+    env = None
+    if route != "sh":
+        from ..glossyenv import glossy_environment
+
+        try:
+            env = glossy_environment(lighting.image, material_of(tf.meta).roughness, lighting.coeffs, R)
+        except ValueError as exc:
+            raise PrtbakeError(f"--glossy-route {route}: {exc}") from None
+    return render_glossy(scene, tf, relight_glossy(tf, lighting.coeffs, R, on_sharp="ignore"), cam, bg, env=env,
+                         route=route)
 
 
 def _render_ground_truth(args, tf, lighting, R, cam, bg, scene, gt):

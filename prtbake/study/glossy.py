@@ -6,8 +6,10 @@
   probes, the glossy render (:mod:`prtbake.glossyrender`) against the glossy
   per-pixel truth (:mod:`prtbake.glossytruth`, its own noise taken out:
   :func:`prtbake.pixeltruth.relative_rmse`), for roughness 0.1–1 and 3–6
-  bands; the yardstick is the diffuse band-limit error at the same bands
-  (the shadowed render against the diffuse per-pixel truth);
+  bands, by each specular route (:data:`prtbake.glossyenv.ROUTES`: the
+  prefiltered probe with the ratio or the difference form of occlusion, and
+  the SH-only convolution); the yardstick is the diffuse band-limit error at
+  the same bands (the shadowed render against the diffuse per-pixel truth);
 * **speed**: the glossy bake against the shadowed bake at the same samples
   (interleaved pairs, medians), and one rotation's glossy relight
   (L_in = M (D L) for 10⁵ vertices at 4 bands) against a copy of the
@@ -60,9 +62,10 @@ def _meshes(quick: bool):
 
 
 def error_table(quick: bool, roughness, bands, samples: int, gt_samples: int, size, metallic: float):
-    """rows of (mesh, probe, bands, roughness or 'diffuse', relative RMSE, truth noise)."""
+    """rows of (mesh, probe, bands, roughness or 'diffuse', route or 'diffuse', relative RMSE, truth noise)."""
     from ..bake import bake
     from ..glossy import Material
+    from ..glossyenv import ROUTES, glossy_environment
     from ..glossyrender import relight_glossy, render_glossy
     from ..glossytruth import glossy_pixel_truth
     from ..lighting.resolve import resolve_probe
@@ -90,7 +93,8 @@ def error_table(quick: bool, roughness, bands, samples: int, gt_samples: int, si
                                         up=mesh.up, samples=gt_samples)
             for nb in nbs:
                 img = render(rs, mesh.faces, relight(diffuse[nb].transfer, lit.coeffs[:nb * nb]), cam)
-                rows.append((mname, pname, nb, "diffuse", relative_rmse(img, dtruth), dtruth.relative_noise))
+                rows.append((mname, pname, nb, "diffuse", "diffuse", relative_rmse(img, dtruth),
+                             dtruth.relative_noise))
                 print(rows[-1], file=sys.stderr, flush=True)
         for r in rgh:
             mat = Material(r, metallic)
@@ -98,12 +102,15 @@ def error_table(quick: bool, roughness, bands, samples: int, gt_samples: int, si
             for pname, lit in lits.items():
                 gt = glossy_pixel_truth(rs, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, lit.image, cam,
                                         mat, up=mesh.up, samples=gt_samples)
+                env = glossy_environment(lit.image, r, lit.coeffs)
                 for nb in nbs:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")
-                        img = render_glossy(rs, tfs[nb], relight_glossy(tfs[nb], lit.coeffs), cam)
-                    rows.append((mname, pname, nb, r, relative_rmse(img, gt), gt.relative_noise))
-                    print(rows[-1], file=sys.stderr, flush=True)
+                        relit = relight_glossy(tfs[nb], lit.coeffs)
+                    for route in ROUTES:
+                        img = render_glossy(rs, tfs[nb], relit, cam, env=env, route=route)
+                        rows.append((mname, pname, nb, r, route, relative_rmse(img, gt), gt.relative_noise))
+                        print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
 
@@ -167,28 +174,42 @@ def viewer_fps(glossy_path, shadowed_path, repeats: int = 2, seconds: float = 3.
     return {k: (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v)) for k, v in res.items()}
 
 
+#: line style of each route in the chart
+ROUTE_STYLE = {"ratio": "-", "difference": "--", "sh": ":"}
+
+
 def chart(rows, out: Path):
+    """Error against roughness per (mesh, probe): colour the bands, line style the route; the 1.5 × diffuse
+    bound of each band count as a thin horizontal line."""
     from .kit import pyplot
 
     plt = pyplot(NAME)
 
     keys = sorted({(r[0], r[1]) for r in rows})
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.0), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys), 3.3), sharey=True, squeeze=False)
     for ax, (m, p) in zip(axes[0], keys):
         sub = [r for r in rows if r[0] == m and r[1] == p]
         bands = sorted({r[2] for r in sub})
         rough = sorted({r[3] for r in sub if r[3] != "diffuse"})
-        for nb in bands:
-            ys = [next(r[4] for r in sub if r[2] == nb and r[3] == x) for x in rough]
-            line, = ax.plot(rough, ys, "o-", ms=3, label=f"{nb} bands")
-            d = next(r[4] for r in sub if r[2] == nb and r[3] == "diffuse")
-            ax.axhline(1.5 * d, color=line.get_color(), ls=":", lw=0.8)
+        for i, nb in enumerate(bands):
+            colour = f"C{i}"
+            for route, ls in ROUTE_STYLE.items():
+                ys = [next((r[5] for r in sub if r[2] == nb and r[3] == x and r[4] == route), np.nan) for x in rough]
+                ax.plot(rough, ys, ls, marker="o", ms=2.5, color=colour, lw=1.0,
+                        label=f"{nb} bands" if route == "ratio" else None)
+            d = next(r[5] for r in sub if r[2] == nb and r[3] == "diffuse")
+            ax.axhline(1.5 * d, color=colour, ls="-", lw=0.5, alpha=0.6)
         ax.set_title(f"{m}, {p}", fontsize=9)
         ax.set_xlabel("roughness")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("relative RMSE vs glossy truth")
-    axes[0][-1].legend(fontsize=7, title="dotted: 1.5 × diffuse", title_fontsize=7)
+    from matplotlib.lines import Line2D
+
+    handles, labels = axes[0][-1].get_legend_handles_labels()
+    handles += [Line2D([], [], color="k", ls=ls, lw=1.0) for ls in ROUTE_STYLE.values()]
+    labels += ["prefiltered, ratio", "prefiltered, difference", "SH only"]
+    axes[0][-1].legend(handles, labels, fontsize=6, title="thin: 1.5 × diffuse", title_fontsize=6)
     fig.tight_layout()
     fig.savefig(out, dpi=90)
 
@@ -216,9 +237,12 @@ def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     chart(rows, out / "glossy_error.png")
-    write_csv(out / "glossy.csv", ["mesh", "probe", "bands", "roughness", "rel_rmse", "truth_noise"], rows)
-    lines = ["| mesh | probe | bands | roughness | relative RMSE | truth noise |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.3f} | {r[5]:.3f} |" for r in rows]
+    write_csv(out / "glossy.csv", ["mesh", "probe", "bands", "roughness", "route", "rel_rmse", "truth_noise"], rows)
+    lines = ["| mesh | probe | bands | roughness | route | relative RMSE | × diffuse | truth noise |",
+             "|---|---|---|---|---|---|---|---|"]
+    diffuse = {(r[0], r[1], r[2]): r[5] for r in rows if r[4] == "diffuse"}
+    lines += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[5]:.3f} | {r[5] / diffuse[r[:3]]:.2f} | "
+              f"{r[6]:.3f} |" for r in rows]
     if not args.no_speed and not quick:
         s = speed()
         lines += ["", f"glossy bake {s['bake'][0]:.2f} s, shadowed {s['bake'][1]:.2f} s, ratio (median of pairs) "

@@ -1,0 +1,151 @@
+"""The prefiltered-environment glossy specular: the table, the horizon cut, the open-hemisphere matrix, the render."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from prtbake.bake import bake
+from prtbake.bake.glossy import hemisphere_gram
+from prtbake.glossy import Material, reflection_lobe
+from prtbake.glossyenv import (PrefilteredProbe, glossy_environment, horizon_cut, specular_environment,
+                               unshadowed_incident)
+from prtbake.glossyrender import relight_glossy, render_glossy
+from prtbake.glossytruth import glossy_pixel_truth
+from prtbake.lighting.geometry import latlong_directions, latlong_row_solid_angle
+from prtbake.mesh import Mesh
+from prtbake.pixeltruth import relative_rmse
+from prtbake.procedural import icosphere
+from prtbake.raycast import RayScene
+from prtbake.relight import rotation_matrix
+from prtbake.render import frame_mesh
+from prtbake.scenes import resolve_probe, scenes_dir
+
+
+def _constant_env(roughness, value=0.7, rows=64):
+    img = np.full((rows, 2 * rows, 3), value)
+    coeffs = np.zeros((25, 3))
+    coeffs[0] = value * np.sqrt(4 * np.pi)  # the constant's only coefficient: value / y_0^0
+    return glossy_environment(img, roughness, coeffs)
+
+
+@pytest.mark.parametrize("roughness", [0.3, 1.0])
+def test_prefiltered_constant_probe_is_the_constant(roughness):
+    """Each table row's kernel is divided by its own sum over the sphere, so a constant comes back as itself;
+    the only error is the rounding of the FFT's sums of 2·10⁴ terms (≲ 1e-13 relative)."""
+    pf = PrefilteredProbe(np.full((128, 256, 3), 0.7), roughness)
+    np.testing.assert_allclose(pf.table, 0.7, rtol=1e-11)
+
+
+def test_prefiltered_table_is_the_direct_sum_at_its_pixel_centres():
+    """The FFT convolution against the direct sum of kernel × radiance × solid angle over the same pixels."""
+    rng = np.random.default_rng(5)
+    img = rng.random((32, 64, 3))
+    pf = PrefilteredProbe(img, 0.8)  # 32 rows: no block averaging at this roughness
+    assert pf.table.shape == img.shape
+    D = latlong_directions(32, 64).reshape(-1, 3)
+    w = np.repeat(latlong_row_solid_angle(32, 64), 64)
+    pick = rng.integers(0, len(D), 12)
+    K = reflection_lobe(D[pick] @ D.T, Material(0.8).alpha) * w
+    want = (K @ img.reshape(-1, 3)) / K.sum(axis=1, keepdims=True)
+    # the table's lookup at a pixel centre is that pixel; sums of 2048 terms of size ≤ 1 round at ~1e-13
+    np.testing.assert_allclose(pf.lookup(D[pick]), want, rtol=1e-10)
+
+
+@pytest.mark.parametrize("roughness", [0.4, 0.6, 1.0])
+def test_white_furnace_open_point_seen_along_its_normal(roughness):
+    """Under a constant probe an open point seen along n reflects F0 · E, E = 1/(1 + α²) the lobe's share above
+    the plane.  The below-plane part is a midpoint sum on 64 rows (0.049 rad pixels, the plane on a row edge);
+    the lobe of α ≥ 0.16 changes by under 3 % of itself across a pixel, and that part is ≤ α²/(1+α²) ≤ 0.5, so
+    the sum is good to 1.5e-3 of E at worst (measured: 1e-5 at roughness 0.4, 4e-5 at 0.6)."""
+    env = _constant_env(roughness)
+    a2 = Material(roughness).alpha ** 2
+    n = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+    UL = unshadowed_incident(n, env.light, 5)
+    f0 = np.ones((2, 3))
+    for route in ("difference", "ratio"):
+        spec = specular_environment(env, UL, UL, n, n, f0, 5, route)
+        np.testing.assert_allclose(spec, 0.7 / (1 + a2), rtol=1.5e-3)
+
+
+def test_horizon_cut_against_a_fine_direct_sum():
+    """The coarse (64-row) cut against the hard step summed over the probe's own 128 rows, for tilted normals and
+    reflections: the measured gap (0.21 % of the whole lobe's light) is the coarse pixels' midpoint and ramp
+    error, and 1 % leaves room for any probe this smooth at the lobe's scale."""
+    rng = np.random.default_rng(3)
+    img = np.asarray(resolve_probe(str(scenes_dir() / "probes" / "studio.exr"), n_bands=1).image)
+    rows = img.shape[0]
+    n = rng.normal(size=(20, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.normal(size=(20, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v *= np.sign(np.einsum("ij,ij->i", n, v))[:, None]
+    r = 2 * np.einsum("ij,ij->i", n, v)[:, None] * n - v
+    alpha = Material(0.7).alpha
+    env = glossy_environment(img, 0.7, np.zeros((1, 3)))
+    D = latlong_directions(rows, 2 * rows).reshape(-1, 3)
+    K = reflection_lobe(r @ D.T, alpha) * np.repeat(latlong_row_solid_angle(rows, 2 * rows), 2 * rows)
+    full = K @ img.reshape(-1, 3)
+    fine = (K * ((n @ D.T) < 0)) @ img.reshape(-1, 3)
+    got = horizon_cut(env.cut_probe, r, n, alpha)
+    assert env.cut_probe.shape[0] == 64 and rows >= 128
+    assert np.max(np.abs(got - fine) / full) < 0.01
+
+
+def test_unshadowed_incident_is_the_hemisphere_gram():
+    """U(n) L from the Gaunt coefficients against the bake's exact hemisphere quadrature at n = +z, and turned."""
+    rng = np.random.default_rng(1)
+    L = rng.normal(size=(16, 3))
+    got = unshadowed_incident(np.array([[0.0, 0.0, 1.0]]), L, 4)[0]
+    # both are exact quadratures of degree-6 polynomials: they agree to the rounding of ~10³ products of O(1)
+    np.testing.assert_allclose(got, hemisphere_gram(4) @ L, atol=1e-12 * np.abs(L).sum())
+    # an open vertex's baked matrix is U exactly (the control variate): L_in − U L vanishes on an open sphere
+    v, f = icosphere(1)
+    k = len(v)
+    mesh = Mesh(vertices=v, faces=f, normals=v.copy(), albedo=np.ones((k, 3)), vertex_node=np.zeros(k, np.int64),
+                vertex_index=np.arange(k), node_names=["s"])
+    tf = bake(mesh, n_bands=4, mode="glossy", samples=16, material=Material(0.5, 1.0))
+    from prtbake.frames import sh_frame_matrix
+
+    N = np.asarray(tf.normals, dtype=np.float64) @ sh_frame_matrix(tf.up).T
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        Li = relight_glossy(tf, L).incident
+    # float32 matrices: 16 products of |M| ≤ 2π and |L| ~ 3, rounded at 6e-8 relative
+    np.testing.assert_allclose(Li, unshadowed_incident(N, L, 4), atol=16 * 2 * np.pi * 3 * 6e-8 * 4)
+
+
+def _open_sphere():
+    v, f = icosphere(4)
+    k = len(v)
+    return Mesh(vertices=v, faces=f, normals=v.copy(), albedo=np.ones((k, 3)), vertex_node=np.zeros(k, np.int64),
+                vertex_index=np.arange(k), node_names=["s"])
+
+
+@pytest.mark.parametrize("roughness,turned", [(0.2, False), (0.4, True), (0.7, False), (1.0, False)])
+def test_open_sphere_matches_the_truth_within_its_noise(roughness, turned):
+    """An unoccluded sphere (metallic 1) under the studio probe: the prefiltered route is within the truth's own
+    noise at every roughness (its error is the table's interpolation and the facets' self-shadowing in the
+    truth, ~1 %), while the SH-only route, at 5 bands, is many times the noise where the lobe is sharp."""
+    mesh = _open_sphere()
+    rs = RayScene(mesh.vertices, mesh.faces)
+    cam = frame_mesh(mesh.vertices, up=mesh.up, width=40, height=30)
+    lit = resolve_probe(str(scenes_dir() / "probes" / "studio.exr"), n_bands=5, up=mesh.up)
+    R = rotation_matrix(40.0, 20.0, 0.0) if turned else None
+    mat = Material(roughness, 1.0)
+    tf = bake(mesh, n_bands=5, mode="glossy", samples=16, material=mat)
+    gt = glossy_pixel_truth(rs, mesh.vertices, mesh.faces, mesh.normals, mesh.albedo, lit.image, cam, mat,
+                            up=mesh.up, rotation=R, samples=256, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        relit = relight_glossy(tf, lit.coeffs, R)
+    env = glossy_environment(lit.image, roughness, lit.coeffs, R)
+    noise = gt.relative_noise
+    for route in ("ratio", "difference"):
+        err = relative_rmse(render_glossy(rs, tf, relit, cam, env=env, route=route), gt)
+        assert err < noise, (route, err, noise)
+    sh_err = relative_rmse(render_glossy(rs, tf, relit, cam), gt)
+    if roughness <= 0.4:
+        assert sh_err > 2 * noise, (sh_err, noise)
