@@ -38,16 +38,16 @@ from . import sh
 from .glossy import Material, lobe_gains, reflection_lobe
 from .lighting.geometry import latlong_directions, latlong_pixel, latlong_row_solid_angle, latlong_theta
 
-__all__ = ["ROUTES", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
-           "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
+__all__ = ["ROUTES", "CUT_ROWS", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
+           "cut_rows", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
 
 #: how render_glossy evaluates the specular: the prefiltered environment with the difference or the ratio
 #: form of occlusion, or the SH-only zonal convolution of L_in
 ROUTES = ("difference", "ratio", "sh")
 #: smallest table (rows); the lobe of roughness 1 is uniform, its prefiltered probe a constant
 MIN_ROWS = 32
-#: rows of the probe the below-horizon part of the lobe is summed over (:func:`horizon_cut`)
-CUT_ROWS = 64
+#: fewest and most rows of the probe the below-horizon part of the lobe is summed over (:func:`cut_rows`)
+CUT_ROWS = (32, 64)
 
 
 def table_height(alpha: float, probe_rows: int) -> int:
@@ -62,6 +62,16 @@ def table_height(alpha: float, probe_rows: int) -> int:
     while rows < want and rows * 2 <= probe_rows:
         rows *= 2
     return min(rows, probe_rows) if probe_rows >= MIN_ROWS else probe_rows
+
+
+def cut_rows(alpha: float, probe_rows: int) -> int:
+    """Rows of the coarse probe :func:`horizon_cut` sums over: a power of two with a pixel ≤ α/2 radians,
+    within :data:`CUT_ROWS` (its cost is m × 2 rows² per image; the cut is a smooth, partial part of the lobe)."""
+    want = 1 << math.ceil(math.log2(2.0 * math.pi / alpha))
+    rows = min(max(want, CUT_ROWS[0]), CUT_ROWS[1], probe_rows)
+    while probe_rows % rows:
+        rows //= 2
+    return rows
 
 
 def _downsample(image: np.ndarray, rows: int) -> np.ndarray:
@@ -140,32 +150,42 @@ class PrefilteredProbe:
         return _lookup(self.table, np.asarray(dirs_sh, dtype=np.float64))
 
 
-def horizon_cut(cut_probe, refl, normals, alpha: float, block: int = 1024) -> np.ndarray:
+def horizon_cut(cut_probe, refl, normals, alpha: float, block: int = 2048) -> np.ndarray:
     """(m, 3) ∫ L(ω) p_α(ω·r) [n·ω < 0] dω: the part of the lobe's light from below the shading plane.
 
-    ``cut_probe`` (H, 2H, 3) the probe block-averaged to :data:`CUT_ROWS`
+    ``cut_probe`` (h, 2h, 3) the probe block-averaged to :func:`cut_rows`
     rows; ``refl``, ``normals`` (m, 3) unit, in the probe's frame (turned by
     R⁻¹).  A sum over the coarse probe's pixels, each weighed by the share
     of it below the plane (linear in its height over the plane across one
-    pixel, so the cut does not alias on the pixel grid).  The lobe of
-    roughness ≥ 0.4 is smooth at this resolution (against a 512-row sum the
-    cut is within 0.7 % of the whole specular at 0.4 and 0.3 % at 0.7: see
-    docs/glossy.md); O(m · H²) time, O(block · H²) memory.
+    pixel, so the cut does not alias on the pixel grid).  At pixels of
+    α/2 or finer the lobe is smooth across a pixel: against the hard step
+    summed over 256 rows of Grace, the RMS error over random views is 0.7 %
+    of the whole specular at roughness 0.4 (64 rows), 0.7 % at 0.7 and
+    0.5 % at 1 (32 rows) (docs/glossy.md).  In float32 (its
+    rounding, ~1e-6 of the sum, is far below that); O(m · h²) time,
+    O(block · h²) memory.
     """
     img = np.asarray(cut_probe, dtype=np.float64)
     h, w = img.shape[:2]
-    D = latlong_directions(h, w).reshape(-1, 3)
-    Lw = img.reshape(-1, 3) * np.repeat(latlong_row_solid_angle(h, w), w)[:, None]
-    half = np.sin(0.5 * np.pi / h)  # half a pixel's height over the plane, at the pixel's scale
-    a2 = alpha * alpha
-    r = np.asarray(refl, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
+    D = latlong_directions(h, w).reshape(-1, 3).T.astype(np.float32)
+    Lw = (img.reshape(-1, 3) * np.repeat(latlong_row_solid_angle(h, w), w)[:, None]).astype(np.float32)
+    inv = np.float32(1.0 / (2.0 * np.sin(0.5 * np.pi / h)))  # 1 / a pixel's height over the plane
+    a2 = np.float32(alpha * alpha)
+    r = np.asarray(refl, dtype=np.float32)
+    n = np.asarray(normals, dtype=np.float32)
     out = np.zeros((len(r), 3))
     for s in range(0, len(r), block):
-        below = np.clip(0.5 - (n[s:s + block] @ D.T) / (2.0 * half), 0.0, 1.0)
-        c2 = 0.5 * (1.0 + np.clip(r[s:s + block] @ D.T, -1.0, 1.0))  # cos² of the half angle
-        lobe = a2 / (4.0 * np.pi * ((a2 - 1.0) * c2 + 1.0) ** 2)  # p_α, as glossy.reflection_lobe
-        out[s:s + block] = (lobe * below) @ Lw
+        below = n[s:s + block] @ D
+        below *= -inv
+        below += np.float32(0.5)
+        np.clip(below, 0.0, 1.0, out=below)
+        # p_α(c) = α² / (4π ((α² − 1) cos²(θ/2) + 1)²), cos²(θ/2) = (1 + c)/2, as glossy.reflection_lobe
+        q = r[s:s + block] @ D
+        q *= np.float32(0.5) * (a2 - np.float32(1.0))
+        q += np.float32(0.5) * (a2 - np.float32(1.0)) + np.float32(1.0)
+        np.square(q, out=q)
+        np.divide(below, q, out=below)
+        out[s:s + block] = (below @ Lw) * (float(a2) / (4.0 * np.pi))
     return out
 
 
@@ -214,7 +234,7 @@ class GlossyEnvironment:
 
     def __init__(self, prefiltered: PrefilteredProbe, cut_probe: np.ndarray, light: np.ndarray, rotation):
         self.prefiltered = prefiltered
-        self.cut_probe = cut_probe  # (CUT_ROWS, 2 CUT_ROWS, 3) block means of the probe, for horizon_cut
+        self.cut_probe = cut_probe  # (h, 2h, 3) block means of the probe (cut_rows), for horizon_cut
         self.light = light  # (c, 3) SH-frame light after the turn, as relight_glossy applies it
         self.rotation = None if rotation is None else np.asarray(rotation, dtype=np.float64)
 
@@ -233,10 +253,7 @@ def glossy_environment(image, roughness: float, light_coeffs, rotation=None, *, 
     if rotation is not None:
         L = rotate_light(L, rotation)
     img = np.asarray(image, dtype=np.float64)
-    rows = min(CUT_ROWS, img.shape[0])
-    while img.shape[0] % rows:
-        rows //= 2
-    return GlossyEnvironment(pf, _downsample(img, rows), L, rotation)
+    return GlossyEnvironment(pf, _downsample(img, cut_rows(pf.alpha, img.shape[0])), L, rotation)
 
 
 def specular_environment(env: GlossyEnvironment, L_in, UL, refl_sh, normals_sh, f0, n_bands: int,

@@ -122,8 +122,17 @@ def render_scene(scene, *, rotations=None, size=None, workers: int | None = None
     if result.matrix is not None:  # glossy: the lobe per pixel, from L_in of each rotation (prtbake.glossyrender)
         from .glossyrender import relight_glossy, render_glossy
 
+        from .glossy import material_of
+        from .glossyenv import PrefilteredProbe, glossy_environment
+
+        # the specular from the probe prefiltered with the lobe (one table for every turn), occlusion by the
+        # ratio form; an analytic light has no image to prefilter and keeps the SH-only convolution
+        pf = None if lighting.image is None else PrefilteredProbe(lighting.image, material_of(result.meta).roughness)
         images = [render_glossy(rs, result, relight_glossy(result, lighting.coeffs, Rs[k]), cam,
-                                lighting.background(Rs[k]) if background else None) for k in views]
+                                lighting.background(Rs[k]) if background else None,
+                                env=None if pf is None else glossy_environment(lighting.image, pf.roughness,
+                                                                               lighting.coeffs, Rs[k], prefiltered=pf),
+                                route="sh" if pf is None else "ratio") for k in views]
     else:
         images = [render(rs, mesh.faces, rad[k], cam, lighting.background(Rs[k]) if background else None, tex)
                   for k in views]

@@ -10,7 +10,7 @@ import pytest
 from prtbake.bake import bake
 from prtbake.bake.glossy import hemisphere_gram
 from prtbake.glossy import Material, reflection_lobe
-from prtbake.glossyenv import (PrefilteredProbe, glossy_environment, horizon_cut, specular_environment,
+from prtbake.glossyenv import (PrefilteredProbe, cut_rows, glossy_environment, horizon_cut, specular_environment,
                                unshadowed_incident)
 from prtbake.glossyrender import relight_glossy, render_glossy
 from prtbake.glossytruth import glossy_pixel_truth
@@ -59,7 +59,7 @@ def test_white_furnace_open_point_seen_along_its_normal(roughness):
     """Under a constant probe an open point seen along n reflects F0 · E, E = 1/(1 + α²) the lobe's share above
     the plane.  The below-plane part is a midpoint sum on 64 rows (0.049 rad pixels, the plane on a row edge);
     the lobe of α ≥ 0.16 changes by under 3 % of itself across a pixel, and that part is ≤ α²/(1+α²) ≤ 0.5, so
-    the sum is good to 1.5e-3 of E at worst (measured: 1e-5 at roughness 0.4, 4e-5 at 0.6)."""
+    the sum is good to 1.5e-3 of E at worst (measured: 1e-5 at roughness 0.4, 1.6e-4 at 0.6)."""
     env = _constant_env(roughness)
     a2 = Material(roughness).alpha ** 2
     n = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
@@ -71,9 +71,10 @@ def test_white_furnace_open_point_seen_along_its_normal(roughness):
 
 
 def test_horizon_cut_against_a_fine_direct_sum():
-    """The coarse (64-row) cut against the hard step summed over the probe's own 128 rows, for tilted normals and
-    reflections: the measured gap (0.21 % of the whole lobe's light) is the coarse pixels' midpoint and ramp
-    error, and 1 % leaves room for any probe this smooth at the lobe's scale."""
+    """The coarse (32-row) cut against the hard step summed over the probe's own 128 rows, for tilted normals and
+    reflections.  The gap is the coarse pixels' midpoint and ramp error, deterministic (measured: at most 0.85 %
+    of the whole lobe's light over these views); float32 rounding moves it by ~1e-6 on any machine, so 1.5 %
+    fails only a cut that is wrong (the wrong side of the plane, a lost ramp), not a machine."""
     rng = np.random.default_rng(3)
     img = np.asarray(resolve_probe(str(scenes_dir() / "probes" / "studio.exr"), n_bands=1).image)
     rows = img.shape[0]
@@ -90,8 +91,9 @@ def test_horizon_cut_against_a_fine_direct_sum():
     full = K @ img.reshape(-1, 3)
     fine = (K * ((n @ D.T) < 0)) @ img.reshape(-1, 3)
     got = horizon_cut(env.cut_probe, r, n, alpha)
-    assert env.cut_probe.shape[0] == 64 and rows >= 128
-    assert np.max(np.abs(got - fine) / full) < 0.01
+    assert env.cut_probe.shape[0] == cut_rows(alpha, rows) == 32 and rows == 128
+    gap = np.max(np.abs(got - fine) / full)
+    assert gap < 0.015, gap
 
 
 def test_unshadowed_incident_is_the_hemisphere_gram():
