@@ -151,3 +151,38 @@ def test_open_sphere_matches_the_truth_within_its_noise(roughness, turned):
     sh_err = relative_rmse(render_glossy(rs, tf, relit, cam), gt)
     if roughness <= 0.4:
         assert sh_err > 2 * noise, (sh_err, noise)
+
+
+def test_cli_render_glossy_routes(tmp_path, capsys):
+    """render --glossy-route: the prefiltered routes by default, the SH-only one on request, and the SH-only one
+    (with a note) for an analytic light, which has no image to prefilter; a bad route is a one-line error."""
+    import trimesh
+
+    from prtbake.cli import main
+    from prtbake.io.exr import read_exr
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    obj = tmp_path / "s.obj"
+    mesh.export(obj)
+    tf = tmp_path / "g.npz"
+    assert main(["bake", str(obj), "-o", str(tf), "--mode", "glossy", "--roughness", "0.4", "--metallic", "1",
+                 "--bands", "4", "--samples", "16", "--quiet"]) == 0
+    probe = str(scenes_dir() / "probes" / "studio.exr")
+    imgs = {}
+    for route in ("ratio", "difference", "sh"):
+        out = tmp_path / f"{route}.exr"
+        assert main(["render", str(tf), "--probe", probe, "-o", str(out), "--size", "24x18", "--background", "black",
+                     "--glossy-route", route]) == 0
+        imgs[route] = read_exr(out).rgb
+    capsys.readouterr()
+    # an open sphere: the two prefiltered forms agree (M = U at every vertex, up to float32 M: ~1e-6 of S, far
+    # inside 1e-3), and the SH-only route, at 4 bands with a 0.4 lobe, does not
+    np.testing.assert_allclose(imgs["ratio"], imgs["difference"], rtol=1e-3, atol=1e-4)
+    assert np.abs(imgs["ratio"] - imgs["sh"]).max() > 0.05 * np.abs(imgs["sh"]).max()
+    out = tmp_path / "sky.exr"
+    assert main(["render", str(tf), "--probe", "sun-sky", "-o", str(out), "--size", "24x18"]) == 0
+    assert "no probe image to prefilter" in capsys.readouterr().err
+    bad = tmp_path / "bad.exr"
+    with pytest.raises(SystemExit):
+        main(["render", str(tf), "--probe", probe, "-o", str(bad), "--glossy-route", "nope"])
+    assert not bad.exists()
