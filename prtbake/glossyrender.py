@@ -96,6 +96,7 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env
     B = np.asarray(relit.diffuse, dtype=np.float64)
     Li = relit.incident
     N_sh = np.asarray(tf.normals, dtype=np.float64) @ P.T
+    N_sh /= np.maximum(np.linalg.norm(N_sh, axis=1, keepdims=True), 1e-300)  # a .glb's normals are float32
     UL = unshadowed_incident(N_sh, env.light, n) if route != "sh" else None
     for s in range(0, len(h), PIXEL_BLOCK):
         rows = h[s:s + PIXEL_BLOCK]

@@ -325,8 +325,6 @@ def save_transfer(path, result: TransferFile) -> Path:
     TransferFile(**a).validate()
     if a["meta"]["mesh_hash"] != mesh_hash(a["vertices"], a["faces"]):
         raise PrtbakeError("result meta mesh_hash does not match its vertices and faces")
-    if suffix == ".glb" and "matrix" in a:
-        raise PrtbakeError(f"{path}: a glossy transfer (its matrix is c² floats a vertex) is saved as .npz only")
     with atomic_output(path) as tmp:
         if suffix == ".npz":
             meta = json.dumps(a.pop("meta"), sort_keys=True, allow_nan=False)
@@ -382,6 +380,11 @@ def _glb_bytes(a: dict) -> bytes:
     }
     if vis_names:
         meta["glb_layout"]["visibility_attributes"] = vis_names
+    if a.get("matrix") is not None:  # glossy: the (c, c) matrix row-major, c²/4 VEC4 float32 attributes
+        mb = _pack_vec4(a["matrix"].reshape(v, -1))
+        names = [f"_MATRIX{i}" for i in range(len(mb))]
+        attrs.update(zip(names, mb))
+        meta["glb_layout"]["matrix_attributes"] = names
     tex = a.get("texturing")
     if tex is not None:
         from .texture_files import textured_glb_bytes
@@ -505,6 +508,16 @@ def _load_glb(path: Path) -> TransferFile:
             else flat_v.shape[1]
         vis_bits = np.ascontiguousarray(flat_v[:, :nbytes])
     vis = _visibility(vis_bits, meta, v, path)
+    matrix = None
+    m_names = layout.get("matrix_attributes")
+    if m_names is not None or meta.get("mode") == "glossy":
+        if not m_names or any(n not in attrs for n in m_names):
+            raise _fail(path, f"missing transfer matrix attributes {m_names}")
+        c = int(meta["n_bands"]) ** 2
+        flat_m = np.concatenate([np.asarray(attrs[n], dtype=np.float32).reshape(v, -1) for n in m_names], axis=1)
+        if flat_m.shape[1] < c * c:
+            raise _fail(path, f"transfer matrix attributes hold {flat_m.shape[1]} floats a vertex, expected {c * c}")
+        matrix = np.ascontiguousarray(flat_m[:, :c * c]).reshape(v, c, c)
     node = attrs.get("_VERTEX_NODE")
     index = attrs.get("_VERTEX_INDEX")
     tf = TransferFile(
@@ -516,6 +529,6 @@ def _load_glb(path: Path) -> TransferFile:
         vertex_node=np.zeros(v, np.int64) if node is None else np.rint(np.ravel(node)).astype(np.int64),
         vertex_index=np.arange(v, dtype=np.int64) if index is None else np.rint(np.ravel(index)).astype(np.int64),
         meta=meta,
-        visibility=vis, texturing=texturing,
+        visibility=vis, texturing=texturing, matrix=matrix,
     )
     return tf.validate(path)

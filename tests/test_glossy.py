@@ -151,9 +151,10 @@ def test_glossy_round_trip_and_relight_shapes(tmp_path):
     p = save_transfer(tmp_path / "g.npz", tf)
     back = load_transfer(p)
     assert np.array_equal(back.matrix, tf.matrix) and back.meta["glossy"]["metallic"] == 1.0
-    with pytest.raises(Exception, match="npz only"):
-        save_transfer(tmp_path / "g.glb", tf)
-    assert not (tmp_path / "g.glb").exists()
+    # .glb: the matrix as VEC4 float32 vertex attributes, back bit for bit with the rest of the bake
+    glb = load_transfer(save_transfer(tmp_path / "g.glb", tf))
+    assert glb.matrix.dtype == np.float32 and np.array_equal(glb.matrix, tf.matrix)
+    assert np.array_equal(glb.transfer, back.transfer) and glb.meta["glossy"] == back.meta["glossy"]
     L = np.zeros((9, 3))
     L[0] = 1.0
     rel = relight_glossy(back, L)
@@ -207,6 +208,12 @@ def test_cli_glossy_bake_and_render(tmp_path, capsys):
     assert main(["bake", str(obj), "-o", str(out), "--mode", "glossy", "--roughness", "0.6", "--metallic", "0.5",
                  "--bands", "3", "--samples", "16", "--quiet"]) == 0
     assert load_transfer(out).matrix.shape[1:] == (9, 9)
+    glb = tmp_path / "g.glb"
+    assert main(["bake", str(obj), "-o", str(glb), "--mode", "glossy", "--roughness", "0.6", "--metallic", "0.5",
+                 "--bands", "3", "--samples", "16", "--quiet"]) == 0
+    assert np.array_equal(load_transfer(glb).matrix, load_transfer(out).matrix)  # the same seeded bake
+    # rendered from the .glb (float32 normals) by the default, prefiltered route
+    assert main(["render", str(glb), "--probe", "procedural:sky", "-o", str(tmp_path / "glb.exr"), "--size", "24x18"]) == 0
     for argv, msg in ((["--mode", "glossy"], "needs --roughness"),
                       (["--roughness", "0.5"], "need --mode glossy"),
                       (["--mode", "glossy", "--roughness", "0"], "roughness"),

@@ -249,8 +249,6 @@ def run(args) -> int:
         from ..materials import glossy_material
 
         material = glossy_material(args.mesh, *material_args, log=log)
-        if out.suffix.lower() != ".npz":
-            raise PrtbakeError(f"-o {out}: a glossy transfer (c² floats a vertex) is saved as .npz only")
     light = None
     probe_meta = None
     if args.probe is not None:
