@@ -213,7 +213,8 @@ def test_cli_glossy_bake_and_render(tmp_path, capsys):
                  "--bands", "3", "--samples", "16", "--quiet"]) == 0
     assert np.array_equal(load_transfer(glb).matrix, load_transfer(out).matrix)  # the same seeded bake
     # rendered from the .glb (float32 normals) by the default, prefiltered route
-    assert main(["render", str(glb), "--probe", "procedural:sky", "-o", str(tmp_path / "glb.exr"), "--size", "24x18"]) == 0
+    assert main(["render", str(glb), "--probe", "procedural:sky", "-o", str(tmp_path / "glb.exr"),
+                 "--size", "24x18"]) == 0
     for argv, msg in ((["--mode", "glossy"], "needs --roughness"),
                       (["--roughness", "0.5"], "need --mode glossy"),
                       (["--mode", "glossy", "--roughness", "0"], "roughness"),
