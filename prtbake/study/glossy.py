@@ -186,13 +186,14 @@ def chart(rows, out: Path):
     plt = pyplot(NAME)
 
     keys = sorted({(r[0], r[1]) for r in rows})
+    every = sorted({r[2] for r in rows})  # one colour per band count in every panel
     fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys), 3.3), sharey=True, squeeze=False)
     for ax, (m, p) in zip(axes[0], keys):
         sub = [r for r in rows if r[0] == m and r[1] == p]
         bands = sorted({r[2] for r in sub})
         rough = sorted({r[3] for r in sub if r[3] != "diffuse"})
-        for i, nb in enumerate(bands):
-            colour = f"C{i}"
+        for nb in bands:
+            colour = f"C{every.index(nb)}"
             for route, ls in ROUTE_STYLE.items():
                 ys = [next((r[5] for r in sub if r[2] == nb and r[3] == x and r[4] == route), np.nan) for x in rough]
                 ax.plot(rough, ys, ls, marker="o", ms=2.5, color=colour, lw=1.0,
