@@ -45,8 +45,8 @@ import numpy as np
 from . import sh
 
 __all__ = ["DIELECTRIC_F0", "LOBE_MODEL", "LOBE_LOSS_WARN", "Material", "LobeBandLimitWarning", "ggx_ndf",
-           "reflection_lobe", "ggx_zonal", "lobe_gains", "lobe_band_loss", "check_lobe", "specular_colour",
-           "diffuse_colour", "reflect", "matrix_light", "incident_radiance", "specular_radiance", "glossy_meta",
+           "reflection_lobe", "legendre_table", "ggx_zonal", "lobe_gains", "lobe_band_loss", "check_lobe",
+           "specular_colour", "diffuse_colour", "reflect", "matrix_light", "incident_radiance", "specular_radiance", "glossy_meta",
            "material_of"]
 
 #: F0 of a dielectric in the glTF metallic-roughness model (4 % at normal incidence)
@@ -126,8 +126,8 @@ def _theta_h_rule(alpha: float, nodes: int = 24):
     return np.concatenate(th), np.concatenate(wt)
 
 
-def _legendre_table(t: np.ndarray, n_bands: int) -> np.ndarray:
-    """(n_bands, k) P_l(t) by the three-term recurrence."""
+def legendre_table(t: np.ndarray, n_bands: int) -> np.ndarray:
+    """(n_bands, k) Legendre polynomials P_l(t), l < n_bands, of the points t (k,), by the three-term recurrence."""
     P = np.zeros((n_bands, len(t)))
     P[0] = 1.0
     if n_bands > 1:
@@ -152,7 +152,7 @@ def ggx_zonal(n_bands: int, roughness: float) -> np.ndarray:
         raise ValueError(f"n_bands must be >= 1, got {n_bands!r}")
     alpha = Material(roughness).alpha
     th, w = _theta_h_rule(alpha)
-    P = _legendre_table(np.cos(2.0 * th), n)
+    P = legendre_table(np.cos(2.0 * th), n)
     l = np.arange(n)
     return np.sqrt((2 * l + 1) / (4 * np.pi)) * (P @ w)
 

@@ -35,7 +35,7 @@ import math
 import numpy as np
 
 from . import sh
-from .glossy import Material, lobe_gains, reflection_lobe
+from .glossy import Material, legendre_table, lobe_gains, reflection_lobe
 from .lighting.geometry import latlong_directions, latlong_pixel, latlong_row_solid_angle, latlong_theta
 
 __all__ = ["ROUTES", "CUT_ROWS", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
@@ -197,14 +197,7 @@ def hemisphere_coeffs(normals_sh, n_bands: int) -> np.ndarray:
     """
     nb = int(n_bands)
     x, w = np.polynomial.legendre.leggauss(nb + 1)
-    t = 0.5 * (x + 1.0)
-    P = np.zeros((nb, len(t)))
-    P[0] = 1.0
-    if nb > 1:
-        P[1] = t
-    for l in range(2, nb):
-        P[l] = ((2 * l - 1) * t * P[l - 1] - (l - 1) * P[l - 2]) / l
-    zl = 2 * np.pi * (P @ (0.5 * w))
+    zl = 2 * np.pi * (legendre_table(0.5 * (x + 1.0), nb) @ (0.5 * w))
     Y = sh.eval_sh(np.asarray(normals_sh, dtype=np.float64), nb, n_threads=1)
     return Y * np.repeat(zl, 2 * np.arange(nb) + 1)[None, :]
 

@@ -59,10 +59,10 @@ def test_lobe_zonal_matches_direct_quadrature_in_theta():
     t = (np.arange(16000) + 0.5) * np.pi / 16000
     p = reflection_lobe(np.cos(t), a)
     l = np.arange(5)
-    from prtbake.glossy import _legendre_table
+    from prtbake.glossy import legendre_table
 
     dth = np.pi / 16000
-    z = np.sqrt((2 * l + 1) / (4 * np.pi)) * (_legendre_table(np.cos(t), 5) @ (p * np.sin(t))) * 2 * np.pi * dth
+    z = np.sqrt((2 * l + 1) / (4 * np.pi)) * (legendre_table(np.cos(t), 5) @ (p * np.sin(t))) * 2 * np.pi * dth
     np.testing.assert_allclose(ggx_zonal(5, r), z, rtol=1e-6, atol=1e-9)
 
 
