@@ -50,28 +50,33 @@ MIN_ROWS = 32
 CUT_ROWS = (32, 64)
 
 
+def _rows_dividing(probe_rows: int, want: int) -> int:
+    """The fewest rows ≥ ``want`` (or all of them) that a whole number of the probe's rows make up."""
+    for f in range(max(1, probe_rows // max(1, want)), 0, -1):
+        if probe_rows % f == 0:
+            return probe_rows // f
+    return probe_rows
+
+
 def table_height(alpha: float, probe_rows: int) -> int:
-    """Rows of the prefiltered table (and of the probe it sums): a power of two with a pixel ≤ α/4 radians.
+    """Rows of the prefiltered table (and of the probe it sums): a pixel ≤ α/4 radians, at least :data:`MIN_ROWS`.
 
     The lobe's mirror directions lie within about 2α of r (θ = 2θ_h, tan θ_h
-    ~ α), so α/4 puts several pixels across its core; never more rows than
-    the probe has, never fewer than :data:`MIN_ROWS`.
+    ~ α), so α/4 puts several pixels across its core.  The power of two
+    that reaches it, or the next finer height that whole blocks of the
+    probe's rows make (all of them where none does), never more than the
+    probe has.
     """
     want = max(MIN_ROWS, 1 << math.ceil(math.log2(4.0 * math.pi / alpha)))
-    rows = MIN_ROWS
-    while rows < want and rows * 2 <= probe_rows:
-        rows *= 2
-    return min(rows, probe_rows) if probe_rows >= MIN_ROWS else probe_rows
+    return _rows_dividing(int(probe_rows), want)
 
 
 def cut_rows(alpha: float, probe_rows: int) -> int:
-    """Rows of the coarse probe :func:`horizon_cut` sums over: a power of two with a pixel ≤ α/2 radians,
-    within :data:`CUT_ROWS` (its cost is m × 2 rows² per image; the cut is a smooth, partial part of the lobe)."""
-    want = 1 << math.ceil(math.log2(2.0 * math.pi / alpha))
-    rows = min(max(want, CUT_ROWS[0]), CUT_ROWS[1], probe_rows)
-    while probe_rows % rows:
-        rows //= 2
-    return rows
+    """Rows of the coarse probe :func:`horizon_cut` sums over: a pixel ≤ α/2 radians, within :data:`CUT_ROWS`
+    (as :func:`table_height` fits them to the probe; the cost is m × 2 rows² per image, and the cut is a smooth,
+    partial part of the lobe)."""
+    want = min(max(1 << math.ceil(math.log2(2.0 * math.pi / alpha)), CUT_ROWS[0]), CUT_ROWS[1])
+    return _rows_dividing(int(probe_rows), want)
 
 
 def _downsample(image: np.ndarray, rows: int) -> np.ndarray:
@@ -126,10 +131,7 @@ class PrefilteredProbe:
             raise ValueError(f"probe image must be a 2:1 lat-long (H, 2H, 3), got {img.shape}")
         alpha = Material(roughness).alpha
         self.roughness, self.alpha = float(roughness), alpha
-        rows = table_height(alpha, img.shape[0])
-        while img.shape[0] % rows:
-            rows //= 2
-        probe = _downsample(img, rows)
+        probe = _downsample(img, table_height(alpha, img.shape[0]))
         h, w = probe.shape[:2]
         theta = latlong_theta(h)
         dw = latlong_row_solid_angle(h, w)

@@ -11,7 +11,7 @@ from prtbake.bake import bake
 from prtbake.bake.glossy import hemisphere_gram
 from prtbake.glossy import Material, reflection_lobe
 from prtbake.glossyenv import (PrefilteredProbe, cut_rows, glossy_environment, horizon_cut, specular_environment,
-                               unshadowed_incident)
+                               table_height, unshadowed_incident)
 from prtbake.glossyrender import relight_glossy, render_glossy
 from prtbake.glossytruth import glossy_pixel_truth
 from prtbake.lighting.geometry import latlong_directions, latlong_row_solid_angle
@@ -186,3 +186,14 @@ def test_cli_render_glossy_routes(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["render", str(tf), "--probe", probe, "-o", str(bad), "--glossy-route", "nope"])
     assert not bad.exists()
+
+
+def test_table_heights_fit_any_probe():
+    """Whole blocks of the probe's rows, never coarser than asked: 512 rows at α = 0.16 give 128, 500 rows give
+    250 (blocks of 2: 125 would be coarser), a prime 509 rows stay 509, and a small probe is used whole."""
+    assert table_height(0.16, 512) == 128 and table_height(0.16, 500) == 250 and table_height(0.16, 509) == 509
+    assert table_height(0.16, 64) == 64 and cut_rows(0.16, 512) == 64 and cut_rows(1.0, 512) == 32
+    assert cut_rows(1.0, 96) == 32 and cut_rows(1.0, 16) == 16
+    pf = PrefilteredProbe(np.full((50, 100, 3), 0.25), 1.0)  # 32 rows wanted, 25 too coarse: all 50
+    assert pf.table.shape == (50, 100, 3)
+    np.testing.assert_allclose(pf.table, 0.25, rtol=1e-11)
