@@ -129,8 +129,9 @@ def _open_sphere():
 @pytest.mark.parametrize("roughness,turned", [(0.2, False), (0.4, True), (0.7, False), (1.0, False)])
 def test_open_sphere_matches_the_truth_within_its_noise(roughness, turned):
     """An unoccluded sphere (metallic 1) under the studio probe: the prefiltered route is within the truth's own
-    noise at every roughness (its error is the table's interpolation and the facets' self-shadowing in the
-    truth, ~1 %), while the SH-only route, at 5 bands, is many times the noise where the lobe is sharp."""
+    noise at each roughness tested, 0.2 to 1 (measured 0.000-0.025 against noise 0.06-0.09: the table's
+    interpolation and the facets' self-shadowing in the truth), while the SH-only route, at 5 bands, is 5-13x
+    the noise where the lobe is sharp (0.2, 0.4)."""
     mesh = _open_sphere()
     rs = RayScene(mesh.vertices, mesh.faces)
     cam = frame_mesh(mesh.vertices, up=mesh.up, width=40, height=30)
