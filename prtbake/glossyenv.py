@@ -41,9 +41,9 @@ from .lighting.geometry import latlong_directions, latlong_pixel, latlong_row_so
 __all__ = ["ROUTES", "CUT_ROWS", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
            "cut_rows", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
 
-#: how render_glossy evaluates the specular: the prefiltered environment with the difference or the ratio
-#: form of occlusion, or the SH-only zonal convolution of L_in
-ROUTES = ("difference", "ratio", "sh")
+#: how render_glossy evaluates the specular: the prefiltered environment with the ratio (the better in the
+#: glossy study, docs/glossy.md) or the difference form of occlusion, or the SH-only zonal convolution of L_in
+ROUTES = ("ratio", "difference", "sh")
 #: smallest table (rows); the lobe of roughness 1 is uniform, its prefiltered probe a constant
 MIN_ROWS = 32
 #: fewest and most rows of the probe the below-horizon part of the lobe is summed over (:func:`cut_rows`)
@@ -252,7 +252,7 @@ def glossy_environment(image, roughness: float, light_coeffs, rotation=None, *, 
 
 
 def specular_environment(env: GlossyEnvironment, L_in, UL, refl_sh, normals_sh, f0, n_bands: int,
-                         route: str = "difference") -> np.ndarray:
+                         route: str = "ratio") -> np.ndarray:
     """(m, 3) the specular of the module docstring's ``route`` at m pixels.
 
     ``L_in`` and ``UL`` (m, c, 3) the interpolated M (D L) and U(n) (D L);

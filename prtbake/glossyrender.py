@@ -69,14 +69,14 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env
     as :func:`prtbake.render.render`.  ``env`` a
     :class:`~prtbake.glossyenv.GlossyEnvironment` of the same light and turn
     as ``relit``: the specular then comes from the prefiltered probe with
-    occlusion by ``route`` "difference" (the default with ``env``) or
-    "ratio" (:mod:`prtbake.glossyenv`); ``route="sh"`` (the default without
-    ``env``) is the SH-only zonal convolution of L_in.
+    occlusion by ``route`` "ratio" (the default with ``env``) or
+    "difference" (:mod:`prtbake.glossyenv`); ``route="sh"`` (the default
+    without ``env``) is the SH-only zonal convolution of L_in.
     """
     from .glossyenv import ROUTES, specular_environment, unshadowed_incident
     from .pixeltruth import surface_at_hits
 
-    route = route if route is not None else ("sh" if env is None else "difference")
+    route = route if route is not None else ("sh" if env is None else "ratio")
     if route not in ROUTES:
         raise ValueError(f"route must be one of {ROUTES}, got {route!r}")
     if route != "sh" and env is None:
