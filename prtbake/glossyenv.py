@@ -39,7 +39,7 @@ from .glossy import Material, legendre_table, lobe_gains, reflection_lobe
 from .lighting.geometry import latlong_directions, latlong_pixel, latlong_row_solid_angle, latlong_theta
 
 __all__ = ["ROUTES", "CUT_ROWS", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
-           "cut_rows", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
+           "cut_rows", "block_mean", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
 
 #: how render_glossy evaluates the specular: the prefiltered environment with the ratio (the better in the
 #: glossy study, docs/glossy.md) or the difference form of occlusion, or the SH-only zonal convolution of L_in
@@ -79,8 +79,9 @@ def cut_rows(alpha: float, probe_rows: int) -> int:
     return _rows_dividing(int(probe_rows), want)
 
 
-def _downsample(image: np.ndarray, rows: int) -> np.ndarray:
-    """(rows, 2 rows, 3) solid-angle-weighted block mean of a lat-long image whose height ``rows`` divides."""
+def block_mean(image: np.ndarray, rows: int) -> np.ndarray:
+    """(rows, 2 rows, 3) solid-angle-weighted block means of a lat-long image (H, 2H, 3) whose height ``rows``
+    divides (the image itself when rows = H)."""
     H, W = image.shape[:2]
     f = H // rows
     if f <= 1:
@@ -131,7 +132,7 @@ class PrefilteredProbe:
             raise ValueError(f"probe image must be a 2:1 lat-long (H, 2H, 3), got {img.shape}")
         alpha = Material(roughness).alpha
         self.roughness, self.alpha = float(roughness), alpha
-        probe = _downsample(img, table_height(alpha, img.shape[0]))
+        probe = block_mean(img, table_height(alpha, img.shape[0]))
         h, w = probe.shape[:2]
         theta = latlong_theta(h)
         dw = latlong_row_solid_angle(h, w)
@@ -248,7 +249,7 @@ def glossy_environment(image, roughness: float, light_coeffs, rotation=None, *, 
     if rotation is not None:
         L = rotate_light(L, rotation)
     img = np.asarray(image, dtype=np.float64)
-    return GlossyEnvironment(pf, _downsample(img, cut_rows(pf.alpha, img.shape[0])), L, rotation)
+    return GlossyEnvironment(pf, block_mean(img, cut_rows(pf.alpha, img.shape[0])), L, rotation)
 
 
 def specular_environment(env: GlossyEnvironment, L_in, UL, refl_sh, normals_sh, f0, n_bands: int,
