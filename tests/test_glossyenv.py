@@ -57,9 +57,10 @@ def test_prefiltered_table_is_the_direct_sum_at_its_pixel_centres():
 @pytest.mark.parametrize("roughness", [0.4, 0.6, 1.0])
 def test_white_furnace_open_point_seen_along_its_normal(roughness):
     """Under a constant probe an open point seen along n reflects F0 · E, E = 1/(1 + α²) the lobe's share above
-    the plane.  The below-plane part is a midpoint sum on 64 rows (0.049 rad pixels, the plane on a row edge);
-    the lobe of α ≥ 0.16 changes by under 3 % of itself across a pixel, and that part is ≤ α²/(1+α²) ≤ 0.5, so
-    the sum is good to 1.5e-3 of E at worst (measured: 1e-5 at roughness 0.4, 1.6e-4 at 0.6)."""
+    the plane.  The table is exact for a constant; the below-plane part, α²/(1 + α²) of the lobe (2.5 % at
+    roughness 0.4, 50 % at 1), is a midpoint sum over 32-64 rows whose ramp is exact here (the plane lies on a
+    row edge).  Measured: 1e-5 of E at 0.4, 1.6e-4 at 0.6, 3e-6 at 1; 1.5e-3 leaves ten times that, and a cut
+    lost or doubled (≥ 2.5 % of E) fails."""
     env = _constant_env(roughness)
     a2 = Material(roughness).alpha ** 2
     n = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
