@@ -1428,8 +1428,6 @@ def save_compressed(path, ctf) -> None:
     ctf.validate()
     if ctf.meta.get("mesh_hash") != mesh_hash(ctf.vertices, ctf.faces):
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
-    if path.suffix.lower() == ".glb" and ctf.matrix is not None:
-        raise PrtbakeError(f"-o {path}: a compressed glossy transfer is written as .npz only")
     if path.suffix.lower() == ".glb" and ctf.texturing is not None:
         raise PrtbakeError(f"-o {path}: a compressed texture bake is written as .npz only")
     if path.suffix.lower() == ".glb":

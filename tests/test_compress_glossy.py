@@ -173,12 +173,27 @@ def test_compress_command_glossy_errors_are_one_line(tmp_path, capsys, argv, mes
     assert not out.exists()
 
 
-def test_compress_command_glossy_output_must_be_npz_and_matrix_flags_need_glossy(tmp_path, capsys):
+@pytest.mark.parametrize("bits", ["8", "32"])
+def test_compressed_glossy_glb_loads_back_the_same_matrices_and_relight(tmp_path, capsys, bits):
     src = _glossy_file(tmp_path)
-    glb = tmp_path / "o.glb"
-    assert main(["compress", str(src), "-o", str(glb), "--clusters", "2", "--pca", "1"]) == 2
-    assert "written as .npz only" in capsys.readouterr().err
-    assert not glb.exists()
+    npz, glb = tmp_path / "o.npz", tmp_path / "o.glb"
+    for out in (npz, glb):
+        assert main(["compress", str(src), "-o", str(out), "--clusters", "2", "--pca", "3", "--matrix-clusters", "3",
+                     "--matrix-pca", "5", "--weight-bits", bits]) == 0
+    capsys.readouterr()
+    a, b = load_transfer(npz), load_transfer(glb)
+    assert b.meta["glb_layout"]["cpcm"]["weights"] == ["_CPCM_WEIGHTS0", "_CPCM_WEIGHTS1"]
+    for x, y in ((a.compressed, b.compressed), (a.matrix, b.matrix)):
+        assert np.array_equal(x.cluster, y.cluster) and np.array_equal(x.weights, y.weights)
+        assert np.array_equal(x.means, y.means) and np.array_equal(x.basis, y.basis)
+        assert x.weight_bits == y.weight_bits and x.matrix == y.matrix
+    L = np.random.default_rng(5).normal(size=(9, 3))
+    # the same float32 arrays in both files: the same relight, bit for bit
+    assert np.array_equal(a.matrix.relight(L), b.matrix.relight(L))
+
+
+def test_compress_command_matrix_flags_need_glossy(tmp_path, capsys):
+    src = _glossy_file(tmp_path)
     tf = load_transfer(src)
     from prtbake.transfer import save_transfer
 

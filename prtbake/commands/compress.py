@@ -142,8 +142,6 @@ def run(args) -> int:
     if not out.resolve().parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     tf = load_transfer(args.transfer)
-    if getattr(tf, "matrix", None) is not None and out.suffix.lower() == ".glb":
-        raise PrtbakeError(f"-o {args.output}: a compressed glossy transfer is written as .npz only")
     if tf.textured and out.suffix.lower() == ".glb":
         raise PrtbakeError(f"-o {args.output}: a compressed texture bake is written as .npz only")
     compress_and_save(tf, out, clusters=args.clusters, pca=args.pca, tol=args.tol, seed=args.seed,
