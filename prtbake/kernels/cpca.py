@@ -38,7 +38,7 @@ import numpy as np
 __all__ = ["TILE", "expand_sorted", "compiled", "load", "run_parts", "SAVES_NS_PER_VALUE"]
 
 #: Nanoseconds per output value (v · W a relight) that the compiled pass saves over numpy's route: the
-#: middle of the 0–3.3 ns that ``prtbake bench compress`` measured across its cases on 10⁶ vertices
+#: median (1.47 ns; −2.6 to 4.1 on the loaded machine) of ``prtbake bench compress``'s 32 cases on 10⁶ vertices
 #: (docs/compression.md); the estimate by which :func:`compiled` decides when loading numba has paid.
 SAVES_NS_PER_VALUE = 1.5
 
