@@ -594,7 +594,8 @@ def quantise_weights(ct: "CompressedTransfer", weight_bits: int) -> "CompressedT
     with np.errstate(invalid="ignore", divide="ignore"):
         codes = np.clip(np.rint(np.where(s > 0, ct.weights / np.where(s > 0, s, 1.0), 0.0)), -lim, lim)
     weights = (codes * s).astype(np.float32)
-    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _coded=None, _scratch=None,
+    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _coded=None,
+                   _scratch=None,
                    _scratch_lock=threading.Lock())
 
 
@@ -1167,7 +1168,8 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo,
                                        matrix=matrix)
         ct = quantise_weights(refined[(K, P)], bits)
-        e = max(relit_error(ref, ct.relight(L, on_mismatch="ignore").reshape(ref.shape)) for ref, L in zip(refs, lights))
+        e = max(relit_error(ref, ct.relight(L, on_mismatch="ignore").reshape(ref.shape))
+                for ref, L in zip(refs, lights))
         grid.append((K, ct.n_clusters, P, ct.nbytes, e, True, bits))
         return ct, e
 

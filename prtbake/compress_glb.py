@@ -136,7 +136,8 @@ def _read_part(path, info: dict, layout: dict, buffer: dict, attrs, v: int, scal
         raise PrtbakeError(f"{path}: the per-cluster rows have shape {rows.shape}, expected (K, {P + 1}, m)")
     K = rows.shape[0]
     step = _unb64(buffer["steps"], "steps", path) if "steps" in buffer else None
-    return compressed_from_arrays(path, info, cluster=ids.astype(np.min_scalar_type(max(K, int(ids.max(initial=0)) + 1) - 1)),
+    id_type = np.min_scalar_type(max(K, int(ids.max(initial=0)) + 1) - 1)
+    return compressed_from_arrays(path, info, cluster=ids.astype(id_type),
                                   codes=np.ascontiguousarray(codes[:, :P]), step=step,
                                   means=np.ascontiguousarray(rows[:, 0]), basis=np.ascontiguousarray(rows[:, 1:]),
                                   scale=scale)

@@ -1,4 +1,5 @@
-"""A compressed file keeps the bake's visibility maps and texture: a split relight and a textured render work from it."""
+"""A compressed file keeps the bake's visibility maps and texture: a split relight and a textured render
+work from it."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ from prtbake.compress import CompressedTransferFile, save_compressed, sort_verti
 from prtbake.procedural import sphere_on_plane, write_mesh_ply
 from prtbake.transfer import load_transfer
 
-#: float32 relighting sums m ≤ 48 products: ≤ 48 · 2⁻²⁴ ≈ 3e-6 of ‖T_v‖‖L‖ per route, and the split's compact
-#: part is summed in float32 by one route and float64 by the other (≤ 1e-6 of it); 3e-5 of the scale holds both.
+#: float32 relighting sums m ≤ 48 products: ≤ 48 · 2⁻²⁴ ≈ 3e-6 of ‖T_v‖‖L‖ per route, and the split's
+#: compact part is summed in float32 by one route and float64 by the other (≤ 1e-6 of it); 3e-5 of the
+#: scale holds both.
 RELIGHT_RTOL = 3e-5
 
 
