@@ -21,7 +21,7 @@ def _bumpy(seed=0, subdiv=3):
     return s.vertices * (1 + 0.3 * rng.random((len(s.vertices), 1))), s.faces
 
 
-def _ball_over_floor(radius=0.5, height=1.5):
+def _ball_over_floor(radius=0.5, height=1.5, subdiv=4):
     """A 21 x 21 floor grid in the plane y = 0 (normals +y) and an icosphere of ``radius`` at height ``height``."""
     g = np.linspace(-2.0, 2.0, 21)
     xx, zz = np.meshgrid(g, g)
@@ -29,14 +29,15 @@ def _ball_over_floor(radius=0.5, height=1.5):
     i = np.arange(20)
     a = (i[:, None] * 21 + i[None, :]).ravel()
     ff = np.concatenate([np.stack([a, a + 21, a + 1], 1), np.stack([a + 1, a + 21, a + 22], 1)])
-    ball = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    ball = trimesh.creation.icosphere(subdivisions=subdiv, radius=radius)
     v = np.concatenate([fv, ball.vertices + [0.0, height, 0.0]])
     f = np.concatenate([ff, ball.faces + len(fv)])
     n = np.concatenate([np.tile([0.0, 1.0, 0.0], (len(fv), 1)), ball.vertex_normals])
     return Mesh.from_arrays(v, f, normals=n, up="y"), len(fv)
 
 
-def test_maps_see_the_ball_from_the_floor():
+@pytest.mark.parametrize("res", [24, 64])  # every cell traced; coarse to fine
+def test_maps_see_the_ball_from_the_floor(res):
     """Each floor vertex's map: cells towards the ball are occluded, the rest of the upper hemisphere open.
 
     The ball subtends a cone of half-angle asin(r / d) from a floor point at
@@ -46,8 +47,10 @@ def test_maps_see_the_ball_from_the_floor():
     of the radius inside the sphere, 0.1 % of r, far below) and the ray
     origins' offset (1e-4 of the scene), so 0.01 rad is ample and still
     tests every cell more than a hundredth of a radian from the silhouette.
+    At 64 cells a side the pass is coarse to fine: the ball's cone (at least
+    0.17 rad from every floor vertex) spans more than one coarse spacing
+    (2 cells, 0.11 rad), so no cell of it may be filled from open samples.
     """
-    res = 24
     mesh, n_floor = _ball_over_floor()
     tf = bake(mesh, samples=16, seed=1, workers=1, visibility=res)
     assert tf.visibility.res == res and tf.meta["visibility"]["res"] == res
@@ -74,16 +77,58 @@ def test_maps_see_the_ball_from_the_floor():
     assert "visibility" not in bake(mesh, samples=16, seed=1, workers=1).meta
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(mode="interreflected", bounces=1)])
-def test_maps_bit_identical_for_any_worker_count(kw):
+@pytest.mark.parametrize("kw, res", [(dict(), 16), (dict(mode="interreflected", bounces=1), 16), (dict(), 48)])
+def test_maps_bit_identical_for_any_worker_count(kw, res):
     v, f = _bumpy(1, 3)  # 642 vertices: two chunks
     m = Mesh.from_arrays(v, f, albedo=[0.8, 0.6, 0.4], up="z")
-    a = bake(m, seed=9, workers=1, samples=32, visibility=16, **kw)
-    b = bake(m, seed=9, workers=2, samples=32, visibility=16, **kw)
+    a = bake(m, seed=9, workers=1, samples=32, visibility=res, **kw)
+    b = bake(m, seed=9, workers=2, samples=32, visibility=res, **kw)
     np.testing.assert_array_equal(a.visibility.bits, b.visibility.bits)
     np.testing.assert_array_equal(a.transfer, b.transfer)
     assert a.visibility.bits.any() and not a.visibility.bits.all()  # a bumpy ball shadows itself somewhere
     assert a.meta["visibility"]["rays"] > 0
+
+
+def test_coarse_to_fine_matches_the_full_trace_with_fewer_rays():
+    """The coarse-to-fine pass against every cell traced, on the ball over the floor at 64 cells a side.
+
+    The scene has no occluder narrower than the coarse spacing (the ball's
+    cone is at least 0.17 rad wide, the floor a half-space), so a cell may
+    differ only where the tangent plane's edge leaves a block without a
+    sample to compare: near the horizon.  Each row's differing cells must be
+    within 2 coarse spacings of a cell below the tangent plane, and the pass
+    must trace under half the full trace's rays (a quarter of the cells, plus
+    the ball's silhouette and the horizon's blocks).
+    """
+    from prtbake.bake.geometry import unique_vertices
+    from prtbake.bake.plan import make_plan
+    from prtbake.bake.settings import make_settings
+    from prtbake.bake.vismap import coarse_step, vismap_chunk
+
+    res = 64
+    assert coarse_step(res) == 2
+    mesh, _ = _ball_over_floor(subdiv=3)
+    rep, inverse = unique_vertices(mesh)
+    st = make_settings(4, "shadowed", None, 16, "sobol", 0, 0.05, 1, "y", visibility=res)
+    plan = make_plan(mesh, st, rep, inverse=inverse)
+    world = cell_directions(res) @ sh_frame_matrix("y")
+    rays = {1: 0, 2: 0}
+    for k in range(plan.n_chunks):
+        full, fast = vismap_chunk(plan, k, step=1), vismap_chunk(plan, k, step=2)
+        np.testing.assert_array_equal(full.ids, fast.ids)
+        rays[1] += full.stats.rays
+        rays[2] += fast.stats.rays
+        a = np.unpackbits(full.bits, axis=1, count=res * res).astype(bool)
+        b = np.unpackbits(fast.bits, axis=1, count=res * res).astype(bool)
+        up = plan.frames[full.ids][:, :, 2] @ world.T  # cos of each cell to the vertex's normal
+        for row_a, row_b, cos in zip(a, b, up):
+            bad = np.flatnonzero(row_a != row_b)
+            if len(bad):
+                below = world[cos <= 0]
+                # the angle from each differing cell to the nearest cell below the tangent plane
+                gap = np.arccos(np.clip((world[bad] @ below.T).max(axis=1), -1.0, 1.0))
+                assert gap.max() < 2 * 2 * math.sqrt(4 * math.pi) / res
+    assert rays[2] < 0.5 * rays[1]
 
 
 def test_checkpoint_resume_keeps_the_maps(tmp_path):

@@ -37,6 +37,7 @@ from .settings import DEFAULT_BANDS, DEFAULT_SAMPLER, DEFAULT_SAMPLES, DEFAULT_T
     int_arg, make_settings, uses_bands_probe
 from .task import PlanInputs
 from .trace import Stats
+from .vismap import coarse_step
 
 __all__ = ["bake"]
 
@@ -211,7 +212,8 @@ def bake(mesh, n_bands=DEFAULT_BANDS, mode: str = "shadowed", bounces=None, samp
     vis = None
     if st.visibility:
         vis = _full_maps(passes.vis_bits, st.visibility, inverse, live)
-        meta["visibility"] = {**vis.meta, "rays": passes.vis_rays, "below_tangent_plane": "occluded (not traced)"}
+        meta["visibility"] = {**vis.meta, "rays": passes.vis_rays, "below_tangent_plane": "occluded (not traced)",
+                              "coarse_step": coarse_step(st.visibility)}
     return TransferFile(
         transfer=np.ascontiguousarray(T_total, dtype=np.float32),
         vertices=mesh.vertices, faces=mesh.faces, normals=mesh.normals,

@@ -26,6 +26,7 @@ from ..mesh import Mesh
 from ..transfer import mesh_hash
 from .settings import CHUNK_VERTICES, Settings
 from .trace import ChunkState, Stats
+from .vismap import coarse_step
 
 __all__ = ["CHECKPOINT_SUFFIX", "checkpoint_folder", "checkpoint_fields", "Checkpoint", "remove_checkpoint"]
 
@@ -57,7 +58,7 @@ def checkpoint_fields(mesh: Mesh, st: Settings, robust: bool) -> dict:
             "sampler": st.sampler, "seed": st.seed, "tol": st.tol if used_tol else None, "up": st.up,
             "robust": bool(robust), "chunk_vertices": CHUNK_VERTICES, "control_variate": st.control_variate,
             # only when maps are baked, so a bake without them keeps its key
-            **({"visibility": st.visibility} if st.visibility else {})}
+            **({"visibility": st.visibility, "visibility_step": coarse_step(st.visibility)} if st.visibility else {})}
 
 
 def _fields_key(fields_: dict) -> str:

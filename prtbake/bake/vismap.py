@@ -2,13 +2,27 @@
 
 A vertex's map (:mod:`prtbake.visibility`) has a bit per cell of the
 equal-area octahedral map in the SH frame.  The pass traces, from the same
-ray origins as the direct pass, one ray towards each cell's centre (turned
-into the world frame by Pᵀ, docs/conventions.md) whose direction is above
-the vertex's tangent plane; cells below it are stored as occluded without a
+ray origins as the direct pass, rays towards cells' centres (turned into
+the world frame by Pᵀ, docs/conventions.md) whose direction is above the
+vertex's tangent plane; cells below it are stored as occluded without a
 ray (the surface hides them, and a light there has n·s ≤ 0 anyway), which
-halves the rays.  Every such cell is traced: filling cells in from traced
-neighbours would lose the occluders that fit between those
-(docs/visibility.md).
+halves the rays.
+
+**Coarse to fine** (from :data:`ADAPTIVE_MIN_RES` cells a side).  Most of a
+map is sky or solid occluder, and a shadow edge is a curve across it, so
+the pass first traces the cells of a coarse lattice (every
+:data:`ADAPTIVE_STEP`-th cell in u and v: blocks of step × step cells, each
+with its sample at its low corner), then, halving the spacing until every
+cell is set, traces the new cells of the blocks whose 3 × 3 neighbourhood
+of samples holds both open and blocked ones (folded across the square's
+seams) or whose own sample lies below the tangent plane; every other
+block's new cells take its sample's bit.  Samples below the tangent plane
+say nothing about occluders, so they count as neither.  The one-block
+margin refines a cell whenever an occluder touches a sample of a
+neighbouring block; what it can lose is an occluder that slips between the
+coarse samples of a uniform neighbourhood, narrower than the coarse
+spacing (docs/visibility.md measures how often that happens on the demo
+scene and the bunny against the full trace, ``step=1``).
 
 Nothing is random, so a chunk's bits depend only on its vertices:
 bit-identical for any worker count and on the Dask route.  Rays go to
@@ -18,20 +32,27 @@ Embree grouped per vertex (the fast order) in blocks of at most
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple
 
 import numpy as np
 
-from ..visibility import cell_directions, pack_bits
+from ..visibility import cell_directions, pack_bits, wrap_cell
 from .plan import Plan, chunk_ids
 from .trace import Stats
 
-__all__ = ["VISMAP_BLOCK_RAYS", "VismapResult", "vismap_chunk"]
+__all__ = ["VISMAP_BLOCK_RAYS", "ADAPTIVE_MIN_RES", "ADAPTIVE_STEP", "coarse_step", "VismapResult", "vismap_chunk"]
 
 #: rays per Embree call of the pass: 2¹⁸ rays are 6 MB of float32 origins and directions, large enough
 #: that the per-call overhead is negligible
 VISMAP_BLOCK_RAYS = 1 << 18
+#: from this resolution on, the pass traces a coarse lattice first and refines only where it is mixed
+#: (see the module docstring): the coarse lattice is then no coarser than a 24² map's cells (8.5°);
+#: below it every cell is traced
+ADAPTIVE_MIN_RES = 48
+#: the coarse lattice's spacing in cells: 2 traces a quarter of the cells first
+ADAPTIVE_STEP = 2
 
 
 class VismapResult(NamedTuple):
@@ -62,17 +83,102 @@ def _trace(plan: Plan, ids: np.ndarray, world32: np.ndarray, mask: np.ndarray, v
         flat_vis[s * m + flat] = ~occ
 
 
-def vismap_chunk(plan: Plan, k: int) -> VismapResult:
-    """The visibility maps of chunk k at ``plan.st.visibility`` cells per side."""
+@functools.lru_cache(maxsize=16)
+def _ring(res: int, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """The one-block ring around the ``nb × nb`` blocks of ``s × s`` cells, folded across the square's edges.
+
+    Returns (rows, cols) of the padded ``(nb + 2)²`` grid's ring and (its
+    source blocks (n,) flat): a step of s from a block's sample across a
+    seam (:func:`wrap_cell`) lands in the block it names.
+    """
+    nb = -(-res // s)
+    pv, pu = np.meshgrid(np.arange(nb + 2), np.arange(nb + 2), indexing="ij")
+    on_ring = (pv == 0) | (pv == nb + 1) | (pu == 0) | (pu == nb + 1)
+    pv, pu = pv[on_ring], pu[on_ring]
+    tu, tv = wrap_cell((pu - 1) * s, (pv - 1) * s, res)
+    src = (np.clip(tv, 0, res - 1) // s) * nb + np.clip(tu, 0, res - 1) // s
+    out = (np.stack([pv, pu]), src)
+    for x in out:
+        x.setflags(write=False)
+    return out
+
+
+def _near(flags: np.ndarray, res: int, s: int) -> np.ndarray:
+    """(K, nb, nb) bool: whether any of the 3 × 3 blocks around each block (folded at the seams) is set."""
+    K, nb, _ = flags.shape
+    (pv, pu), src = _ring(res, s)
+    pad = np.zeros((K, nb + 2, nb + 2), dtype=bool)
+    pad[:, 1:-1, 1:-1] = flags
+    pad[:, pv, pu] = flags.reshape(K, nb * nb)[:, src]
+    rows = pad[:, :-2] | pad[:, 1:-1] | pad[:, 2:]
+    return rows[:, :, :-2] | rows[:, :, 1:-1] | rows[:, :, 2:]
+
+
+def _refine(vis3: np.ndarray, above3: np.ndarray, s: int) -> np.ndarray:
+    """One level of the coarse-to-fine pass: the new cells of the ``s/2`` lattice to trace, (K, res, res) bool.
+
+    The blocks are ``s × s`` cells with their sample at the low corner
+    (``vis3[:, ::s, ::s]``, all set).  A block whose 3 × 3 neighbourhood of
+    samples above the tangent plane is all open or all blocked fills its new
+    cells from its own sample here; one with both, or whose own sample is
+    below the tangent plane, is returned to be traced.
+    """
+    res = vis3.shape[1]
+    h = s // 2
+    known = above3[:, ::s, ::s]
+    val = vis3[:, ::s, ::s]
+    mixed = (_near(known & val, res, s) & _near(known & ~val, res, s)) | ~known
+    trace = np.zeros_like(vis3)
+    for dv, du in ((0, h), (h, 0), (h, h)):
+        todo = above3[:, dv::s, du::s]
+        nv, nu = todo.shape[1:]
+        t = todo & mixed[:, :nv, :nu]
+        trace[:, dv::s, du::s] = t
+        vis3[:, dv::s, du::s] = todo & ~t & val[:, :nv, :nu]
+    return trace
+
+
+def coarse_step(res: int) -> int:
+    """The spacing (cells) of the first, coarse samples of the pass at ``res`` cells per side.
+
+    :data:`ADAPTIVE_STEP` from :data:`ADAPTIVE_MIN_RES` on, 1 (every cell
+    traced) below it.
+
+    >>> coarse_step(16), coarse_step(64)
+    (1, 2)
+    """
+    return ADAPTIVE_STEP if res >= ADAPTIVE_MIN_RES else 1
+
+
+def vismap_chunk(plan: Plan, k: int, step: int | None = None) -> VismapResult:
+    """The visibility maps of chunk k at ``plan.st.visibility`` cells per side.
+
+    ``step`` is the spacing of the coarse samples (a power of two; default
+    :func:`coarse_step`); 1 traces every cell above the tangent plane.
+    """
     t_start = time.perf_counter()
     res = plan.st.visibility
+    step = coarse_step(res) if step is None else int(step)
+    if step < 1 or step & (step - 1):
+        raise ValueError(f"step must be a power of two, got {step}")
     ids = chunk_ids(plan, k)
     world = cell_directions(res) @ plan.P  # d_world = Pᵀ d_sh, as rows
     world32 = np.ascontiguousarray(world, dtype=np.float32)
     above = plan.frames[ids][:, :, 2] @ world.T > 0  # (K, m): the normal is the frame's third column
     vis = np.zeros(above.shape, dtype=bool)
     stats = Stats()
-    _trace(plan, ids, world32, above, vis, stats)
+    if step == 1:
+        _trace(plan, ids, world32, above, vis, stats)
+    else:
+        vis3, above3 = vis.reshape(-1, res, res), above.reshape(-1, res, res)  # row = v index
+        coarse = np.zeros_like(above3)
+        coarse[:, ::step, ::step] = above3[:, ::step, ::step]
+        _trace(plan, ids, world32, coarse.reshape(above.shape), vis, stats)
+        s = step
+        while s > 1:
+            trace = _refine(vis3, above3, s)
+            _trace(plan, ids, world32, trace.reshape(above.shape), vis, stats)
+            s //= 2
     bits = pack_bits(vis)  # (K, map_bytes(res))
     stats.busy_seconds = time.perf_counter() - t_start
     return VismapResult(ids, bits, stats)
