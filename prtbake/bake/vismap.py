@@ -38,6 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..parallel import one_blas_thread
 from ..visibility import cell_directions, pack_bits, wrap_cell
 from .plan import Plan, chunk_ids
 from .trace import Stats
@@ -164,7 +165,9 @@ def vismap_chunk(plan: Plan, k: int, step: int | None = None) -> VismapResult:
     ids = chunk_ids(plan, k)
     world = cell_directions(res) @ plan.P  # d_world = Pᵀ d_sh, as rows
     world32 = np.ascontiguousarray(world, dtype=np.float32)
-    above = plan.frames[ids][:, :, 2] @ world.T > 0  # (K, m): the normal is the frame's third column
+    normals32 = plan.frames[ids][:, :, 2].astype(np.float32)  # the normal is the frame's third column
+    with one_blas_thread():  # a product this thin only spins OpenBLAS's threads on a loaded machine
+        above = normals32 @ world32.T > 0  # (K, m)
     vis = np.zeros(above.shape, dtype=bool)
     stats = Stats()
     if step == 1:

@@ -38,8 +38,9 @@ from .analytic import cap_zonal
 from .geometry import latlong_directions, latlong_row_solid_angle
 from .projection import project_probe
 
-__all__ = ["COMPACT_MAX_RADIUS", "COMPACT_CONTRAST", "MAX_COMPACT_LIGHTS", "CompactLight", "Candidates",
-           "LightSplit", "find_compact_lights", "compact_light_coeffs", "split_lighting", "lights_meta"]
+__all__ = ["COMPACT_MAX_RADIUS", "COMPACT_CONTRAST", "MAX_COMPACT_LIGHTS", "DISK_PENUMBRA_WIDTH", "CompactLight",
+           "Candidates", "LightSplit", "penumbra_radius", "find_compact_lights", "compact_light_coeffs",
+           "split_lighting", "lights_meta"]
 
 #: The largest angular radius (radians) a light may have to count as compact.  Beyond it the
 #: light is smooth enough for a few bands and its cosine and visibility vary across the disk
@@ -148,6 +149,81 @@ def compact_light_coeffs(light: CompactLight, n_bands: int) -> np.ndarray:
     return sh.rotate_zonal(z, light.direction)[:, None] * E[None, :]
 
 
+def _disk_edge_quantile(q: float) -> float:
+    """The x in (−1, 1) where a straight edge at x·r from a uniform disk's centre leaves the fraction q of it on
+    the low side: (acos(−x) + x√(1 − x²)) / π = q, by bisection (the left side increases with x)."""
+    lo, hi = -1.0, 1.0
+    for _ in range(60):
+        x = 0.5 * (lo + hi)
+        if (math.acos(-x) + x * math.sqrt(1.0 - x * x)) / math.pi < q:
+            lo = x
+        else:
+            hi = x
+    return 0.5 * (lo + hi)
+
+
+#: the 10–90 % width of a uniform disk's penumbra across a straight edge, in radii (≈ 1.375): the
+#: disk's area beyond a chord is the edge's profile, the same in every direction
+DISK_PENUMBRA_WIDTH = _disk_edge_quantile(0.9) - _disk_edge_quantile(0.1)
+#: edge directions the light's own penumbra width is averaged over (half a turn: a width is the
+#: same for u and −u)
+_EDGE_DIRECTIONS = 16
+
+
+def penumbra_radius(pixels, excess, shape, direction) -> float:
+    """The radius (rad) of the uniform disk whose penumbra is as wide as a probe light's own.
+
+    A straight shadow edge far from the receiver, sweeping across a light,
+    leaves visible the light's flux on one side of a line through it: the
+    penumbra's profile is the cumulative distribution of the flux projected
+    on the line's normal, and its 10–90 % width the distance between that
+    distribution's 10 % and 90 % quantiles.  The light is the lat-long
+    pixels ``pixels`` (flat ids into ``shape`` (H, W)) with the excess
+    luminance ``excess`` (k,), each uniform over its pixel (as the probe's
+    truth samples it): sub-sampled (up to 8 × 8 points a pixel, weighted by
+    sin θ, fewer for lights of many pixels), mapped to the plane about
+    ``direction`` by the azimuthal equidistant projection, and the width
+    averaged over :data:`_EDGE_DIRECTIONS` edge directions.  The radius is
+    that width over :data:`DISK_PENUMBRA_WIDTH`: for a uniform disk it is the
+    disk's radius, and a sun smaller than a pixel gets the pixels' footprint.
+    Unlike the flux's second moment, it keeps a light two pixels wide and
+    one high (a sun on a pixel boundary) as wide as its widest edges are on
+    average, where the second moment's disk is narrower than its pixels.
+    """
+    H, W = shape
+    pix = np.asarray(pixels, dtype=np.int64)
+    w_pix = np.asarray(excess, dtype=np.float64)
+    sub = int(min(8, max(1, math.ceil(32.0 / math.sqrt(max(len(pix), 1))))))
+    f = (np.arange(sub) + 0.5) / sub
+    r, c = np.divmod(pix, W)
+    theta = (np.pi / H) * (r[:, None, None] + f[None, :, None])  # (k, sub, 1)
+    phi = (2 * np.pi / W) * (c[:, None, None] + f[None, None, :])  # (k, 1, sub)
+    theta, phi = np.broadcast_arrays(theta, phi)
+    st = np.sin(theta)
+    d = np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], axis=-1).reshape(-1, 3)
+    w = (w_pix[:, None, None] * st).reshape(-1)
+    s = np.asarray(direction, dtype=np.float64)
+    a = np.array([1.0, 0.0, 0.0]) if abs(s[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t = np.cross(s, a)
+    t /= np.linalg.norm(t)
+    b = np.cross(s, t)
+    ang = np.arccos(np.clip(d @ s, -1.0, 1.0))
+    psi = np.arctan2(d @ b, d @ t)
+    xy = np.stack([ang * np.cos(psi), ang * np.sin(psi)], axis=1)
+    widths = []
+    for k in range(_EDGE_DIRECTIONS):
+        al = math.pi * k / _EDGE_DIRECTIONS
+        p = xy @ np.array([math.cos(al), math.sin(al)])
+        order = np.argsort(p, kind="stable")
+        cw = np.cumsum(w[order])
+        cw /= cw[-1]
+        # the quantiles of the distribution whose mass w sits at the points p (midpoint rule)
+        mid = cw - 0.5 * w[order] / w.sum()
+        q10, q90 = np.interp([0.1, 0.9], mid, p[order])
+        widths.append(q90 - q10)
+    return float(np.mean(widths)) / DISK_PENUMBRA_WIDTH
+
+
 def _cap_radius(solid_angle: float) -> float:
     """Angular radius of the cap of the given solid angle: 2π(1 − cos α) = Ω."""
     return math.acos(max(-1.0, 1.0 - solid_angle / (2 * math.pi)))
@@ -223,12 +299,10 @@ def _image_candidates(image: np.ndarray, n_bands: int, up: str, window: str) -> 
             continue
         s = centre / np.linalg.norm(centre)
         E = (flux * np.maximum(dirs[region] @ s, 0.0)[:, None]).sum(axis=0)
-        # the radius from the flux's second moment about the centre: a uniform disk of radius α has
-        # ⟨θ²⟩ = α²/2, and a sun smaller than a pixel gets the spread of the pixels that hold it,
-        # which is the light the probe actually describes (and the width of its penumbra)
-        lum = flux @ _LUMINANCE
-        theta = np.arccos(np.clip(dirs[region] @ s, -1.0, 1.0))
-        radius = math.sqrt(2.0 * float(lum @ theta ** 2) / max(float(lum.sum()), 1e-300))
+        # the disk whose shadow edges are as wide as the light's own (see penumbra_radius): a sun
+        # smaller than a pixel gets the footprint of the pixels that hold it, the light the probe
+        # actually describes
+        radius = penumbra_radius(np.flatnonzero(region), excess @ _LUMINANCE, (H, W), s)
         if radius > COMPACT_MAX_RADIUS:
             notes.append(f"a bright region at {np.round(s, 3).tolist()} is not compact "
                          f"(radius {math.degrees(radius):.1f} > {math.degrees(COMPACT_MAX_RADIUS):.0f} deg): "

@@ -63,10 +63,15 @@ class Row(NamedTuple):
     light_radius_deg: float
     rel_error: float  # ‖cos·(V_map − V_true)‖ / ‖cos·V_true‖ over the subset and the light directions
     gross_fraction: float  # lit vertices whose V is off by more than ½
+    coarse_step: int  # the pass's coarse lattice spacing (1: every cell traced)
+    rays_per_vertex: float  # rays the map pass traced per baked vertex
+    full_rel_error: float  # rel_error of the same maps with every cell traced (step 1)
+    cells_differing: float  # fraction of the baked vertices' cells whose bit differs from the full trace
+    vertices_differing: float  # fraction of baked vertices with at least one such cell
 
 
 def add_arguments(p):
-    p.add_argument("--res", default=None, help="comma-separated map resolutions (default 16,24,32,48,64,90)")
+    p.add_argument("--res", default=None, help="comma-separated map resolutions (default 16,24,32,40,48,64,90; quick 8,48)")
     p.add_argument("--vertices", type=int, default=None,
                    help="vertices of the error subset per mesh (default 3000; quick 300)")
     p.add_argument("--repeats", type=int, default=None, help="timed pairs per resolution (default 3; quick 1)")
@@ -93,6 +98,7 @@ class Truth:
         rep, inverse = unique_vertices(mesh)
         st = make_settings(4, "shadowed", None, 16, "sobol", 0, 0.05, 1, mesh.up)
         self.plan = make_plan(mesh, st, rep, inverse=inverse)
+        self.inverse = inverse
         rng = np.random.default_rng(seed)
         live = np.flatnonzero(inverse >= 0)
         self.vertices = np.sort(rng.choice(live, size=min(n_vertices, len(live)), replace=False))
@@ -109,6 +115,20 @@ class Truth:
         dirs = np.ascontiguousarray(np.tile(d, (n, 1)))
         occ = self.plan.scene.occluded_internal(np.ascontiguousarray(o), dirs).reshape(n, len(d))
         return 1.0 - occ.mean(axis=1)
+
+    def full_maps(self, res: int):
+        """(maps of every mesh vertex, (u, bytes) bits of the baked vertices) with every cell traced (step 1)."""
+        import dataclasses
+
+        from ..bake.vismap import vismap_chunk
+        from ..visibility import VisibilityMaps, map_bytes
+
+        plan = dataclasses.replace(self.plan, st=dataclasses.replace(self.plan.st, visibility=res))
+        bits = np.zeros((len(self.plan.order), map_bytes(res)), dtype=np.uint8)
+        for k in range(plan.n_chunks):
+            r = vismap_chunk(plan, k, step=1)
+            bits[r.ids] = r.bits
+        return VisibilityMaps(np.ascontiguousarray(bits[np.maximum(self.inverse, 0)]), res), bits
 
 
 def shadow_errors(maps, truth: Truth, suns: np.ndarray, radius: float, P: np.ndarray):
@@ -131,7 +151,7 @@ def _parse_res(text, quick):
     from ..visibility import MAX_RES, MIN_RES
 
     if text is None:
-        return [8, 16] if quick else [16, 24, 32, 48, 64, 90]
+        return [8, 48] if quick else [16, 24, 32, 40, 48, 64, 90]
     try:
         vals = [int(x) for x in str(text).split(",") if x.strip()]
     except ValueError:
@@ -147,6 +167,7 @@ def _parse_res(text, quick):
 def measure(sm, resolutions, n_vertices: int, repeats: int, n_suns: int, log=print) -> list:
     """The :class:`Row` s of one mesh: each resolution, each light radius."""
     from ..bake import bake
+    from ..bake.vismap import coarse_step
     from ..bench import interleaved
     from ..frames import sh_frame_matrix
     from ..visibility import map_bytes
@@ -175,12 +196,28 @@ def measure(sm, resolutions, n_vertices: int, repeats: int, n_suns: int, log=pri
         cpu_ratio = float(np.median(np.array(cpu["maps"][1:]) / np.array(cpu["base"][1:])))
         wall_ratio = float(np.median(t_maps / t_base))
         maps = held["tf"].visibility
+        step = coarse_step(res)
+        n_baked = len(truth.plan.order)
+        rays = held["tf"].meta["visibility"]["rays"] / n_baked
+        full, full_bits = truth.full_maps(res) if step > 1 else (maps, None)
+        if full_bits is None:
+            cells = verts = 0.0
+        else:  # the baked vertices' own rows (each unique vertex once)
+            rep_rows = np.flatnonzero(truth.inverse >= 0)[np.unique(truth.inverse[truth.inverse >= 0],
+                                                                     return_index=True)[1]]
+            diff = np.unpackbits(maps.bits[rep_rows] ^ full_bits[truth.inverse[rep_rows]], axis=1,
+                                 count=res * res)
+            cells, verts = float(diff.mean()), float(diff.any(axis=1).mean())
         for radius in RADII:
             err, gross = shadow_errors(maps, truth, suns, radius, P)
+            full_err = err if full is maps else shadow_errors(full, truth, suns, radius, P)[0]
             rows.append(Row(sm.name, mesh.n_vertices, res, map_bytes(res), cpu_ratio, wall_ratio,
-                            float(np.median(t_base)), float(np.median(t_maps)), math.degrees(radius), err, gross))
-        log(f"  {sm.name} N={res}: {map_bytes(res)} B/vertex, bake x{cpu_ratio:.2f} CPU (x{wall_ratio:.2f} wall), "
-            f"sun error {rows[-2].rel_error:.3f}, 3-degree light error {rows[-1].rel_error:.3f}")
+                            float(np.median(t_base)), float(np.median(t_maps)), math.degrees(radius), err, gross,
+                            step, rays, full_err, cells, verts))
+        log(f"  {sm.name} N={res} (step {step}, {rays:.0f} rays/vertex): {map_bytes(res)} B/vertex, bake "
+            f"x{cpu_ratio:.2f} CPU (x{wall_ratio:.2f} wall), sun error {rows[-2].rel_error:.3f} (full trace "
+            f"{rows[-2].full_rel_error:.3f}), 3-degree light error {rows[-1].rel_error:.3f}; cells differing from "
+            f"the full trace {cells:.2e}, vertices {verts:.3f}")
     return rows
 
 
@@ -261,11 +298,13 @@ def run(args) -> int:
              f"light's disk; bake costs are medians of {repeats} interleaved pairs with the default shadowed bake "
              "(256 samples, 4 bands) on this machine's shared cores, in this process's CPU time and in wall "
              "time: quote the ratios only.", "",
-             "| mesh | N | bytes/vertex | bake ratio (CPU) | (wall) | light radius (°) | rel. error | gross |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r.mesh} | {r.res} | {r.bytes_per_vertex} | {kit.fmt(r.bake_cpu_ratio)} | "
-              f"{kit.fmt(r.bake_wall_ratio)} | {kit.fmt(r.light_radius_deg)} | {kit.fmt(r.rel_error)} | "
-              f"{kit.fmt(r.gross_fraction)} |" for r in rows]
+             "| mesh | N | step | rays/vertex | bytes/vertex | bake ratio (CPU) | (wall) | light radius (°) | "
+             "rel. error | (full trace) | gross | cells ≠ full | vertices ≠ full |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r.mesh} | {r.res} | {r.coarse_step} | {r.rays_per_vertex:.0f} | {r.bytes_per_vertex} | "
+              f"{kit.fmt(r.bake_cpu_ratio)} | {kit.fmt(r.bake_wall_ratio)} | {kit.fmt(r.light_radius_deg)} | "
+              f"{kit.fmt(r.rel_error)} | {kit.fmt(r.full_rel_error)} | {kit.fmt(r.gross_fraction)} | "
+              f"{kit.fmt(r.cells_differing)} | {kit.fmt(r.vertices_differing)} |" for r in rows]
     lines += ["", f"Picked for `--visibility auto`: N = {chosen} (lowest sun error within {TARGET_BYTES} bytes per "
                   f"vertex and {TARGET_BAKE_RATIO:g}x the default bake's CPU time on every mesh); the baker's "
                   f"AUTO_VISIBILITY_RES is {AUTO_VISIBILITY_RES}."]
