@@ -77,7 +77,7 @@ def test_maps_see_the_ball_from_the_floor(res):
     assert "visibility" not in bake(mesh, samples=16, seed=1, workers=1).meta
 
 
-@pytest.mark.parametrize("kw, res", [(dict(), 16), (dict(mode="interreflected", bounces=1), 16), (dict(), 48)])
+@pytest.mark.parametrize("kw, res", [(dict(), 16), (dict(mode="interreflected", bounces=1), 16), (dict(), 64)])
 def test_maps_bit_identical_for_any_worker_count(kw, res):
     v, f = _bumpy(1, 3)  # 642 vertices: two chunks
     m = Mesh.from_arrays(v, f, albedo=[0.8, 0.6, 0.4], up="z")
@@ -89,16 +89,18 @@ def test_maps_bit_identical_for_any_worker_count(kw, res):
     assert a.meta["visibility"]["rays"] > 0
 
 
-def test_coarse_to_fine_matches_the_full_trace_with_fewer_rays():
+@pytest.mark.parametrize("step", [2, 4])
+def test_coarse_to_fine_matches_the_full_trace_with_fewer_rays(step):
     """The coarse-to-fine pass against every cell traced, on the ball over the floor at 64 cells a side.
 
     The scene has no occluder narrower than the coarse spacing (the ball's
-    cone is at least 0.17 rad wide, the floor a half-space), so a cell may
-    differ only where the tangent plane's edge leaves a block without a
-    sample to compare: near the horizon.  Each row's differing cells must be
-    within 2 coarse spacings of a cell below the tangent plane, and the pass
-    must trace under half the full trace's rays (a quarter of the cells, plus
-    the ball's silhouette and the horizon's blocks).
+    cone is at least 0.17 rad wide, the floor a half-space; 4 cells are
+    0.22 rad), so a cell may differ only where the tangent plane's edge
+    leaves a block without a sample to compare: near the horizon.  Each
+    row's differing cells must be within 2 coarse spacings of a cell below
+    the tangent plane, and the pass must trace under half the full trace's
+    rays (a quarter or a sixteenth of the cells, plus the ball's silhouette
+    and the horizon's blocks).
     """
     from prtbake.bake.geometry import unique_vertices
     from prtbake.bake.plan import make_plan
@@ -106,18 +108,18 @@ def test_coarse_to_fine_matches_the_full_trace_with_fewer_rays():
     from prtbake.bake.vismap import coarse_step, vismap_chunk
 
     res = 64
-    assert coarse_step(res) == 2
+    assert coarse_step(res) == 4  # the default's pass
     mesh, _ = _ball_over_floor(subdiv=3)
     rep, inverse = unique_vertices(mesh)
     st = make_settings(4, "shadowed", None, 16, "sobol", 0, 0.05, 1, "y", visibility=res)
     plan = make_plan(mesh, st, rep, inverse=inverse)
     world = cell_directions(res) @ sh_frame_matrix("y")
-    rays = {1: 0, 2: 0}
+    rays = {1: 0, step: 0}
     for k in range(plan.n_chunks):
-        full, fast = vismap_chunk(plan, k, step=1), vismap_chunk(plan, k, step=2)
+        full, fast = vismap_chunk(plan, k, step=1), vismap_chunk(plan, k, step=step)
         np.testing.assert_array_equal(full.ids, fast.ids)
         rays[1] += full.stats.rays
-        rays[2] += fast.stats.rays
+        rays[step] += fast.stats.rays
         a = np.unpackbits(full.bits, axis=1, count=res * res).astype(bool)
         b = np.unpackbits(fast.bits, axis=1, count=res * res).astype(bool)
         up = plan.frames[full.ids][:, :, 2] @ world.T  # cos of each cell to the vertex's normal
@@ -127,8 +129,8 @@ def test_coarse_to_fine_matches_the_full_trace_with_fewer_rays():
                 below = world[cos <= 0]
                 # the angle from each differing cell to the nearest cell below the tangent plane
                 gap = np.arccos(np.clip((world[bad] @ below.T).max(axis=1), -1.0, 1.0))
-                assert gap.max() < 2 * 2 * math.sqrt(4 * math.pi) / res
-    assert rays[2] < 0.5 * rays[1]
+                assert gap.max() < 2 * step * math.sqrt(4 * math.pi) / res
+    assert rays[step] < 0.5 * rays[1]
 
 
 def test_checkpoint_resume_keeps_the_maps(tmp_path):

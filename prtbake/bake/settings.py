@@ -51,7 +51,7 @@ AUTO_MAX_SAMPLES = 4096
 DEFAULT_VISIBILITY = "off"
 #: the map resolution ``visibility="auto"`` bakes: chosen from the chart of docs/visibility.md (shadow
 #: error against storage and bake cost on the demo scene and the bunny)
-AUTO_VISIBILITY_RES = 40
+AUTO_VISIBILITY_RES = 64
 #: ``n_bands="auto"`` bakes this many bands and truncates
 AUTO_MAX_BANDS = 12
 #: L2 norm of the full (all bands) transfer of an open vertex with ρ = 1:

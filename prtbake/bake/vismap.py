@@ -11,7 +11,7 @@ halves the rays.
 **Coarse to fine** (from :data:`ADAPTIVE_MIN_RES` cells a side).  Most of a
 map is sky or solid occluder, and a shadow edge is a curve across it, so
 the pass first traces the cells of a coarse lattice (every
-:data:`ADAPTIVE_STEP`-th cell in u and v: blocks of step × step cells, each
+:func:`coarse_step`-th cell in u and v: blocks of step × step cells, each
 with its sample at its low corner), then, halving the spacing until every
 cell is set, traces the new cells of the blocks whose 3 × 3 neighbourhood
 of samples holds both open and blocked ones (folded across the square's
@@ -43,17 +43,19 @@ from ..visibility import cell_directions, pack_bits, wrap_cell
 from .plan import Plan, chunk_ids
 from .trace import Stats
 
-__all__ = ["VISMAP_BLOCK_RAYS", "ADAPTIVE_MIN_RES", "ADAPTIVE_STEP", "coarse_step", "VismapResult", "vismap_chunk"]
+__all__ = ["VISMAP_BLOCK_RAYS", "ADAPTIVE_MIN_RES", "ADAPTIVE_STEPS", "COARSE_MIN_SIDE", "coarse_step", "VismapResult", "vismap_chunk"]
 
 #: rays per Embree call of the pass: 2¹⁸ rays are 6 MB of float32 origins and directions, large enough
 #: that the per-call overhead is negligible
 VISMAP_BLOCK_RAYS = 1 << 18
 #: from this resolution on, the pass traces a coarse lattice first and refines only where it is mixed
-#: (see the module docstring): the coarse lattice is then no coarser than a 24² map's cells (8.5°);
-#: below it every cell is traced
+#: (see the module docstring); below it every cell is traced
 ADAPTIVE_MIN_RES = 48
-#: the coarse lattice's spacing in cells: 2 traces a quarter of the cells first
-ADAPTIVE_STEP = 2
+#: the coarse lattice's spacing in cells: the largest of these ...
+ADAPTIVE_STEPS = (4, 2)
+#: ... that leaves at least this many coarse samples a side, so that the coarse lattice is never
+#: coarser than a 16² map's cells (12.7°)
+COARSE_MIN_SIDE = 16
 
 
 class VismapResult(NamedTuple):
@@ -142,13 +144,16 @@ def _refine(vis3: np.ndarray, above3: np.ndarray, s: int) -> np.ndarray:
 def coarse_step(res: int) -> int:
     """The spacing (cells) of the first, coarse samples of the pass at ``res`` cells per side.
 
-    :data:`ADAPTIVE_STEP` from :data:`ADAPTIVE_MIN_RES` on, 1 (every cell
-    traced) below it.
+    1 (every cell traced) below :data:`ADAPTIVE_MIN_RES`; else the largest of
+    :data:`ADAPTIVE_STEPS` with at least :data:`COARSE_MIN_SIDE` coarse
+    samples a side.
 
-    >>> coarse_step(16), coarse_step(64)
-    (1, 2)
+    >>> coarse_step(40), coarse_step(48), coarse_step(64)
+    (1, 2, 4)
     """
-    return ADAPTIVE_STEP if res >= ADAPTIVE_MIN_RES else 1
+    if res < ADAPTIVE_MIN_RES:
+        return 1
+    return next((s for s in ADAPTIVE_STEPS if res // s >= COARSE_MIN_SIDE), 1)
 
 
 def vismap_chunk(plan: Plan, k: int, step: int | None = None) -> VismapResult:
