@@ -70,7 +70,7 @@ def _trace(plan: Plan, ids: np.ndarray, world32: np.ndarray, mask: np.ndarray, v
            stats: Stats) -> None:
     """Trace the cells ``mask`` (K, m) of the vertices ``ids`` and write their bits into ``vis`` (K, m)."""
     m = mask.shape[1]
-    per_vertex = mask.sum(axis=1)
+    per_vertex = np.count_nonzero(mask, axis=1)
     rows = max(1, VISMAP_BLOCK_RAYS // max(1, m))
     flat_vis = vis.reshape(-1)
     for s in range(0, len(ids), rows):
@@ -128,16 +128,16 @@ def _refine(vis3: np.ndarray, above3: np.ndarray, s: int) -> np.ndarray:
     """
     res = vis3.shape[1]
     h = s // 2
-    known = above3[:, ::s, ::s]
-    val = vis3[:, ::s, ::s]
+    known = np.ascontiguousarray(above3[:, ::s, ::s])
+    val = np.ascontiguousarray(vis3[:, ::s, ::s])
     mixed = (_near(known & val, res, s) & _near(known & ~val, res, s)) | ~known
+    fill = val & ~mixed  # the bit a block's new cells take where it is not traced
     trace = np.zeros_like(vis3)
     for dv, du in ((0, h), (h, 0), (h, h)):
         todo = above3[:, dv::s, du::s]
         nv, nu = todo.shape[1:]
-        t = todo & mixed[:, :nv, :nu]
-        trace[:, dv::s, du::s] = t
-        vis3[:, dv::s, du::s] = todo & ~t & val[:, :nv, :nu]
+        trace[:, dv::s, du::s] = todo & mixed[:, :nv, :nu]
+        vis3[:, dv::s, du::s] = todo & fill[:, :nv, :nu]
     return trace
 
 

@@ -98,7 +98,7 @@ def demo_scene(truth_samples: int, quick: bool):
     rows.append(["demo", "sky", "split decision", float(split.split), "lights", split.message])
     relighters = {f"SH + sun, maps {maps_tf.visibility.res}x{maps_tf.visibility.res} (auto)":
                   relighter_for_transfer(maps_tf, split)}
-    for res in (() if quick else (64, 90)):
+    for res in (() if quick else (40, 90)):
         fine = bake(mesh, n_bands=tf.n_bands, mode="shadowed", samples=scene.bake["samples"],
                     seed=scene.bake["seed"], visibility=res)
         relighters[f"SH + sun, maps {res}x{res}"] = relighter_for_transfer(fine, split)
@@ -161,9 +161,49 @@ def demo_scene(truth_samples: int, quick: bool):
                  "10-90 % of V"])
     rows.append(["penumbra", "analytic sun-sky", "ratio", we_split / we_truth, "split / truth",
                  "target within 20 %"])
+    rows += decision_under_rotation(maps_tf, raw, quick)
     return rows, {"t": t, "split": vis, "truth": f_truth, "radius_deg": math.degrees(sun.radius),
                   "scene": scene, "split_obj": split, "maps_tf": maps_tf, "rs": rs, "od": od,
                   "normals_sh": to_sh_frame(mesh.normals, scene.up)}
+
+
+def decision_under_rotation(tf, lighting, quick: bool) -> list:
+    """The split decision for the light turned by each of a set of rotations, against the unrotated one's.
+
+    The decision (:func:`prtbake.lighting.compact.split_lighting`) measures
+    the error of keeping each light in SH over the transfer's vertices; a
+    rotation moves the light over other geometry, so that error depends on
+    it.  The candidates are turned (their directions by R, their SH parts
+    by D(R)) rather than found again, as the relighting turns them.
+    """
+    from ..lighting import Lighting
+    from ..lighting.compact import Candidates, CompactLight, find_compact_lights
+    from ..relight import rotate_light, rotation_matrix
+    from ..sunlight import split_for_transfer
+
+    cand = find_compact_lights(lighting)
+    yaws = range(0, 360, 90 if quick else 30)
+    pitches = (0,) if quick else (-30, 0, 30)
+    split, full = [], []
+    for pitch in pitches:
+        for yaw in yaws:
+            R = rotation_matrix(yaw, pitch, 0)
+            turned = Candidates(tuple(CompactLight(R @ li.direction, li.radius, li.irradiance) for li in cand.lights),
+                                [rotate_light(p, R) for p in cand.parts], rotate_light(cand.full, R), cand.source,
+                                list(cand.notes), cand.regions, cand.shape, cand.window)
+            lit = Lighting(turned.full, None, lighting.up, lighting.label)
+            lit.compact = turned
+            d = split_for_transfer(tf, lit)
+            split.append(d.meta["split"])
+            full.append(d.meta["relit_error"]["full"])
+    n = len(split)
+    what = f"{len(yaws)} yaws x {len(pitches)} pitches"
+    return [["decision", "demo sky", f"lights split, rotation 0", float(split[pitches.index(0) * len(yaws)]),
+             "lights", what],
+            ["decision", "demo sky", "rotations splitting as many as rotation 0",
+             sum(x == split[pitches.index(0) * len(yaws)] for x in split) / n, "fraction", what],
+            ["decision", "demo sky", "SH-alone relit error, min over rotations", min(full), "relative", what],
+            ["decision", "demo sky", "SH-alone relit error, max over rotations", max(full), "relative", what]]
 
 
 def _sun_pixels(image):
