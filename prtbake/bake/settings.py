@@ -50,7 +50,8 @@ AUTO_MAX_SAMPLES = 4096
 #: ``visibility`` when none is given: no maps (the bake is unchanged, bit for bit)
 DEFAULT_VISIBILITY = "off"
 #: the map resolution ``visibility="auto"`` bakes: chosen from the chart of docs/visibility.md (shadow
-#: error against storage and bake cost on the demo scene and the bunny)
+#: error against storage and bake cost on the demo scene and the bunny) as the lowest one whose split
+#: error on the demo scene is at most a quarter of SH's, traced coarse to fine (prtbake.bake.vismap)
 AUTO_VISIBILITY_RES = 64
 #: ``n_bands="auto"`` bakes this many bands and truncates
 AUTO_MAX_BANDS = 12
