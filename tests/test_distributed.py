@@ -95,6 +95,7 @@ CASES = {
     "samples-auto": (dict(mode="shadowed", samples="auto", tol=0.05), False),
     "bands-auto": (dict(mode="shadowed", samples=32, n_bands="auto"), True),
     "visibility": (dict(mode="shadowed", samples=32, visibility=16), False),
+    "visibility-coarse-to-fine": (dict(mode="shadowed", samples=32, visibility=64), False),
 }
 
 
