@@ -43,7 +43,8 @@ from ..visibility import cell_directions, pack_bits, wrap_cell
 from .plan import Plan, chunk_ids
 from .trace import Stats
 
-__all__ = ["VISMAP_BLOCK_RAYS", "ADAPTIVE_MIN_RES", "ADAPTIVE_STEPS", "COARSE_MIN_SIDE", "coarse_step", "VismapResult", "vismap_chunk"]
+__all__ = ["VISMAP_BLOCK_RAYS", "ADAPTIVE_MIN_RES", "ADAPTIVE_STEPS", "COARSE_MIN_SIDE", "coarse_step", "VismapResult",
+           "vismap_chunk"]
 
 #: rays per Embree call of the pass: 2¹⁸ rays are 6 MB of float32 origins and directions, large enough
 #: that the per-call overhead is negligible

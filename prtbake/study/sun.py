@@ -198,7 +198,7 @@ def decision_under_rotation(tf, lighting, quick: bool) -> list:
             full.append(d.meta["relit_error"]["full"])
     n = len(split)
     what = f"{len(yaws)} yaws x {len(pitches)} pitches"
-    return [["decision", "demo sky", f"lights split, rotation 0", float(split[pitches.index(0) * len(yaws)]),
+    return [["decision", "demo sky", "lights split, rotation 0", float(split[pitches.index(0) * len(yaws)]),
              "lights", what],
             ["decision", "demo sky", "rotations splitting as many as rotation 0",
              sum(x == split[pitches.index(0) * len(yaws)] for x in split) / n, "fraction", what],

@@ -71,7 +71,8 @@ class Row(NamedTuple):
 
 
 def add_arguments(p):
-    p.add_argument("--res", default=None, help="comma-separated map resolutions (default 16,24,32,40,48,64,90; quick 8,48)")
+    p.add_argument("--res", default=None,
+                   help="comma-separated map resolutions (default 16,24,32,40,48,64,90; quick 8,48)")
     p.add_argument("--vertices", type=int, default=None,
                    help="vertices of the error subset per mesh (default 3000; quick 300)")
     p.add_argument("--repeats", type=int, default=None, help="timed pairs per resolution (default 3; quick 1)")
