@@ -240,8 +240,26 @@ def split_edges(mesh: Mesh, split_geo: np.ndarray, es: EdgeSet | None = None):
     out = Mesh(vertices=np.concatenate([mesh.vertices, p]), faces=tri, normals=np.concatenate([mesh.normals, n]),
                albedo=np.concatenate([mesh.albedo, alb]), vertex_node=np.concatenate([mesh.vertex_node, node]),
                vertex_index=vidx, node_names=list(mesh.node_names), up=mesh.up, orphan=orphan,
-               source=mesh.source, repairs=dict(mesh.repairs), normals_source=mesh.normals_source)
+               source=mesh.source, repairs=dict(mesh.repairs), normals_source=mesh.normals_source,
+               texturing=_midpoint_texturing(mesh.texturing, es.ve[sv]), notes=list(mesh.notes))
     return out, sv, par
+
+
+def _midpoint_texturing(tx, ve: np.ndarray):
+    """``tx`` (a :class:`prtbake.texture.Texturing` or None) with one row more per vertex edge ``ve`` (e', 2).
+
+    A midpoint's texture coordinates and multiplier are its edge's means and its texture the edge's
+    (an edge lies within one face, and a face samples one texture): the texture, sampled there, is what
+    the face showed at that point before the split.  Each copy of an edge along a UV seam gets its own
+    coordinates, so a seam stays a seam.
+    """
+    if tx is None:
+        return None
+    from .texture import Texturing
+
+    a, b = ve[:, 0], ve[:, 1]
+    return Texturing(st=np.concatenate([tx.st, 0.5 * (tx.st[a] + tx.st[b])]), tex=np.concatenate([tx.tex, tx.tex[a]]),
+                     base=np.concatenate([tx.base, 0.5 * (tx.base[a] + tx.base[b])]), textures=list(tx.textures))
 
 
 def subdivide(mesh: Mesh, levels: int = 1) -> Mesh:
@@ -294,6 +312,53 @@ def _scale(transfer, light, live) -> float | None:
         return None
     y = _radiance_lum(transfer[live], light)
     return float(np.sqrt(np.mean(y ** 2))) if len(y) else 0.0
+
+
+class SplitMetric:
+    """Relit luminance of vertices under a light split: the SH residual plus compact lights seen through maps.
+
+    What ``relight``/``render`` show for a transfer with visibility maps and a
+    probe with a compact light (:func:`prtbake.sunlight.relighter_for_transfer`):
+    T · L_res plus each light's (ρ/π) E C(n·s) V(s) with V looked up in the
+    vertex's own map.  Interpolating that between two vertices misses a
+    shadow edge that the SH metric cannot see (the sun is not in L_res).
+
+    Parameters
+    ----------
+    split : prtbake.lighting.compact.LightSplit
+        With at least one light.
+    up : {"y", "z"}
+    mode : str
+        The bake's mode (interreflected transfer gets its bounce part).
+    res : int
+        The maps' cells per side.
+    """
+
+    def __init__(self, split, up: str, mode: str, res: int):
+        from .lighting.compact import compact_light_coeffs
+
+        self.split, self.up, self.mode, self.res = split, up, mode, int(res)
+        n = math.isqrt(np.shape(split.residual)[0])
+        # the light whose SH product carries a bake's noise: the residual, and for interreflected transfer
+        # also the compact lights' own SH form, which relights its bounce part (T − T_direct)
+        self.noise_light = np.asarray(split.residual, dtype=np.float64)
+        if mode == "interreflected":
+            self.noise_light = self.noise_light + sum(compact_light_coeffs(li, n) for li in split.lights)
+
+    def lum(self, transfer, normals, albedo, bits) -> np.ndarray:
+        """(k,) luminance of the split relighting of k vertices (transfer, world normals, albedo, map bits)."""
+        from types import SimpleNamespace
+
+        from .groundtruth import LUMINANCE
+        from .sunlight import relighter_for_transfer
+        from .visibility import VisibilityMaps
+
+        if len(transfer) == 0:
+            return np.zeros(0)
+        tf = SimpleNamespace(transfer=np.asarray(transfer, dtype=np.float64), normals=normals, albedo=albedo,
+                             up=self.up, meta={"mode": self.mode})
+        maps = VisibilityMaps(np.ascontiguousarray(bits, dtype=np.uint8), self.res)
+        return np.asarray(relighter_for_transfer(tf, self.split, maps)(None), dtype=np.float64) @ LUMINANCE
 
 
 def detail_vertices(mesh: Mesh, transfer: np.ndarray, tol: float, light=None) -> int:
@@ -373,7 +438,8 @@ def _local_mean(es: EdgeSet, cand: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, light=None, bake_kwargs=None,
-                log=None, max_passes: int = MAX_PASSES, detect_samples: int | None = None) -> TransferFile:
+                log=None, max_passes: int = MAX_PASSES, detect_samples: int | None = None,
+                lighting=None) -> TransferFile:
     """Bake ``mesh`` and refine it adaptively (see the module docstring).
 
     Parameters
@@ -397,6 +463,13 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         Samples per candidate for testing the edges (two halves; default a
         quarter of the bake's, :data:`DETECT_DIVISOR`); kept midpoints are
         baked again with the full count, once, at the end.  Ignored for ``samples="auto"``.
+    lighting : prtbake.lighting.Lighting, optional
+        The probe itself (``light`` defaults to its coefficients).  When the
+        bake has visibility maps (``bake_kwargs["visibility"]``) and the
+        probe has a compact light the split keeps
+        (:func:`prtbake.sunlight.split_for_transfer` of the input's bake),
+        the miss is measured in that split relighting (:class:`SplitMetric`),
+        and every new vertex gets its own map.
 
     Returns
     -------
@@ -420,6 +493,8 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         if kw.get(key):
             raise PrtbakeError("refinement bakes several meshes: it cannot checkpoint or --resume")
         kw.pop(key, None)
+    if light is None and lighting is not None:
+        light = lighting.coeffs
     if light is not None:
         light = np.asarray(light, dtype=np.float64)
     if kw.get("scheduler") == "local":
@@ -432,11 +507,11 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         with dd.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                              dashboard_address=":0") as cluster, dd.Client(cluster, set_as_default=False) as client:
             kw["scheduler"] = client
-            return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
-    return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
+            return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting)
+    return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting)
 
 
-def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples) -> TransferFile:
+def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting) -> TransferFile:
     from .bake import bake
 
     t0 = time.perf_counter()
@@ -448,10 +523,33 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
     n_bands = tf0.n_bands
     kw["n_bands"] = n_bands
     T = np.asarray(tf0.transfer)
-    scale = _scale(T, light, ~mesh.orphan)
+    live0 = ~mesh.orphan
+    # visibility maps: every vertex the refinement keeps carries one (B, (v, bytes) uint8), and with a compact
+    # light in the probe the miss is the split relighting's, which sees the light's shadow through the maps
+    maps = tf0.visibility
+    B = None if maps is None else maps.bits
+    metric = None
+    if maps is not None and lighting is not None:
+        from .sunlight import split_for_transfer
+
+        sp = split_for_transfer(tf0, lighting)
+        if sp.lights:
+            metric = SplitMetric(sp, tf0.up, tf0.meta["mode"], maps.res)
+    if metric is not None:
+        lum0 = metric.lum(T[live0], mesh.normals[live0], mesh.albedo[live0], B[live0])
+        scale = float(np.sqrt(np.mean(lum0 ** 2))) if len(lum0) else 0.0
+    else:
+        scale = _scale(T, light, live0)
+    noise_light = metric.noise_light if metric is not None else light
+    # the candidates need maps for the metric, or to keep as the new vertices' own when nothing bakes those again
+    cand_maps = maps is not None and (metric is not None or not (rebake or whole))
+    if maps is not None:
+        halves = [dict(h, visibility=maps.res if (j == 0 and cand_maps) else "off") for j, h in enumerate(halves)]
+    vis_rays = int(tf0.meta["visibility"]["rays"]) if maps is not None else 0
     detail = detail_vertices(mesh, T, tol, light)
     miss_of = {}  # (a, b) vertex edge → its miss, for edges already tested
     keep_T = {}  # (a, b) → midpoint transfer, for edges that may be split
+    keep_B = {}  # (a, b) → midpoint visibility map, likewise
     rays, baked, cand_total = int(tf0.meta["rays"]), int(tf0.meta["vertices_baked"]), 0
     bake_seconds = [float(tf0.meta["timing"]["wall_seconds"])]
     stopped, passes, added = "pass limit", 0, 0
@@ -468,22 +566,41 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
                 rays += int(t.meta["rays"])
                 baked += int(t.meta["vertices_baked"])
                 bake_seconds.append(float(t.meta["timing"]["wall_seconds"]))
+                vis_rays += int(t.meta["visibility"]["rays"]) if t.visibility is not None else 0
             cand_total += len(cand)
             rows = np.concatenate([ids, np.arange(mesh.n_vertices)]) if whole else ids
             parts = [np.asarray(t.transfer, dtype=np.float64)[rows][..., : n_bands * n_bands] for t in tfs]
             Tm = sum(parts) / len(parts)
+            Bm = tfs[0].visibility.bits[rows] if cand_maps else None
             if whole:
                 T = Tm[len(ids):].astype(np.float32)
                 Tm = Tm[: len(ids)]
-                scale = _scale(T, light, ~mesh.orphan)
-            ends = 0.5 * (T[es.ve[cand, 0]].astype(np.float64) + T[es.ve[cand, 1]])
-            m = transfer_miss(Tm - ends, light, scale)
+                if cand_maps:
+                    B, Bm = Bm[len(ids):], Bm[: len(ids)]
+            if metric is not None:
+                live = ~mesh.orphan
+                lum_v = np.zeros(mesh.n_vertices)
+                lum_v[live] = metric.lum(T[live], mesh.normals[live], mesh.albedo[live], B[live])
+                if whole:
+                    scale = float(np.sqrt(np.mean(lum_v[live] ** 2))) if live.any() else 0.0
+                if not scale or not math.isfinite(scale) or scale <= 0:
+                    raise PrtbakeError("the light leaves the whole mesh dark: no relative radiance error to refine "
+                                       "against")
+                lum_c = metric.lum(Tm, cm.normals[ids], cm.albedo[ids], Bm)
+                m = np.abs(lum_c - 0.5 * (lum_v[es.ve[cand, 0]] + lum_v[es.ve[cand, 1]])) / scale
+            else:
+                if whole:
+                    scale = _scale(T, light, ~mesh.orphan)
+                ends = 0.5 * (T[es.ve[cand, 0]].astype(np.float64) + T[es.ve[cand, 1]])
+                m = transfer_miss(Tm - ends, light, scale)
             if len(parts) == 2:
-                noise2 = transfer_miss(0.5 * (parts[0] - parts[1])[: len(ids)], light, scale) ** 2
+                noise2 = transfer_miss(0.5 * (parts[0] - parts[1])[: len(ids)], noise_light, scale) ** 2
                 m = np.sqrt(np.maximum(0.0, m ** 2 - NOISE_FACTOR * _local_mean(es, cand, noise2)))
-            for i, e, mi in zip(cand.tolist(), Tm.astype(np.float32), m.tolist()):
+            for j, (i, e, mi) in enumerate(zip(cand.tolist(), Tm.astype(np.float32), m.tolist())):
                 miss_of[keys[i]] = mi
                 keep_T[keys[i]] = e
+                if cand_maps:
+                    keep_B[keys[i]] = Bm[j]
         miss = np.array([miss_of.get(k, 0.0) for k in keys])
         geo_miss = np.zeros(es.n_geo)
         np.maximum.at(geo_miss, es.ve_geo, miss)
@@ -510,13 +627,19 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
         # as noisy as its candidates, which NOISE_FACTOR assumes); with ``rebake`` they are baked again at
         # the full count once, on the final mesh, rather than once a pass
         rows = np.zeros((len(sv),) + T.shape[1:], dtype=np.float32)
+        brows = None if B is None else np.zeros((len(sv), B.shape[1]), dtype=np.uint8)
         for j, i in enumerate(sv.tolist()):
             if es.ve_live[i]:
                 rows[j] = keep_T[keys[i]]
+                if cand_maps:
+                    brows[j] = keep_B[keys[i]]
         T = np.concatenate([T.astype(np.float32), rows])
+        if B is not None:
+            B = np.concatenate([B, brows])
         for i in sv.tolist():
             miss_of.pop(keys[i], None)
             keep_T.pop(keys[i], None)
+            keep_B.pop(keys[i], None)
         passes += 1
         added += len(sv)
         mesh = new_mesh
@@ -540,12 +663,18 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
         baked += int(tfr.meta["vertices_baked"])
         bake_seconds.append(float(tfr.meta["timing"]["wall_seconds"]))
         T = np.concatenate([T[:n_in], np.asarray(tfr.transfer)[n_in:][..., : n_bands * n_bands]])
+        if B is not None:
+            vis_rays += int(tfr.meta["visibility"]["rays"])
+            B = np.concatenate([B[:n_in], tfr.visibility.bits[n_in:]])
     if whole:
         result = bake(mesh, **kw)
         rays += int(result.meta["rays"])
         baked += int(result.meta["vertices_baked"])
         bake_seconds.append(float(result.meta["timing"]["wall_seconds"]))
         T = np.asarray(result.transfer)
+        if B is not None:
+            vis_rays += int(result.meta["visibility"]["rays"])
+            B = result.visibility.bits
     meta = copy.deepcopy(result.meta)
     meta["mesh_hash"] = mesh_hash(mesh.vertices, mesh.faces)
     meta["rays"] = rays
@@ -553,10 +682,14 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
     meta["orphans"] = int(mesh.orphan.sum())
     meta["timing"]["wall_seconds"] = time.perf_counter() - t0
     meta["timing"]["bake_seconds"] = bake_seconds
+    if B is not None:
+        meta["visibility"]["rays"] = vis_rays
     meta["refine"] = {
         "mode": "auto",
         "tol": float(tol),
-        "metric": ("relit luminance miss / RMS relit luminance of the vertices" if light is not None
+        "metric": ("split relit luminance miss (SH residual + compact lights through the visibility maps) / RMS "
+                   "split relit luminance of the vertices" if metric is not None
+                   else "relit luminance miss / RMS relit luminance of the vertices" if light is not None
                    else "transfer L2 miss / OPEN_NORM"),
         "max_vertices": None if max_vertices is None else int(max_vertices),
         "input_vertices": int(tf0.vertices.shape[0]),
@@ -590,6 +723,12 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples)
     elif added == 0:
         log(f"note: no edge of the input misses by more than --tol {tol:g} (worst {last[0]:.3g}): "
             "the input mesh already meets it, 0 vertices added")
+    vis = None
+    if B is not None:
+        from .visibility import VisibilityMaps
+
+        vis = VisibilityMaps(np.ascontiguousarray(B, dtype=np.uint8), maps.res)
     return TransferFile(transfer=np.ascontiguousarray(T, dtype=np.float32), vertices=mesh.vertices,
                         faces=mesh.faces, normals=mesh.normals, albedo=mesh.albedo.astype(np.float32),
-                        vertex_node=mesh.vertex_node, vertex_index=mesh.vertex_index, meta=meta)
+                        vertex_node=mesh.vertex_node, vertex_index=mesh.vertex_index, meta=meta, visibility=vis,
+                        texturing=mesh.texturing if tf0.texturing is not None else None)

@@ -136,7 +136,6 @@ def small_obj(tmp_path):
     (["--visibility", "3"], "--visibility must be between 4 and 90 (or 'auto' or 'off'), got 3"),
     (["--visibility", "91"], "--visibility must be between 4 and 90 (or 'auto' or 'off'), got 91"),
     (["--visibility", "16", "--mode", "unshadowed"], "--visibility needs --mode shadowed or interreflected"),
-    (["--visibility", "auto", "--refine", "auto"], "--visibility cannot be combined with --refine auto"),
 ])
 def test_cli_refuses_bad_visibility(small_obj, tmp_path, capsys, args, msg):
     out = tmp_path / "o.npz"

@@ -306,3 +306,109 @@ def test_viewer_serves_a_refined_glb(tmp_path, refined_box):
     assert r.status == 200
     t = np.frombuffer(body, "<f4").reshape(len(tf.vertices), -1)
     np.testing.assert_array_equal(t[:, :16], tf.transfer)
+
+
+#: a point sun alone: the split relights it in closed form through the maps with nothing left in SH, so the
+#: relit radiance has no Monte-Carlo noise and a map-only reference is exact up to the map's resolution
+SUN = "directional:elev=30:az=120"  # its shadow falls towards the camera
+MAPS = dict(BAKE, visibility=40)
+
+
+@pytest.fixture(scope="module")
+def sun_refined():
+    from prtbake.scenes import resolve_probe
+
+    m = box_on_floor()
+    lit = resolve_probe(SUN, n_bands=4, window="none")
+    return m, lit, refine_bake(m, tol=0.1, max_vertices=600, lighting=lit, bake_kwargs=dict(MAPS, workers=2))
+
+
+def test_refinement_carries_visibility_maps(tmp_path, sun_refined):
+    """Every vertex of the refined mesh has its own map: the input's from the input's bake, the added ones'
+    the same bytes as a bake of the refined mesh with the input's vertices skipped; the files keep them."""
+    import dataclasses
+
+    from prtbake.bake import bake
+
+    m, _, tf = sun_refined
+    r = tf.meta["refine"]
+    assert r["added"] > 0 and "visibility maps" in r["metric"]
+    assert tf.visibility.bits.shape == (len(tf.vertices), 200) and tf.meta["visibility"]["res"] == 40
+    np.testing.assert_array_equal(tf.visibility.bits[: m.n_vertices], bake(m, **MAPS).visibility.bits)
+    refined = Mesh.from_arrays(tf.vertices, tf.faces, tf.normals)
+    refined = dataclasses.replace(refined, orphan=refined.orphan | (np.arange(len(tf.vertices)) < m.n_vertices))
+    direct = bake(refined, **dict(MAPS, workers=1))
+    assert direct.visibility.bits[m.n_vertices:].tobytes() == tf.visibility.bits[m.n_vertices:].tobytes()
+    assert direct.transfer[m.n_vertices:].tobytes() == tf.transfer[m.n_vertices:].tobytes()
+    for suffix in (".npz", ".glb"):
+        back = load_transfer(save_transfer(tmp_path / f"r{suffix}", tf))
+        np.testing.assert_array_equal(back.visibility.bits, tf.visibility.bits)
+
+
+def test_maps_leave_the_sh_metric_refinement_unchanged():
+    """Without a compact light the miss stays the SH one: baking maps along changes no vertex and no bit of
+    the transfer (the candidates' first half bakes maps, which traces no extra Monte-Carlo rays)."""
+    from prtbake.scenes import resolve_probe
+
+    m = box_on_floor()
+    lit = resolve_probe("procedural:sky", n_bands=4, window="none", height=64)
+    kw = dict(tol=0.15, max_vertices=200, max_passes=2)
+    a = refine_bake(m, light=lit.coeffs, bake_kwargs=dict(BAKE, workers=2), **kw)
+    b = refine_bake(m, lighting=lit, bake_kwargs=dict(MAPS, workers=2), **kw)
+    assert a.vertices.tobytes() == b.vertices.tobytes() and a.transfer.tobytes() == b.transfer.tobytes()
+    assert b.visibility is not None and "visibility maps" not in b.meta["refine"]["metric"]
+
+
+def test_split_refinement_sharpens_the_sun_shadow(sun_refined):
+    """The sun's shadow edge between the floor's vertices: the refined bake's split render is closer to the
+    same relighting of uniform subdivision x256 (every edge as short as refinement's 4 passes make its
+    shortest) than the input's, and closer than SH-metric refinement gets with as many vertices."""
+    from prtbake.bake import bake
+    from prtbake.pixeltruth import relative_rmse
+    from prtbake.render import frame_mesh
+    from prtbake.study.surface import render_transfer
+
+    m, lit, tf = sun_refined
+    cam = frame_mesh(m.vertices, width=64, height=48)
+    ref = render_transfer(bake(subdivide(m, 4), **dict(MAPS, workers=2)), lit, cam)
+    mask = ref.sum(axis=2) > 0
+
+    def err(t):
+        d = render_transfer(t, lit, cam)
+        return float(np.sqrt(np.mean((d - ref)[mask] ** 2) / np.mean(ref[mask] ** 2)))
+
+    e_in = err(bake(m, **MAPS))
+    sh = refine_bake(m, tol=0.1, max_vertices=600, light=lit.coeffs, bake_kwargs=dict(MAPS, workers=2))
+    e_sh, e_split = err(sh), err(tf)
+    # measured: input 0.226, SH-metric refinement 0.182 (53 vertices), split refinement 0.065 (55): the
+    # point sun leaves nothing in SH, so no Monte-Carlo term reaches this radiance and only other machines'
+    # float kernels (~1e-6) move these figures; the margins are the factors the split must win by
+    assert e_split < 0.5 * e_in and e_split < 0.6 * e_sh, (e_in, e_sh, e_split)
+
+
+def test_texture_route_refines_with_its_texture(tmp_path):
+    """``albedo="texture"``: new vertices get texture coordinates on their edge, so the texture a pixel
+    shows is unchanged by the split (the same image of unit radiance), and the files keep the texturing."""
+    from prtbake.raycast import RayScene
+    from prtbake.render import frame_mesh, render
+    from prtbake.scenes import resolve_probe
+    from prtbake.study.texture import checker_box
+
+    m = checker_box()
+    lit = resolve_probe("procedural:sky", n_bands=4, window="none", height=64)
+    tf = refine_bake(m, tol=0.1, max_vertices=300, lighting=lit, bake_kwargs=dict(BAKE, albedo="texture", workers=2))
+    assert tf.meta["refine"]["added"] > 0 and tf.meta["albedo"] == "texture"
+    assert tf.texturing.n_vertices == len(tf.vertices)
+    cam = frame_mesh(m.vertices, width=64, height=48)
+    ones_in, ones_ref = np.ones((m.n_vertices, 3)), np.ones((len(tf.vertices), 3))
+    a = render(RayScene(m.vertices, m.faces), m.faces, ones_in, cam, texturing=m.texturing)
+    b = render(RayScene(tf.vertices, tf.faces), tf.faces, ones_ref, cam, texturing=tf.texturing)
+    # a pixel's st is interpolated over the parent face or over a child whose corners are its edge midpoints,
+    # with Embree's float32 barycentrics of a different triangle (~1e-7 relative, times the face's st span of
+    # up to 2: ~2e-7 in st); the checker's steepest bilinear slope is 0.7 of linear albedo per texel, 8 texels
+    # per unit st: ~1e-6 (measured at most 2.9e-6), so 1e-5 holds on any machine and a wrong st fails by ~0.1
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+    for suffix in (".npz", ".glb"):
+        back = load_transfer(save_transfer(tmp_path / f"t{suffix}", tf))
+        assert back.textured and back.texturing.n_vertices == len(tf.vertices)
+        np.testing.assert_allclose(back.texturing.st, tf.texturing.st, rtol=0, atol=1e-6)

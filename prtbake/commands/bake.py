@@ -217,9 +217,6 @@ def run(args) -> int:
     if args.refine not in REFINE_MODES:
         raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
     visibility = parse_visibility(args.visibility, args.mode)
-    if visibility != "off" and args.refine == "auto":
-        raise PrtbakeError("--visibility cannot be combined with --refine auto (the refined mesh's maps are not "
-                           "baked); bake the refined mesh again with --visibility")
     max_vertices = _int("--max-vertices", args.max_vertices, 1)
     if max_vertices is not None and args.refine == "off":
         raise PrtbakeError("--max-vertices is the budget of --refine auto")
@@ -237,9 +234,8 @@ def run(args) -> int:
         log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
     elif args.resume and not folder.is_dir():
         log(f"--resume: no {folder}; baking from the start")
-    if args.albedo == "texture" and (args.refine == "auto" or compress is not None):
-        raise PrtbakeError("--albedo texture does not combine with --refine auto or --compress yet: "
-                           "bake with --albedo vertex for those")
+    if args.albedo == "texture" and compress is not None:
+        raise PrtbakeError("--albedo texture does not combine with --compress yet: bake with --albedo vertex for that")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up, texture=args.texture)
     for note in mesh.notes:
@@ -251,7 +247,7 @@ def run(args) -> int:
         material = glossy_material(args.mesh, *material_args, log=log)
         if out.suffix.lower() != ".npz":
             raise PrtbakeError(f"-o {out}: a glossy transfer (c² floats a vertex) is saved as .npz only")
-    light = None
+    light = lit = None
     probe_meta = None
     if args.probe is not None:
         if bands != "auto" and args.refine == "off":
@@ -278,7 +274,7 @@ def run(args) -> int:
         if args.refine == "auto":
             from ..refine import refine_bake
 
-            result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log,
+            result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log, lighting=lit,
                                  bake_kwargs={k: v for k, v in kw.items() if k not in ("checkpoint", "resume")})
         else:
             result = bake(mesh, **kw)

@@ -68,8 +68,9 @@ def _scenes():
                         window="none", direction=(0.0, 0.25, 1.0)),
         "duck": dict(mesh=d / "meshes" / "gltf" / "Duck.glb", probe=grace, bands=8, window="none"),
         "spot": dict(mesh=d / "meshes" / "spot" / "spot_triangulated.obj", probe=grace, bands=8, window="none"),
-        # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at
-        "demo": dict(scene=repo / "sphere.toml", bands=12),
+        # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at; the sun
+        # relit through visibility maps, as `demo` relights it (its limit in SH alone is the sun's band limit)
+        "demo": dict(scene=repo / "sphere.toml", bands=12, split=True),
     }
 
 
@@ -121,7 +122,7 @@ def box_on_floor(floor_half: float = 2.0, box_half: float = 0.4, height: float =
 
 
 def _load(name: str, spec: dict):
-    """(mesh, Lighting, camera settings, bands) of a scene."""
+    """(mesh, Lighting, camera settings, bands) of a scene; a scene file's probe window goes into ``spec``."""
     from ..mesh import load_mesh
     from ..scenes import load_lighting, load_scene, resolve_probe
 
@@ -134,6 +135,7 @@ def _load(name: str, spec: dict):
         mesh = load_mesh(sc.mesh, up=sc.up)
         bands = spec.get("bands") or (sc.bake["bands"] if isinstance(sc.bake["bands"], int) else 8)
         cam = {k: sc.camera[k] for k in ("eye", "target", "direction", "fov")}
+        spec.setdefault("window", sc.probe["window"])
         return mesh, load_lighting(sc, bands), cam, bands
     mesh = load_mesh(spec["mesh"])
     light = resolve_probe(str(spec["probe"]), n_bands=spec["bands"], window=spec["window"])
@@ -143,14 +145,27 @@ def _load(name: str, spec: dict):
 # ----------------------------------------------------------------------------
 # measuring
 # ----------------------------------------------------------------------------
-def render_transfer(tf, light, cam):
-    """(H, W, 3) image of transfer file ``tf`` relit by SH coefficients ``light`` through camera ``cam``."""
+def render_transfer(tf, light, cam, window: str = "none"):
+    """(H, W, 3) image of transfer file ``tf`` relit by ``light`` (a Lighting) through camera ``cam``.
+
+    A transfer with visibility maps relights as ``render`` does: the probe's
+    compact lights split out of SH and seen through the maps
+    (:func:`prtbake.sunlight.relight_split`, ``window`` on the SH residual);
+    otherwise SH alone.  A texture
+    bake's albedo is sampled per pixel.
+    """
     from ..raycast import RayScene
     from ..relight import relight
     from ..render import render
 
-    rad = relight(np.asarray(tf.transfer, dtype=np.float64), light.coeffs, on_mismatch="ignore")
-    return render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam)
+    if tf.visibility is not None:
+        from ..sunlight import relight_split
+
+        rad = relight_split(tf, light, window=window)[0]
+    else:
+        rad = relight(np.asarray(tf.transfer, dtype=np.float64), light.coeffs, on_mismatch="ignore")
+    tex = tf.texturing if getattr(tf, "textured", False) else None
+    return render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam, **({"texturing": tex} if tex else {}))
 
 
 def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, size, workers, max_uniform=150_000,
@@ -163,7 +178,9 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     from ..refine import refine_bake, subdivide
     from ..render import frame_mesh, render
 
+    spec = dict(spec)
     mesh, light, camkw, bands = _load(name, spec)
+    window = spec.get("window", "none") if spec.get("split") else "none"
     w, h = size
     cam = frame_mesh(mesh.vertices, up=mesh.up, width=w, height=h, **{k: v for k, v in camkw.items() if v is not None})
     scene = RayScene(mesh.vertices, mesh.faces)
@@ -175,10 +192,12 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     log(f"[{name}] truth {w}x{h} at {gt_samples} samples in {time.perf_counter() - t0:.1f} s "
         f"(noise {noise:.3f} of RMS)")
     kw = dict(n_bands=bands, samples=samples, workers=workers, seed=0)
+    if spec.get("split"):
+        kw["visibility"] = "auto"
     rows, images = [], {}
 
     def add(variant, level, tf, seconds, stopped="", passes=""):
-        img = render_transfer(tf, light, cam)
+        img = render_transfer(tf, light, cam, window)
         e = relative_rmse(img, truth)
         rows.append([name, variant, level, int(len(tf.vertices)), int(len(tf.faces)), seconds, e, band_limit,
                      noise, stopped, passes])
@@ -194,7 +213,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
                                  origin_dirs=ray_origin_dirs(mesh))
     img_vt = render(scene, mesh.faces, gt_v, cam)
     yv = img_vt[m] @ LUMINANCE
-    yp = render_transfer(tf_in, light, cam)[m] @ LUMINANCE
+    yp = render_transfer(tf_in, light, cam, window)[m] @ LUMINANCE
     band_limit = float(np.sqrt(np.mean((yp - yv) ** 2) / np.mean(yv ** 2)))
     images["input"] = add("input", 0, tf_in, t_in)
     for level in range(1, max_level + 1):
@@ -208,8 +227,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     best = None
     for tol in tols:
         t = time.perf_counter()
-        tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), light=light.coeffs,
-                         bake_kwargs=kw)
+        tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), lighting=light, bake_kwargs=kw)
         img = add("adaptive", tol, tf, time.perf_counter() - t, tf.meta["refine"]["stopped"],
                   tf.meta["refine"]["passes"])
         best = img
