@@ -412,3 +412,43 @@ def test_texture_route_refines_with_its_texture(tmp_path):
         back = load_transfer(save_transfer(tmp_path / f"t{suffix}", tf))
         assert back.textured and back.texturing.n_vertices == len(tf.vertices)
         np.testing.assert_allclose(back.texturing.st, tf.texturing.st, rtol=0, atol=1e-6)
+
+
+def _box_obj(path, uv=False):
+    """box_on_floor as an OBJ (with per-vertex UVs: the floor's quad over [0, 2]², each box face over [0, 1]²)."""
+    m = box_on_floor()
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    st = np.concatenate([corners * (2.0 if q == 0 else 1.0) for q in range(m.n_vertices // 4)])
+    lines = [f"v {x} {y} {z}" for x, y, z in m.vertices.tolist()] + [f"vn {x} {y} {z}" for x, y, z in m.normals.tolist()]
+    if uv:
+        lines += [f"vt {s} {t}" for s, t in st.tolist()]
+        lines += [f"f {a + 1}/{a + 1}/{a + 1} {b + 1}/{b + 1}/{b + 1} {c + 1}/{c + 1}/{c + 1}" for a, b, c in m.faces]
+    else:
+        lines += [f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}" for a, b, c in m.faces]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cli_refines_with_maps_and_with_a_texture(tmp_path, capsys):
+    from PIL import Image
+
+    obj = _box_obj(tmp_path / "box.obj")
+    out = tmp_path / "v.npz"
+    assert main(["bake", str(obj), "-o", str(out), "--refine", "auto", "--visibility", "16", "--probe", SUN,
+                 "--tol", "0.1", "--bands", "4", "--samples", "64", "--quiet"]) == 0
+    tf = load_transfer(out)
+    assert tf.meta["refine"]["added"] > 0 and tf.visibility.n_vertices == len(tf.vertices)
+    assert "visibility maps" in tf.meta["refine"]["metric"] and tf.meta["lights"]
+    assert main(["render", str(out), "--probe", SUN, "--size", "32x24", "-o", str(tmp_path / "v.png")]) == 0
+    tex_obj = _box_obj(tmp_path / "tbox.obj", uv=True)
+    yy, xx = np.mgrid[0:8, 0:8]
+    Image.fromarray(np.where(((xx + yy) % 2 == 0)[..., None], 220, 40).astype(np.uint8).repeat(3, axis=2)).save(
+        tmp_path / "checker.png")
+    out_t = tmp_path / "t.glb"
+    assert main(["bake", str(tex_obj), "--texture", str(tmp_path / "checker.png"), "-o", str(out_t), "--albedo",
+                 "texture", "--refine", "auto", "--probe", "procedural:sky", "--tol", "0.1", "--bands", "4",
+                 "--samples", "64", "--quiet"]) == 0
+    tt = load_transfer(out_t)
+    assert tt.textured and tt.meta["refine"]["added"] > 0 and tt.texturing.n_vertices == len(tt.vertices)
+    assert main(["render", str(out_t), "--probe", "procedural:sky", "--size", "32x24", "-o",
+                 str(tmp_path / "t.png")]) == 0

@@ -25,6 +25,13 @@ beyond the band and surface errors the untextured route already has.  Each
 figure is :func:`prtbake.pixeltruth.relative_rmse` with the truth's noise
 taken out; the truth's own relative noise is in the table.
 
+``--refine-tol T`` also refines each mesh adaptively (``bake --refine auto
+--probe`` at tolerance T, a budget of ``--budget`` × the input's vertices),
+once per route, and measures both refined renders against the same truths
+(the refined mesh covers the input's surface, with the same albedo and
+texture at every point): the texture route's target is then the refined
+vertex route's error, the band and surface errors that remain.
+
 ``--quick`` runs a box on a floor with a procedural checker texture at small
 settings (for the test suite).  Writes ``texture.csv``, ``texture.png`` (the
 four errors per scene) and ``texture.md`` into ``--out``; ``--figure PATH``
@@ -47,7 +54,8 @@ HELP = "textured albedo per pixel vs per vertex, each against its own per-pixel 
 
 HEADER = ("scene", "vertices", "bands", "samples", "gt_samples", "err_vertex", "err_texture",
           "err_vertex_vs_textured_truth", "truth_noise_vertex", "truth_noise_texture", "bake_s_vertex",
-          "bake_s_texture", "err_constant_albedo")
+          "bake_s_texture", "err_constant_albedo", "refine_tol", "refined_vertices_vertex",
+          "refined_vertices_texture", "err_vertex_refined", "err_texture_refined")
 
 
 def add_arguments(p):
@@ -58,6 +66,9 @@ def add_arguments(p):
     p.add_argument("--size", default="160x120", help="image size of the measurement (default 160x120)")
     p.add_argument("--figure", default=None, help="also write render | truth of the first scene here (PNG)")
     p.add_argument("--figure-size", default="320x240", help="size of each half of --figure (default 320x240)")
+    p.add_argument("--refine-tol", type=float, default=None, metavar="T",
+                   help="also refine each mesh (bake --refine auto --probe, tolerance T) and measure both routes")
+    p.add_argument("--budget", type=float, default=10.0, help="--refine-tol vertex budget, x the input's (default 10)")
     p.add_argument("--workers", type=int, default=None)
 
 
@@ -100,7 +111,8 @@ def _render(tf, light, cam, scene, textured):
     return render(scene, tf.faces, rad, cam, texturing=tf.texturing if textured else None)
 
 
-def measure_scene(name, mesh, light, *, bands, samples, gt_samples, size, workers, log=print):
+def measure_scene(name, mesh, light, *, bands, samples, gt_samples, size, workers, log=print, refine_tol=None,
+                  budget=10.0):
     """One row of :data:`HEADER` and the images (texture render, textured truth)."""
     from ..bake import bake
     from ..pixeltruth import pixel_ground_truth, relative_rmse
@@ -133,6 +145,20 @@ def measure_scene(name, mesh, light, *, bands, samples, gt_samples, size, worker
         f"(truth noise {truth_t.relative_noise:.4f})")
     row = [name, mesh.n_vertices, bands, samples, gt_samples, e_v, e_t, e_x, truth_v.relative_noise,
            truth_t.relative_noise, t_v, t_t, e_1]
+    if refine_tol is None:
+        row += ["", "", "", "", ""]
+    else:
+        from ..refine import refine_bake
+
+        cap = int(budget * mesh.n_vertices)
+        rv = refine_bake(mesh, tol=refine_tol, max_vertices=cap, lighting=light, bake_kwargs=kw)
+        rt = refine_bake(mesh, tol=refine_tol, max_vertices=cap, lighting=light, bake_kwargs=dict(kw, albedo="texture"))
+        # the truths stay the input mesh's: the refined one covers the same surface with the same albedo
+        e_rv = relative_rmse(_render(rv, light, cam, RayScene(rv.vertices, rv.faces), False), truth_v)
+        e_rt = relative_rmse(_render(rt, light, cam, RayScene(rt.vertices, rt.faces), True), truth_t)
+        log(f"[{name}] refined at --tol {refine_tol:g}: vertex route {e_rv:.4f} ({len(rv.vertices)} vertices), "
+            f"texture route {e_rt:.4f} ({len(rt.vertices)} vertices)")
+        row += [float(refine_tol), len(rv.vertices), len(rt.vertices), e_rv, e_rt]
     return row, {"render": img_t, "truth": truth_t.image, "mesh": mesh, "light": light, "tf": tf_t}
 
 
@@ -196,6 +222,13 @@ def summarise(rows, seconds, quick):
     for r in rows:
         lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[5]:.4f} | {r[6]:.4f} | {r[7]:.4f} | {r[12]:.4f} | "
                      f"{r[9]:.4f} | {r[10]:.2f} / {r[11]:.2f} |")
+    refined = [r for r in rows if r[13] != ""]
+    if refined:
+        lines += ["", "Refined adaptively (`bake --refine auto --probe`), against the same truths:", "",
+                  "| scene | tol | vertices (vertex / texture route) | vertex route | texture route |",
+                  "|---|---|---|---|---|"]
+        for r in refined:
+            lines.append(f"| {r[0]} | {r[13]:g} | {r[14]} / {r[15]} | {r[16]:.4f} | {r[17]:.4f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -229,7 +262,7 @@ def run(args) -> int:
         mesh = make()
         light = resolve_probe(probe, n_bands=bands, up=mesh.up, window="none", height=64 if args.quick else None)
         row, images = measure_scene(name, mesh, light, bands=bands, samples=samples, gt_samples=gt_samples,
-                                    size=size, workers=args.workers)
+                                    size=size, workers=args.workers, refine_tol=args.refine_tol, budget=args.budget)
         rows.append(row)
         first = first or images
     write_csv(out / "texture.csv", HEADER, rows)
