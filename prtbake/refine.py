@@ -35,7 +35,8 @@ interpolation misses it and no sample count or band count can repair it.
    miss² − 1.5 σ̂², with σ̂² the candidates' squared half-difference
    averaged over their faces (:data:`NOISE_FACTOR`), so that a tolerance
    below the bake's noise does not refine noise.
-4. **Split** every edge whose miss exceeds ``tol`` (the largest misses
+4. **Split** every edge whose miss (with ``weight="area"``, times
+   √(A_e / Ā), :data:`REFINE_WEIGHTS`) exceeds ``tol`` (the largest misses
    first when ``max_vertices`` would be exceeded); a new vertex keeps its
    candidate transfer while the passes go on (it is an end of the next
    pass's edges, as noisy as their midpoints, which :data:`NOISE_FACTOR`
@@ -84,11 +85,19 @@ from .errors import PrtbakeError
 from .mesh import Mesh
 from .transfer import TransferFile, mesh_hash
 
-__all__ = ["MAX_PASSES", "REFINE_MODES", "EdgeSet", "edges", "split_edges", "subdivide", "transfer_miss",
+__all__ = ["MAX_PASSES", "REFINE_MODES", "REFINE_WEIGHTS", "SplitMetric", "EdgeSet", "edges", "split_edges",
+           "subdivide", "transfer_miss",
            "detail_vertices", "refine_bake"]
 
 #: ``refine`` settings the baker's command line accepts
 REFINE_MODES = ("off", "auto")
+#: How an edge's miss meets the tolerance (``--refine-weight``).  "edge": as it is, the largest error
+#: between two vertices.  "area": scaled by the square root of the area it spreads over (the faces the
+#: edge lies in) relative to the input's mean, because the per-pixel error is an area integral of the
+#: squared miss: an edge across a hard shadow, whose miss keeps its size at any length, weighs half as
+#: much after each split, and a small miss spread over large smooth faces counts for its area
+#: (docs/baking.md measures both).
+REFINE_WEIGHTS = ("edge", "area")
 #: Passes at most: each halves the edges it splits, so 4 passes shrink an edge 16-fold, as fine as uniform
 #: subdivision x256.  An edge across a shadow's hard boundary keeps its miss at any length, so each further
 #: pass doubles the vertices along that boundary for a sliver of surface that an image hardly shows
@@ -401,6 +410,17 @@ def _candidate_mesh(mesh: Mesh, es: EdgeSet, cand: np.ndarray, whole: bool):
     return cm, new_id[cand]
 
 
+def _edge_areas(mesh: Mesh, es: EdgeSet) -> np.ndarray:
+    """(e,) the area of the faces each vertex edge lies in (the surface its midpoint's miss spreads over)."""
+    F = np.asarray(mesh.faces, dtype=np.int64)
+    V = mesh.vertices
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    out = np.zeros(len(es.ve))
+    for k in range(3):
+        np.add.at(out, es.face_ve[:, k], area)
+    return out
+
+
 def _halves(kw: dict, meta: dict, detect: int | None) -> list:
     """The bake settings of the candidates: two independent halves of ``detect`` samples (different seeds),
     whose mean is the candidates' transfer and whose difference their noise; one bake for the noise-free
@@ -439,7 +459,7 @@ def _local_mean(es: EdgeSet, cand: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, light=None, bake_kwargs=None,
                 log=None, max_passes: int = MAX_PASSES, detect_samples: int | None = None,
-                lighting=None) -> TransferFile:
+                lighting=None, weight: str = "edge") -> TransferFile:
     """Bake ``mesh`` and refine it adaptively (see the module docstring).
 
     Parameters
@@ -470,6 +490,11 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         (:func:`prtbake.sunlight.split_for_transfer` of the input's bake),
         the miss is measured in that split relighting (:class:`SplitMetric`),
         and every new vertex gets its own map.
+    weight : {"edge", "area"}
+        ``"edge"``: each edge's miss is compared with ``tol`` as it is.
+        ``"area"``: it is first scaled by √(A_e / Ā), A_e the area of the
+        faces the edge lies in and Ā the input mesh's mean of it (see
+        :data:`REFINE_WEIGHTS`).
 
     Returns
     -------
@@ -485,9 +510,12 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
                                      or max_vertices < mesh.n_vertices):
         raise PrtbakeError(f"--max-vertices must be an integer of at least the input's {mesh.n_vertices} vertices, "
                            f"got {max_vertices!r}")
+    if weight not in REFINE_WEIGHTS:
+        raise PrtbakeError(f"--refine-weight must be {' or '.join(repr(w) for w in REFINE_WEIGHTS)}, got {weight!r}")
     if isinstance(max_passes, bool) or not isinstance(max_passes, int) or max_passes < 1:
         raise ValueError(f"max_passes must be an integer >= 1, got {max_passes!r}")
     log = log or (lambda msg: None)
+    area = weight == "area"
     kw = dict(bake_kwargs or {})
     for key in ("checkpoint", "resume"):
         if kw.get(key):
@@ -507,11 +535,12 @@ def refine_bake(mesh: Mesh, *, tol: float, max_vertices: int | None = None, ligh
         with dd.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                              dashboard_address=":0") as cluster, dd.Client(cluster, set_as_default=False) as client:
             kw["scheduler"] = client
-            return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting)
-    return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting)
+            return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting, area)
+    return _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting, area)
 
 
-def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting) -> TransferFile:
+def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples, lighting,
+            area_weighted) -> TransferFile:
     from .bake import bake
 
     t0 = time.perf_counter()
@@ -554,6 +583,7 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples,
     bake_seconds = [float(tf0.meta["timing"]["wall_seconds"])]
     stopped, passes, added = "pass limit", 0, 0
     last = None
+    area_ref = None
     for _ in range(max_passes):
         es = edges(mesh)
         keys = [tuple(e) for e in es.ve.tolist()]
@@ -602,6 +632,11 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples,
                 if cand_maps:
                     keep_B[keys[i]] = Bm[j]
         miss = np.array([miss_of.get(k, 0.0) for k in keys])
+        if area_weighted:
+            a_e = _edge_areas(mesh, es)
+            if area_ref is None:
+                area_ref = float(np.mean(a_e[es.ve_live])) if es.ve_live.any() else 1.0
+            miss = miss * np.sqrt(a_e / area_ref)
         geo_miss = np.zeros(es.n_geo)
         np.maximum.at(geo_miss, es.ve_geo, miss)
         over = np.flatnonzero(geo_miss > tol)
@@ -687,6 +722,7 @@ def _refine(mesh, tol, max_vertices, light, kw, log, max_passes, detect_samples,
     meta["refine"] = {
         "mode": "auto",
         "tol": float(tol),
+        "weight": "area" if area_weighted else "edge",
         "metric": ("split relit luminance miss (SH residual + compact lights through the visibility maps) / RMS "
                    "split relit luminance of the vertices" if metric is not None
                    else "relit luminance miss / RMS relit luminance of the vertices" if light is not None

@@ -220,6 +220,8 @@ def test_per_pixel_error_falls(refined_box):
     (["--refine", "auto", "--max-vertices", "many"], "--max-vertices must be an integer"),
     (["--max-vertices", "100"], "--max-vertices is the budget of --refine auto"),
     (["--refine", "auto", "--checkpoint"], "cannot --checkpoint or --resume"),
+    (["--refine", "auto", "--refine-weight", "volume"], "--refine-weight must be 'edge' or 'area', got 'volume'"),
+    (["--refine-weight", "area"], "--refine-weight applies to --refine auto"),
 ])
 def test_cli_bad_refine_flags(tmp_path, tri_obj, capsys, argv, match):
     out = tmp_path / "o.npz"
@@ -364,7 +366,6 @@ def test_split_refinement_sharpens_the_sun_shadow(sun_refined):
     same relighting of uniform subdivision x256 (every edge as short as refinement's 4 passes make its
     shortest) than the input's, and closer than SH-metric refinement gets with as many vertices."""
     from prtbake.bake import bake
-    from prtbake.pixeltruth import relative_rmse
     from prtbake.render import frame_mesh
     from prtbake.study.surface import render_transfer
 
@@ -419,7 +420,8 @@ def _box_obj(path, uv=False):
     m = box_on_floor()
     corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     st = np.concatenate([corners * (2.0 if q == 0 else 1.0) for q in range(m.n_vertices // 4)])
-    lines = [f"v {x} {y} {z}" for x, y, z in m.vertices.tolist()] + [f"vn {x} {y} {z}" for x, y, z in m.normals.tolist()]
+    lines = [f"v {x} {y} {z}" for x, y, z in m.vertices.tolist()]
+    lines += [f"vn {x} {y} {z}" for x, y, z in m.normals.tolist()]
     if uv:
         lines += [f"vt {s} {t}" for s, t in st.tolist()]
         lines += [f"f {a + 1}/{a + 1}/{a + 1} {b + 1}/{b + 1}/{b + 1} {c + 1}/{c + 1}/{c + 1}" for a, b, c in m.faces]
@@ -452,3 +454,22 @@ def test_cli_refines_with_maps_and_with_a_texture(tmp_path, capsys):
     assert tt.textured and tt.meta["refine"]["added"] > 0 and tt.texturing.n_vertices == len(tt.vertices)
     assert main(["render", str(out_t), "--probe", "procedural:sky", "--size", "32x24", "-o",
                  str(tmp_path / "t.png")]) == 0
+
+
+def test_area_weight_spends_fewer_vertices_on_small_faces():
+    """weight="area": an edge's miss times sqrt(its faces' area over the input's mean).  The box's faces are
+    small beside the floor's two triangles, and an edge across the contact shadow, whose miss keeps its size
+    at any length, weighs half as much after each split: the same tolerance adds fewer vertices there."""
+    from prtbake.scenes import resolve_probe
+
+    m = box_on_floor()
+    lit = resolve_probe("procedural:sky", n_bands=4, window="none", height=64)
+    out = {w: refine_bake(m, tol=0.1, max_vertices=800, lighting=lit, bake_kwargs=dict(BAKE, workers=2), weight=w)
+           for w in ("edge", "area")}
+    assert [out[w].meta["refine"]["weight"] for w in ("edge", "area")] == ["edge", "area"]
+    counts = {}
+    for w, tf in out.items():
+        new = tf.vertices[m.n_vertices:]
+        counts[w] = (len(new), int((new[:, 1] != 0).sum()))  # (added, added off the floor: on the box)
+    # measured (seeded bakes): edge 30 added, 2 on the box; area 15 added, none on the box
+    assert 0 < counts["area"][0] < counts["edge"][0] and counts["area"][1] <= counts["edge"][1]

@@ -87,6 +87,10 @@ def register(sub):
                         "radiance) misses the baked transfer at edge midpoints by more than --tol, and bake the "
                         "new vertices, until none does (default off; see docs/baking.md)")
     p.add_argument("--max-vertices", default=None, metavar="N", help="vertex budget of --refine auto")
+    p.add_argument("--refine-weight", default="edge", metavar="edge|area",
+                   help="--refine auto: compare each edge's miss with --tol as it is ('edge', default), or scaled by "
+                        "the square root of the area of its faces over the input's mean ('area': the per-pixel "
+                        "error's weighting; fewer vertices along hard shadows, more over large smooth faces)")
     p.add_argument("--compress", default=None, metavar="K,P|tol=T",
                    help="also write the clustered-PCA form beside OUT as OUT's stem + .cpca.npz: K clusters of P "
                         "basis vectors, or the smallest size whose relit error under --probe (default: analytic "
@@ -212,7 +216,7 @@ def run(args) -> int:
                            "(use --dask-workers for a local cluster)")
     if args.resume and args.checkpoint is False:
         raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
-    from ..refine import REFINE_MODES
+    from ..refine import REFINE_MODES, REFINE_WEIGHTS
 
     if args.refine not in REFINE_MODES:
         raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
@@ -220,6 +224,10 @@ def run(args) -> int:
     max_vertices = _int("--max-vertices", args.max_vertices, 1)
     if max_vertices is not None and args.refine == "off":
         raise PrtbakeError("--max-vertices is the budget of --refine auto")
+    if args.refine_weight not in REFINE_WEIGHTS:
+        raise PrtbakeError(f"--refine-weight must be 'edge' or 'area', got {args.refine_weight!r}")
+    if args.refine_weight != "edge" and args.refine == "off":
+        raise PrtbakeError("--refine-weight applies to --refine auto")
     if args.refine == "auto" and (args.resume or args.checkpoint):
         raise PrtbakeError("--refine auto bakes several meshes in turn: it cannot --checkpoint or --resume")
     use_checkpoint = args.resume or (args.checkpoint if args.checkpoint is not None else
@@ -275,6 +283,7 @@ def run(args) -> int:
             from ..refine import refine_bake
 
             result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log, lighting=lit,
+                                 weight=args.refine_weight,
                                  bake_kwargs={k: v for k, v in kw.items() if k not in ("checkpoint", "resume")})
         else:
             result = bake(mesh, **kw)

@@ -9,7 +9,9 @@ serves them all) is compared with the relit render of
   triangles (:func:`prtbake.refine.subdivide`, baked like the input),
 * adaptive refinement (:func:`prtbake.refine.refine_bake` with the probe's
   light, i.e. ``bake --refine auto --probe``) at each of ``--tols``, with a
-  budget of ``--budget`` × the input's vertices.
+  budget of ``--budget`` × the input's vertices; ``--weights edge,area``
+  also runs each tolerance with the area-weighted miss (variant
+  ``adaptive-area``, :data:`prtbake.refine.REFINE_WEIGHTS`).
 
 The figure is :func:`prtbake.pixeltruth.relative_rmse` with the truth's own
 noise taken out.  Beside it, per scene, the *band limit*: the PRT render of
@@ -85,6 +87,8 @@ def add_arguments(p):
     p.add_argument("--max-uniform-vertices", type=int, default=150_000,
                    help="skip uniform levels whose estimated vertex count exceeds this (default 150000)")
     p.add_argument("--budget", type=float, default=10.0, help="adaptive vertex budget, x the input's (default 10)")
+    p.add_argument("--weights", default="edge",
+                   help="adaptive miss weightings to run, comma-separated: edge, area (default edge)")
     p.add_argument("--size", default="160x120", help="image size (default 160x120)")
     p.add_argument("--figure", default=None, help="also write a side-by-side PNG (input, refined, truth) here")
     p.add_argument("--workers", type=int, default=None)
@@ -169,7 +173,7 @@ def render_transfer(tf, light, cam, window: str = "none"):
 
 
 def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, size, workers, max_uniform=150_000,
-                  log=print):
+                  weights=("edge",), log=print):
     """Rows of :data:`HEADER` for one scene, and the images (input, best adaptive, truth)."""
     from ..bake import bake, ray_origin_dirs
     from ..groundtruth import LUMINANCE, ground_truth_radiance
@@ -225,12 +229,15 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
         tf = bake(sub, **kw)
         add("uniform", 4 ** level, tf, time.perf_counter() - t)
     best = None
-    for tol in tols:
-        t = time.perf_counter()
-        tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), lighting=light, bake_kwargs=kw)
-        img = add("adaptive", tol, tf, time.perf_counter() - t, tf.meta["refine"]["stopped"],
-                  tf.meta["refine"]["passes"])
-        best = img
+    for weight in weights:
+        for tol in tols:
+            t = time.perf_counter()
+            tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), lighting=light, bake_kwargs=kw,
+                             weight=weight)
+            img = add("adaptive" if weight == "edge" else f"adaptive-{weight}", tol, tf, time.perf_counter() - t,
+                      tf.meta["refine"]["stopped"], tf.meta["refine"]["passes"])
+            if weight == weights[0]:
+                best = img
     images["refined"] = best
     images["truth"] = truth.image
     return rows, images
@@ -276,8 +283,10 @@ def plot(rows, path):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, s in enumerate(scenes):
         col = f"C{i}"
-        for variant, marker, ls in (("uniform", "s", "--"), ("adaptive", "o", "-")):
+        for variant, marker, ls in (("uniform", "s", "--"), ("adaptive", "o", "-"), ("adaptive-area", "^", "-.")):
             rs = [r for r in rows if r[0] == s and r[1] in ("input", variant)]
+            if len(rs) < 2:
+                continue
             rs.sort(key=lambda r: r[3])
             for ax, x in ((axes[0], 3), (axes[1], 5)):
                 ax.plot([r[x] for r in rs], [r[6] for r in rs], ls, marker=marker, color=col,
@@ -292,8 +301,8 @@ def plot(rows, path):
         ax.set_ylabel("per-pixel relative RMSE (truth's noise removed)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("input mesh (first point), uniform subdivision (dashed), adaptive refinement (solid); "
-                 "dotted: band limit", fontsize=9)
+    fig.suptitle("input mesh (first point), uniform subdivision (dashed), adaptive refinement (solid; "
+                 "area-weighted dash-dot); dotted: band limit", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
@@ -349,6 +358,12 @@ def run(args) -> int:
         raise PrtbakeError(f"--tols must be comma-separated numbers, got {args.tols!r}") from None
     if not tols or not all(t > 0 for t in tols):
         raise PrtbakeError(f"--tols must be positive, got {args.tols!r}")
+    from ..refine import REFINE_WEIGHTS
+
+    weights = tuple(w.strip() for w in str(args.weights).split(","))
+    if not weights or any(w not in REFINE_WEIGHTS for w in weights):
+        raise PrtbakeError(f"--weights must be a comma-separated list of {', '.join(REFINE_WEIGHTS)}, "
+                           f"got {args.weights!r}")
     t0 = time.perf_counter()
     if args.quick:
         scenes = {"box": dict(bands=4)}
@@ -364,7 +379,7 @@ def run(args) -> int:
         if not scenes:
             raise PrtbakeError(f"none of the scenes' data exist (looked in {_data()})")
         settings = dict(tols=tols, samples=args.samples, gt_samples=args.gt_samples, max_level=args.max_level,
-                        budget=args.budget, size=(w, h), max_uniform=args.max_uniform_vertices)
+                        budget=args.budget, size=(w, h), max_uniform=args.max_uniform_vertices, weights=weights)
     rows, first = [], None
     for name, spec in scenes.items():
         r, images = measure_scene(name, spec, workers=args.workers, **settings)
