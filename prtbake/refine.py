@@ -94,9 +94,9 @@ REFINE_MODES = ("off", "auto")
 #: How an edge's miss meets the tolerance (``--refine-weight``).  "edge": as it is, the largest error
 #: between two vertices.  "area": scaled by the square root of the area it spreads over (the faces the
 #: edge lies in) relative to the input's mean, because the per-pixel error is an area integral of the
-#: squared miss: an edge across a hard shadow, whose miss keeps its size at any length, weighs half as
-#: much after each split, and a small miss spread over large smooth faces counts for its area
-#: (docs/baking.md measures both).
+#: squared miss: an edge across a hard shadow, whose miss keeps its size at any length, weighs less after
+#: each split (half as much where its faces were quartered), and a small miss spread over large smooth
+#: faces counts for its area (docs/baking.md measures both).
 REFINE_WEIGHTS = ("edge", "area")
 #: Passes at most: each halves the edges it splits, so 4 passes shrink an edge 16-fold, as fine as uniform
 #: subdivision x256.  An edge across a shadow's hard boundary keeps its miss at any length, so each further

@@ -459,7 +459,7 @@ def test_cli_refines_with_maps_and_with_a_texture(tmp_path, capsys):
 def test_area_weight_spends_fewer_vertices_on_small_faces():
     """weight="area": an edge's miss times sqrt(its faces' area over the input's mean).  The box's faces are
     small beside the floor's two triangles, and an edge across the contact shadow, whose miss keeps its size
-    at any length, weighs half as much after each split: the same tolerance adds fewer vertices there."""
+    at any length, weighs less after each split: the same tolerance adds fewer vertices there."""
     from prtbake.scenes import resolve_probe
 
     m = box_on_floor()
