@@ -63,7 +63,18 @@ Attributes of a new vertex: normal, the normalised mean of its edge's two
 normals (the first's if they cancel); albedo, the mean; ``vertex_node``,
 its edge's node (an edge lies within one face, and a face within one
 node); ``vertex_index`` −1 (no record in the source file); orphan if its
-edge lies only in zero-area faces.
+edge lies only in zero-area faces; with a texture, the mean texture
+coordinates and multiplier and the edge's texture (:func:`_midpoint_texturing`).
+
+Visibility maps and the sun
+---------------------------
+A bake with visibility maps (``bake_kwargs["visibility"]``) keeps one per
+vertex: the candidates' first half bakes them too (maps hold no noise),
+a kept midpoint keeps its map through the passes, and the final bake of the
+added vertices bakes theirs.  With ``lighting`` whose compact light the split
+of the input's bake keeps, the miss is that split relighting's
+(:class:`SplitMetric`), which sees a sun's shadow edge that the SH residual
+does not hold.
 
 Determinism: every step is a fixed function of the mesh and the bakes,
 which are bit-identical for any worker count, so the refined mesh and
