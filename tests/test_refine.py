@@ -473,3 +473,9 @@ def test_area_weight_spends_fewer_vertices_on_small_faces():
         counts[w] = (len(new), int((new[:, 1] != 0).sum()))  # (added, added off the floor: on the box)
     # measured (seeded bakes): edge 30 added, 2 on the box; area 15 added, none on the box
     assert 0 < counts["area"][0] < counts["edge"][0] and counts["area"][1] <= counts["edge"][1]
+
+
+def test_study_surface_refuses_an_unknown_weight(tmp_path, capsys):
+    assert main(["study", "surface", "--weights", "edge,volume", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("prtbake: error:") and len(err.splitlines()) == 1 and "--weights must be" in err, err
