@@ -33,8 +33,8 @@ def _bake(mesh_path, out, mode):
     return load_transfer(out)
 
 
-def _relight(path, out, capsys):
-    assert main(["relight", str(path), "--probe", "sun-sky:elev=40:az=30", "--rotate", "30", "-o", str(out)]) == 0
+def _relight(path, out, capsys, probe="sun-sky:elev=40:az=30"):
+    assert main(["relight", str(path), "--probe", probe, "--rotate", "30", "-o", str(out)]) == 0
     return np.load(out)["radiance"], capsys.readouterr().err
 
 
@@ -152,3 +152,15 @@ def test_view_draws_a_compressed_file_with_maps_in_sh_alone(mesh_path, tmp_path,
     capsys.readouterr()
     assert _split(argparse.Namespace(no_split=False, window="none"), load_transfer(c), None) == (None, None)
     assert "drawn with SH alone" in capsys.readouterr().err
+
+
+def test_relight_of_a_compressed_file_with_maps_under_a_light_without_compact_lights(mesh_path, tmp_path, capsys):
+    src = tmp_path / "t.npz"
+    _bake(mesh_path, src, "shadowed")
+    c = tmp_path / "c.npz"
+    assert main(["compress", str(src), "-o", str(c), "--clusters", "3", "--pca", "16", "--weight-bits", "32"]) == 0
+    # a constant light has no compact light to split out: the decision's band-error estimate, then SH alone
+    want, err_plain = _relight(src, tmp_path / "a.npz", capsys, probe="constant")
+    got, err = _relight(c, tmp_path / "b.npz", capsys, probe="constant")
+    assert "light stays pure SH" in err and err == err_plain
+    assert np.allclose(got, want, rtol=RELIGHT_RTOL, atol=RELIGHT_RTOL * np.abs(want).max())

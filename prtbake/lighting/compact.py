@@ -497,6 +497,8 @@ def split_lighting(lighting, transfer, *, tol: float = 0.05, window: str = "none
             if rings:
                 notes_ring = True
     else:
+        if compressed:  # the band-error estimate reads the transfer's coefficients themselves
+            T = np.asarray(T.decompress(), dtype=np.float64)
         err_full, fitted = _relit_error(T, full, n)
         scale = max(math.sqrt(_relit_sq(T, full)), 1e-300)
         errors["full"] = err_full / scale
