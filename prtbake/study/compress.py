@@ -2,8 +2,9 @@
 
 For each transfer (the Stanford bunny, grey and with a coloured albedo baked
 interreflected; the armadillo (43k vertices) with the same coloured albedo,
-interreflected; the demo scene ``scenes/sphere.toml``'s mesh; all at 4
-bands) and each real probe (Grace Cathedral and Kerner from
+interreflected; the Cesium milk truck (3564 vertices) with its own
+materials' albedo, interreflected; the demo scene ``scenes/sphere.toml``'s
+mesh; all at 4 bands) and each real probe (Grace Cathedral and Kerner from
 ``../shared/data/probes``; without that folder the demo's sky probe and the
 analytic studio light), the methods are
 
@@ -104,6 +105,11 @@ def _transfers(quick: bool, samples: int):
         m = load_mesh(armadillo)
         r = coloured(m)
         out.append(("armadillo RGB interreflected", r.transfer, m.up, r.albedo))
+    truck = _data_dir() / "meshes" / "gltf" / "CesiumMilkTruck.glb"
+    if not quick and truck.is_file():
+        m = load_mesh(truck)  # its own materials' albedo, coloured
+        r = bake(m, 4, mode="interreflected", samples=samples)
+        out.append(("truck RGB interreflected", r.transfer, m.up, r.albedo))
     return out
 
 
