@@ -109,6 +109,7 @@ __all__ = [
     "load_compressed",
     "compressed_from_arrays",
     "sort_vertices_by_cluster",
+    "TransferMinus",
 ]
 
 #: rows per block of the k-means distances, the covariance and the weights
@@ -123,6 +124,11 @@ REFINE = 8
 #: --tol refines only the sizes whose k-means-only error is within this factor of the tolerance (the
 #: refinement lowers the relit error by up to about 1.7×: docs/compression.md)
 REFINE_REACH = 2.0
+#: --tol's first pass measures the k-means-only errors on at most this many vertices (a seeded subsample)
+SCREEN_ROWS = 8192
+#: --tol's first pass stops growing P at a K once its k-means-only error is within this factor below the
+#: tolerance: the refinement, measured over every vertex, then meets it with room for the subsample's error
+SCREEN_MARGIN = 1.25
 #: a principal direction carrying at most this fraction of its cluster's variance is noise: stored as zero
 ZERO_VARIANCE = 1e-12
 #: thread tasks of the per-cluster products, and rows per task of the gather into vertex order
@@ -193,6 +199,7 @@ class CompressedTransfer:
     _sorted: tuple | None = field(default=None, repr=False, compare=False)
     _scratch: np.ndarray | None = field(default=None, repr=False, compare=False)
     _scratch_lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+    _coded: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -301,25 +308,34 @@ class CompressedTransfer:
         scatter through the order itself).
         """
         if self._sorted is None:
+            inverse, groups, offsets = self._layout()
             order = np.argsort(self.cluster, kind="stable")
-            inverse = np.zeros(self.n_vertices, dtype=np.intp)
-            inverse[order] = np.arange(self.n_vertices)
-            if self.n_vertices < 2 or bool((self.cluster[1:] >= self.cluster[:-1]).all()):
-                # the vertices are already in cluster order (a file written with sort_vertices): the
-                # products write the result in vertex order, with no gather
-                inverse = None
-            counts = np.bincount(self.cluster, minlength=self.n_clusters)
-            offsets = np.concatenate([[0], np.cumsum(counts)])
             # one (P + 1)-column block per vertex, the leading 1 picking up the mean's projection
             ws = np.ones((self.n_vertices, self.n_pca + 1), dtype=np.float32)
             ws[:, 1:] = self.weights[order]
-            # clusters grouped into about _GROUPS runs of similar row counts, one thread task each
-            bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
-            groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
             # the albedo factor widened once: converting float16 on every relight cost a pass of its own
             scale = None if self.scale is None else self.scale.astype(np.float32)
             self._sorted = (inverse, groups, offsets, ws, scale)
         return self._sorted
+
+    def _layout(self):
+        """(inverse order or None, cluster groups, offsets) of the vertices in cluster order.
+
+        ``inverse`` is None when the vertices are already in cluster order (a
+        file written with sort_vertices): the products then write the result
+        in vertex order, with no gather.  The clusters are grouped into about
+        _GROUPS runs of similar row counts, one thread task each.
+        """
+        order = np.argsort(self.cluster, kind="stable")
+        inverse = np.zeros(self.n_vertices, dtype=np.intp)
+        inverse[order] = np.arange(self.n_vertices)
+        if self.n_vertices < 2 or bool((self.cluster[1:] >= self.cluster[:-1]).all()):
+            inverse = None
+        counts = np.bincount(self.cluster, minlength=self.n_clusters)
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, _GROUPS + 1)[1:-1])
+        groups = [g for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
+        return inverse, groups, offsets
 
     def project_light(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """The light's double product with every cluster's mean and basis vectors.
@@ -329,6 +345,10 @@ class CompressedTransfer:
         (K, P + 1, 3) float32, or (R, K, P + 1, 3) for R rotations: index 0
         of the second-to-last axis is the mean's projection.
         """
+        return self._project(light_coeffs, rotation, on_mismatch).astype(np.float32)
+
+    def _project(self, light_coeffs, rotation, on_mismatch) -> np.ndarray:
+        """:meth:`project_light` in float64 (the compiled relight folds the steps in before rounding)."""
         from .relight import relight
 
         K, P, m = self.basis.shape
@@ -338,7 +358,7 @@ class CompressedTransfer:
         if self.channels == 3:
             rows = rows.reshape(K * (P + 1), 3, m // 3)
         G = relight(rows.astype(np.float64), light_coeffs, rotation, on_mismatch=on_mismatch)
-        return G.reshape(G.shape[:-2] + (K, P + 1, 3)).astype(np.float32)
+        return G.reshape(G.shape[:-2] + (K, P + 1, 3))
 
     def _project_matrix(self, rows, light_coeffs, rotation) -> np.ndarray:
         """(K, P + 1, 3c) or (R, K, P + 1, 3c): each cluster's mean and basis matrices applied to the light.
@@ -358,7 +378,7 @@ class CompressedTransfer:
             G = np.einsum("xj,rjn->rxn", B, L).reshape(L.shape[0], K, P1, 3 * c)
         else:
             G = (B @ L).reshape(K, P1, 3 * c)
-        return G.astype(np.float32)
+        return G
 
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """Exit radiance per vertex from the compressed form, as :func:`prtbake.relight.relight`; for a
@@ -368,13 +388,72 @@ class CompressedTransfer:
         -------
         (v, 3) float32, or (R, v, 3) for R rotations; a matrix's (v, c, 3), or (R, v, c, 3).
         """
-        G = self.project_light(light_coeffs, rotation, on_mismatch=on_mismatch)
-        if G.ndim == 4:
-            out = np.stack([self._scaled(self._expand(g)) for g in G])
+        G = self._project(light_coeffs, rotation, on_mismatch)
+        gs = G if G.ndim == 4 else G[None]
+        from .kernels import cpca as kernel
+
+        fast = kernel.compiled(self.n_vertices * gs.shape[0] * gs.shape[-1] * kernel.SAVES_NS_PER_VALUE * 1e-9)
+        if fast is not None:
+            outs = [self._expand_compiled(fast, g) for g in gs]
         else:
-            out = self._scaled(self._expand(G))
+            outs = [self._scaled(self._expand(g.astype(np.float32))) for g in gs]
+        out = np.stack(outs) if G.ndim == 4 else outs[0]
         return out.reshape(out.shape[:-1] + (self.n_coeffs, 3)) if self.matrix else out
 
+    def _coded_order(self):
+        """(inverse order or None, runs of clusters (k0, k1), offsets, codes (P, v) in cluster order, float32
+        scale in cluster order or (0, 0)): what the compiled relight reads, made once.
+
+        The codes are transposed so that one basis vector's codes of a run of
+        vertices are contiguous (:func:`prtbake.kernels.cpca.expand_sorted`);
+        float32 weights stand in as codes with a step of 1.
+        """
+        if self._coded is None:
+            inverse, _, offsets = self._layout()
+            codes = self.weight_codes()
+            order = None if inverse is None else np.argsort(self.cluster, kind="stable")
+            codes_t = np.ascontiguousarray((codes if order is None else codes[order]).T)
+            if self.scale is None:
+                scale = np.zeros((0, 0), dtype=np.float32)
+            else:
+                scale = (self.scale if order is None else self.scale[order]).astype(np.float32)
+            # one run of clusters of similar row counts per core: each is one kernel call
+            from .parallel import thread_count
+
+            n = min(thread_count(), self.n_clusters)
+            bounds = np.searchsorted(offsets, np.linspace(0, self.n_vertices, n + 1)[1:-1])
+            runs = [(int(g[0]), int(g[-1]) + 1) for g in np.split(np.arange(self.n_clusters), bounds) if g.size]
+            self._coded = (inverse, runs, offsets.astype(np.int64), codes_t, scale)
+        return self._coded
+
+    def _expand_compiled(self, fast, G: np.ndarray) -> np.ndarray:
+        """[1, w] @ G[k(v)] per vertex (times the albedo factor) by the compiled kernel, from the codes.
+
+        The steps are folded into G in float64 and rounded once: G'[k, p] =
+        s_kp · G[k, p], so that code × G' is the decoded weight's product.
+        """
+        from .kernels.cpca import run_parts
+
+        inverse, runs, offsets, codes_t, scale = self._coded_order()
+        Gf = G.copy()
+        if self.weight_step is not None:
+            Gf[:, 1:, :] *= self.weight_step.astype(np.float64)[:, :, None]
+        Gf = np.ascontiguousarray(Gf, dtype=np.float32)
+        v, width = self.n_vertices, G.shape[-1]
+        dst = np.zeros((v, width), dtype=np.float32)
+        run_parts(lambda r: fast(offsets, codes_t, Gf, scale, dst, r[0], r[1]), runs)
+        if inverse is None:
+            return dst
+        out = np.zeros((v, width), dtype=np.float32)
+        step = -(-v // len(runs))
+
+        def gather(a):
+            np.take(dst, inverse[a:a + step], axis=0, out=out[a:a + step], mode="clip")
+
+        run_parts(gather, range(0, v, step))
+        return out
+
+    # -- numpy's route ------------------------------------------------------
     def _scaled(self, out: np.ndarray) -> np.ndarray:
         if self.scale is not None:
             out *= self._order()[4]
@@ -427,6 +506,7 @@ class CompressedTransfer:
             for _ in thread_map(gather, range(0, v, _ROWS)):
                 pass
 
+    # -- the transfer it stands for ------------------------------------------
     def decompress(self, rows=None) -> np.ndarray:
         """The transfer it stands for, (v, c) or (v, 3, c) float32 (``rows``: only those vertices)."""
         idx = np.arange(self.n_vertices) if rows is None else np.asarray(rows)
@@ -448,8 +528,34 @@ class CompressedTransfer:
             raise ValueError(f"pca must be between 0 and {self.n_pca}, got {pca}")
         step = None if self.weight_step is None else np.ascontiguousarray(self.weight_step[:, :pca])
         return replace(self, weights=np.ascontiguousarray(self.weights[:, :pca]), weight_step=step,
-                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _scratch=None,
+                       basis=np.ascontiguousarray(self.basis[:, :pca]), _sorted=None, _coded=None, _scratch=None,
                        _scratch_lock=threading.Lock())
+
+
+class TransferMinus:
+    """A compressed transfer minus an uncompressed one of the same shape, relit as the difference of the two
+    relights (the bounce part of an interreflected compressed bake: T − T_direct, with no decompression).
+
+    >>> t = np.random.default_rng(0).random((20, 9)).astype(np.float32)
+    >>> TransferMinus(compress(t, 2, 1), t).relight(np.eye(9, 3)).shape
+    (20, 3)
+    """
+
+    def __init__(self, compressed: CompressedTransfer, minus):
+        self.compressed = compressed
+        self.minus = np.asarray(minus)
+        if self.minus.shape != compressed.shape:
+            raise ValueError(f"minus has shape {self.minus.shape}, the compressed transfer {compressed.shape}")
+
+    @property
+    def shape(self) -> tuple:
+        return self.compressed.shape
+
+    def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
+        from .relight import relight
+
+        a = self.compressed.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
+        return a - relight(self.minus, light_coeffs, rotation, on_mismatch=on_mismatch)
 
 
 def stored_bytes(v: int, K: int, P: int, m: int, weight_bits: int = 32) -> int:
@@ -488,7 +594,8 @@ def quantise_weights(ct: "CompressedTransfer", weight_bits: int) -> "CompressedT
     with np.errstate(invalid="ignore", divide="ignore"):
         codes = np.clip(np.rint(np.where(s > 0, ct.weights / np.where(s > 0, s, 1.0), 0.0)), -lim, lim)
     weights = (codes * s).astype(np.float32)
-    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _scratch=None,
+    return replace(ct, weights=weights, weight_bits=weight_bits, weight_step=step, _sorted=None, _coded=None,
+                   _scratch=None,
                    _scratch_lock=threading.Lock())
 
 
@@ -574,10 +681,13 @@ def _means(X: np.ndarray, w: np.ndarray, ids: np.ndarray, K: int):
     sums = np.zeros((K, m), dtype=np.float64)
     counts = np.bincount(ids, minlength=K)
     for a, b in _blocks(X.shape[0]):
-        x = _rows(X, slice(a, b), w)
         i = ids[a:b]
-        for j in range(m):
-            sums[:, j] += np.bincount(i, weights=x[:, j], minlength=K)
+        order = np.argsort(i, kind="stable")
+        x = _rows(X, slice(a, b), w)[order]
+        ends = np.cumsum(np.bincount(i, minlength=K))
+        # each cluster's rows of the block, contiguous after the stable sort, summed in row order
+        for k in np.flatnonzero(np.diff(ends, prepend=0)):
+            sums[k] += x[ends[k - 1] if k else 0:ends[k]].sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return sums / counts[:, None], counts
 
@@ -893,19 +1003,31 @@ def relit_error(reference, approx) -> float:
     return num / den if den > 0 else (0.0 if num == 0 else math.inf)
 
 
-def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list) -> np.ndarray:
-    """(P_max + 1,) worst relit error over the lights for every P = 0..P_max of one clustering."""
+def _errors_by_pca(ct: CompressedTransfer, refs: list, lights: list, *, rows=None, stop_at=None) -> np.ndarray:
+    """(P_max + 1,) worst relit error over the lights for every P = 0..P_max of one clustering.
+
+    ``rows``: measure on those vertices only (``refs`` are then the
+    references of those rows).  ``stop_at``: stop once the worst error is at
+    most this; the errors of the larger P are then NaN (not measured).
+    """
     P = ct.n_pca
-    worst = np.zeros(P + 1)
-    ids = ct.cluster.astype(np.intp)
-    for ref, L in zip(refs, lights):
-        G = ct.project_light(L, on_mismatch="ignore").astype(np.float64)  # (K, P+1, 3)
-        s = 1.0 if ct.scale is None else ct.scale.astype(np.float64)
-        B = G[ids, 0]
-        worst[0] = max(worst[0], relit_error(ref, B * s))
-        for p in range(P):
-            B += ct.weights[:, p:p + 1].astype(np.float64) * G[ids, p + 1]
-            worst[p + 1] = max(worst[p + 1], relit_error(ref, B * s))
+    worst = np.full(P + 1, np.nan)
+    idx = slice(None) if rows is None else rows
+    ids = ct.cluster[idx].astype(np.intp)
+    W = ct.weights[idx].astype(np.float64)
+    s = 1.0 if ct.scale is None else ct.scale[idx].astype(np.float64)
+    Gs, Bs = [], []
+    for L in lights:
+        G = ct._project(L, None, "ignore")  # (K, P+1, W) float64
+        Gs.append(G)
+        Bs.append(G[ids, 0].copy())
+    for p in range(P + 1):
+        if p:
+            for G, B in zip(Gs, Bs):
+                B += W[:, p - 1:p] * G[ids, p]
+        worst[p] = max(relit_error(ref, B * s) for ref, B in zip(refs, Bs))
+        if stop_at is not None and worst[p] <= stop_at:
+            break
     return worst
 
 
@@ -993,24 +1115,50 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
         refs = [relight(T, L, on_mismatch="ignore").astype(np.float64) for L in lights]
     full = 4 * v * m
     ks = cluster_grid(v, max_clusters) if clusters is None else sorted({int(k) for k in clusters})
+    # the first pass measures a seeded subsample of the vertices: it only ranks the sizes to refine, each
+    # choice is measured again over every vertex
+    rows = None
+    if v > SCREEN_ROWS:
+        rows = np.sort(np.random.default_rng(seed).choice(v, SCREEN_ROWS, replace=False))
+    screen_refs = refs if rows is None else [r[rows] for r in refs]
     extra = 0 if albedo is None else 6 * v  # the float16 albedo factor
     widths = sorted({int(weight_bits)} if isinstance(weight_bits, (int, np.integer)) else {int(b) for b in weight_bits})
     if not widths or any(b not in WEIGHT_BITS for b in widths):
         raise ValueError(f"weight_bits must be among {WEIGHT_BITS}, got {weight_bits!r}")
-    grid = []  # (K asked, K kept, P, bytes, error, refined, weight bits)
-    for K in ks:
-        P_max = 0  # the largest P whose size is still below the uncompressed transfer's at the narrowest weights
-        while P_max < m and stored_bytes(v, K, P_max + 1, m, widths[0]) + extra < full:
-            P_max += 1
-        if stored_bytes(v, K, 0, m, widths[0]) + extra >= full:
-            continue
-        base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo, matrix=matrix)
-        for bits in widths:
-            # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
-            errs = _errors_by_pca(quantise_weights(base, bits), refs, lights)
-            grid.extend((K, base.n_clusters, P, stored_bytes(v, base.n_clusters, P, m, bits) + extra,
-                         float(errs[P]), False, bits)
-                        for P in range(P_max + 1) if stored_bytes(v, K, P, m, bits) + extra < full)
+    def first_pass(pruned: bool) -> list:
+        """(K asked, K kept, P, bytes, error, refined, weight bits) of every k-means-only size measured.
+
+        ``pruned``: per K and width, stop at the first P whose error is within
+        :data:`SCREEN_MARGIN` of ``tol`` (a larger P at that K is a larger
+        size), and skip the sizes at or above the smallest such one found so
+        far (the K go up, so a K whose P = 0 is already that large ends the
+        pass).
+        """
+        out = []
+        bound = full
+        for K in ks:
+            P_max = 0  # the largest P whose size is still below the bound at the narrowest weights
+            while P_max < m and stored_bytes(v, K, P_max + 1, m, widths[0]) + extra < bound:
+                P_max += 1
+            if stored_bytes(v, K, 0, m, widths[0]) + extra >= bound:
+                if pruned:
+                    break
+                continue
+            base = compress(T, K, P_max, seed=seed, metric=metric, refine=0, albedo=albedo, matrix=matrix)
+            for bits in widths:
+                # the steps are per basis vector, so the first P codes of P_max are those of compressing with P
+                errs = _errors_by_pca(quantise_weights(base, bits), screen_refs, lights, rows=rows,
+                                      stop_at=tol / SCREEN_MARGIN if pruned else None)
+                for P in range(P_max + 1):
+                    nb = stored_bytes(v, base.n_clusters, P, m, bits) + extra
+                    if np.isnan(errs[P]) or stored_bytes(v, K, P, m, bits) + extra >= bound:
+                        continue
+                    out.append((K, base.n_clusters, P, nb, float(errs[P]), False, bits))
+                    if pruned and errs[P] <= tol / SCREEN_MARGIN:
+                        bound = min(bound, nb)
+        return out
+
+    grid = first_pass(pruned=True)
     if not grid:
         raise PrtbakeError(f"no clustered PCA of {v} vertices is smaller than the uncompressed transfer")
     refined = {}  # (K, P) -> the refined float32 compression, shared by every weight width
@@ -1020,7 +1168,8 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             refined[(K, P)] = compress(T, K, P, seed=seed, metric=metric, refine=refine, albedo=albedo,
                                        matrix=matrix)
         ct = quantise_weights(refined[(K, P)], bits)
-        e = float(_errors_by_pca(ct, refs, lights)[P])
+        e = max(relit_error(ref, ct.relight(L, on_mismatch="ignore").reshape(ref.shape))
+                for ref, L in zip(refs, lights))
         grid.append((K, ct.n_clusters, P, ct.nbytes, e, True, bits))
         return ct, e
 
@@ -1034,6 +1183,16 @@ def compress_to_tolerance(transfer, tol: float, lights: list, *, seed: int = 0, 
             break
     if choice is not None:
         return choice
+    if pruned_out := [g for g in first_pass(pruned=False) if g not in grid]:
+        # the pruned pass stopped short of what the tolerance needs (a screened error that promised more
+        # than the refined size kept): measure every size, as an unpruned search does
+        grid.extend(pruned_out)
+        for K, _, P, nb, e, _, bits in sorted(pruned_out, key=lambda g: (g[3], g[4])):
+            if e > REFINE_REACH * tol:
+                continue
+            ct, e_ref = final(K, P, bits)
+            if e_ref <= tol:
+                return SizeChoice(ct, K, P, e_ref, ct.nbytes, True, None, tuple(grid))
     K, _, P, nb, e, _, bits = min(grid, key=lambda g: (g[4], g[3]))
     ct, e_ref = final(K, P, bits)
     note = (f"no clusters × pca smaller than the uncompressed transfer reaches --tol {tol:g}: the most accurate "
@@ -1083,6 +1242,7 @@ class CompressedTransferFile(TransferFile):
             raise PrtbakeError(f"{where}: faces has shape {self.faces.shape}, expected (f, 3)")
         if self.faces.size and (self.faces.min() < 0 or self.faces.max() >= v):
             raise PrtbakeError(f"{where}: faces index vertices out of range")
+        _check_maps_and_texturing(self, v, path, where)
         glossy = self.meta.get("mode") == "glossy"
         if glossy != (self.matrix is not None):
             raise PrtbakeError(f"{where}: a glossy transfer needs its compressed matrix, and only a glossy one has one")
@@ -1098,6 +1258,24 @@ class CompressedTransferFile(TransferFile):
     def relight(self, light_coeffs, rotation=None, *, on_mismatch: str = "warn") -> np.ndarray:
         """Exit radiance from the compressed form (:meth:`CompressedTransfer.relight`)."""
         return self.transfer.relight(light_coeffs, rotation, on_mismatch=on_mismatch)
+
+
+def _check_maps_and_texturing(ctf, v: int, path, where: str) -> None:
+    """The bake's visibility maps and texturing, kept uncompressed beside the CPCA form, as a transfer file's."""
+    from .visibility import from_meta
+
+    vis = ctf.visibility
+    if vis is not None:
+        from_meta(vis.bits, ctf.meta.get("visibility"), v, path)
+        if int(ctf.meta["visibility"]["res"]) != vis.res:
+            raise PrtbakeError(f"{where}: meta visibility res {ctf.meta['visibility']['res']} is not the maps' "
+                               f"{vis.res}")
+    elif "visibility" in ctf.meta:
+        raise PrtbakeError(f"{where}: meta describes visibility maps that the file does not hold")
+    if ctf.textured and ctf.texturing is None:
+        raise PrtbakeError(f"{where}: meta albedo is 'texture' but the file holds no texture")
+    if ctf.texturing is not None and ctf.texturing.n_vertices != v:
+        raise PrtbakeError(f"{where}: texturing has {ctf.texturing.n_vertices} vertices, the mesh {v}")
 
 
 def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None, light_label=None,
@@ -1137,7 +1315,8 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
     T = tf.transfer
     ch = 3 if T.ndim == 3 else 1
     metric = band_metric(lights, ch)
-    albedo = tf.albedo if ch == 3 and factor_albedo else None
+    # a texture bake's transfer holds no receiver albedo (it is applied where each point is seen): nothing to factor
+    albedo = tf.albedo if ch == 3 and factor_albedo and not tf.textured else None
     notes: list = []
     ct, err, met = _compress_part(T, clusters, pca, tol, lights, metric, seed=seed, refine=refine, albedo=albedo,
                                   weight_bits=weight_bits, notes=notes)
@@ -1166,7 +1345,7 @@ def compress_transfer_file(tf, *, clusters=None, pca=None, tol=None, lights=None
                            **({} if minfo is None else {"matrix": minfo})}
     ctf = CompressedTransferFile(transfer=ct, vertices=tf.vertices, faces=tf.faces, normals=tf.normals,
                                  albedo=tf.albedo, vertex_node=tf.vertex_node, vertex_index=tf.vertex_index,
-                                 meta=meta, matrix=mt).validate()
+                                 meta=meta, matrix=mt, visibility=tf.visibility, texturing=tf.texturing).validate()
     return (sort_vertices_by_cluster(ctf) if sort_vertices else ctf), notes
 
 
@@ -1220,6 +1399,13 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     if mt is not None:  # the matrix's own clusters differ: its relight gathers back into (the new) vertex order
         mt = CompressedTransfer(cluster=mt.cluster[order], weights=mt.weights[order], means=mt.means,
                                 basis=mt.basis, weight_bits=mt.weight_bits, weight_step=mt.weight_step, matrix=True)
+    vis, tex = ctf.visibility, ctf.texturing
+    if vis is not None:
+        from .visibility import VisibilityMaps
+
+        vis = VisibilityMaps(np.ascontiguousarray(vis.bits[order]), vis.res)
+    if tex is not None:
+        tex = replace(tex, st=tex.st[order], tex=tex.tex[order], base=tex.base[order])
     vertices, faces = np.asarray(ctf.vertices)[order], inverse[np.asarray(ctf.faces)]
     meta = dict(ctf.meta)
     meta["compression"] = {**meta["compression"], "vertex_order": "cluster",
@@ -1228,7 +1414,8 @@ def sort_vertices_by_cluster(ctf: CompressedTransferFile) -> CompressedTransferF
     return CompressedTransferFile(transfer=sct, vertices=vertices, faces=faces,
                                   normals=np.asarray(ctf.normals)[order], albedo=np.asarray(ctf.albedo)[order],
                                   vertex_node=np.asarray(ctf.vertex_node)[order],
-                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta, matrix=mt).validate()
+                                  vertex_index=np.asarray(ctf.vertex_index)[order], meta=meta, matrix=mt,
+                                  visibility=vis, texturing=tex).validate()
 
 
 def save_compressed(path, ctf) -> None:
@@ -1243,8 +1430,8 @@ def save_compressed(path, ctf) -> None:
     ctf.validate()
     if ctf.meta.get("mesh_hash") != mesh_hash(ctf.vertices, ctf.faces):
         raise PrtbakeError("meta mesh_hash does not match the vertices and faces")
-    if path.suffix.lower() == ".glb" and ctf.matrix is not None:
-        raise PrtbakeError(f"-o {path}: a compressed glossy transfer is written as .npz only")
+    if path.suffix.lower() == ".glb" and ctf.texturing is not None:
+        raise PrtbakeError(f"-o {path}: a compressed texture bake is written as .npz only")
     if path.suffix.lower() == ".glb":
         from .compress_glb import compressed_glb_bytes
 
@@ -1259,6 +1446,8 @@ def save_compressed(path, ctf) -> None:
               **({} if ct.weight_step is None else {"cpca_weight_step": ct.weight_step}),
               **({} if ct.scale is None else {"cpca_scale": ct.scale}),
               **({} if ctf.matrix is None else _matrix_arrays(ctf.matrix)),
+              **({} if ctf.visibility is None else {"visibility": np.ascontiguousarray(ctf.visibility.bits)}),
+              **({} if ctf.texturing is None else ctf.texturing.to_arrays()),
               "vertices": np.ascontiguousarray(ctf.vertices, dtype=np.float64),
               "faces": np.ascontiguousarray(ctf.faces, dtype=np.int64),
               "normals": np.ascontiguousarray(ctf.normals, dtype=np.float64),
@@ -1327,7 +1516,16 @@ def load_compressed(path, z):
                                     step=z["cpcm_weight_step"] if "cpcm_weight_step" in z.files else None,
                                     means=z["cpcm_means"], basis=z["cpcm_basis"], scale=None)
         mt.matrix = True
-    ctf = CompressedTransferFile(transfer=ct, meta=meta, matrix=mt, **{k: z[k] for k in _MESH_KEYS}).validate(path)
+    from .texture import Texturing
+    from .visibility import from_meta
+
+    vis = None
+    if "visibility" in z.files:
+        if not isinstance(meta.get("visibility"), dict):
+            raise PrtbakeError(f"{path}: the file holds visibility maps but its meta has no visibility entry")
+        vis = from_meta(z["visibility"], meta["visibility"], z["vertices"].shape[0], path)
+    ctf = CompressedTransferFile(transfer=ct, meta=meta, matrix=mt, visibility=vis, texturing=Texturing.from_arrays(z),
+                                 **{k: z[k] for k in _MESH_KEYS}).validate(path)
     if mesh_hash(ctf.vertices, ctf.faces) != meta["mesh_hash"]:
         raise PrtbakeError(f"{path}: stored vertices/faces do not match the meta's mesh_hash (the file is corrupt)")
     return ctf
