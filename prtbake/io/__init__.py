@@ -8,7 +8,10 @@
   (:func:`prtbake.lighting.read_probe`, :func:`prtbake.lighting.write_probe`)
   both go through them;
 * :mod:`prtbake.io.npz` — :func:`write_npz`, the ``.npz`` writer of transfer
-  files (floats stored, the rest deflated at zlib's fastest level).
+  files (floats stored, the rest deflated at zlib's fastest level);
+* :mod:`prtbake.io.obj` — :func:`~prtbake.io.obj.read_plain_obj`, the
+  whole-file reader of OBJs of only ``v`` and triangle ``f`` records that
+  :func:`prtbake.mesh.load_mesh` tries before trimesh.
 """
 
 from .atomic import atomic_output, write_bytes_atomic
