@@ -39,7 +39,8 @@ from .glossy import Material, legendre_table, lobe_gains, reflection_lobe
 from .lighting.geometry import latlong_directions, latlong_pixel, latlong_row_solid_angle, latlong_theta
 
 __all__ = ["ROUTES", "CUT_ROWS", "PrefilteredProbe", "GlossyEnvironment", "glossy_environment", "table_height",
-           "cut_rows", "block_mean", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "specular_environment"]
+           "cut_rows", "block_mean", "hemisphere_coeffs", "unshadowed_incident", "horizon_cut", "environment_cut",
+           "specular_environment"]
 
 #: how render_glossy evaluates the specular: the prefiltered environment with the ratio (the better in the
 #: glossy study, docs/glossy.md) or the difference form of occlusion, or the SH-only zonal convolution of L_in
@@ -153,7 +154,7 @@ class PrefilteredProbe:
         return _lookup(self.table, np.asarray(dirs_sh, dtype=np.float64))
 
 
-def horizon_cut(cut_probe, refl, normals, alpha: float, block: int = 2048) -> np.ndarray:
+def horizon_cut(cut_probe, refl, normals, alpha: float, block: int = 64) -> np.ndarray:
     """(m, 3) ∫ L(ω) p_α(ω·r) [n·ω < 0] dω: the part of the lobe's light from below the shading plane.
 
     ``cut_probe`` (h, 2h, 3) the probe block-averaged to :func:`cut_rows`
@@ -167,29 +168,66 @@ def horizon_cut(cut_probe, refl, normals, alpha: float, block: int = 2048) -> np
     0.5 % at 1 (32 rows) (docs/glossy.md).  In float32 (its
     rounding, ~1e-6 of the sum, is far below that); O(m · h²) time,
     O(block · h²) memory.
+
+    The pixels go in blocks of ``block`` whose normals lie close together
+    (sorted by the normal's cell on a 16 × 32 lat-long grid), so that each
+    block's (block, 2h²) arrays stay in cache and the probe pixels above the
+    plane of every normal in the block (about half of them) are skipped: a
+    pixel is kept where the block's normal cone (its mean normal c and
+    angular radius ρ) can put it less than the ramp's half width above some
+    plane, angle(c, ω) > π/2 − ρ − (ramp) less a margin; a skipped pixel's
+    weight is exactly 0, so skipping changes only the order of the float32
+    sums.  The three-term dot products are written out elementwise: numpy's
+    matmul with an inner size of 3 is several times slower than the
+    broadcast multiply-adds.
     """
     img = np.asarray(cut_probe, dtype=np.float64)
     h, w = img.shape[:2]
     D = latlong_directions(h, w).reshape(-1, 3).T.astype(np.float32)
     Lw = (img.reshape(-1, 3) * np.repeat(latlong_row_solid_angle(h, w), w)[:, None]).astype(np.float32)
-    inv = np.float32(1.0 / (2.0 * np.sin(0.5 * np.pi / h)))  # 1 / a pixel's height over the plane
+    ramp = 2.0 * np.sin(0.5 * np.pi / h)  # a pixel's height over the plane: the ramp runs over ±ramp/2
+    half = np.float32(0.5)
     a2 = np.float32(alpha * alpha)
-    r = np.asarray(refl, dtype=np.float32)
-    n = np.asarray(normals, dtype=np.float32)
-    out = np.zeros((len(r), 3))
-    for s in range(0, len(r), block):
-        below = n[s:s + block] @ D
-        below *= -inv
-        below += np.float32(0.5)
+    # p_α(c) = α² / (4π ((α² − 1) cos²(θ/2) + 1)²), cos²(θ/2) = (1 + c)/2, as glossy.reflection_lobe:
+    # the denominator's root is k1 (r·ω) + k0; r carries k1 and n carries −1/ramp, so each is one pass
+    k1 = half * (a2 - np.float32(1.0))
+    k0 = k1 + np.float32(1.0)
+    r64 = np.asarray(refl, dtype=np.float64)
+    n64 = np.asarray(normals, dtype=np.float64)
+    rk = (r64 * float(k1)).astype(np.float32)
+    nk = (n64 * (-1.0 / ramp)).astype(np.float32)
+    cr, cc = latlong_pixel(n64, 16, 32)
+    order = np.argsort(np.floor(cr).astype(np.int64) * 32 + np.floor(cc).astype(np.int64), kind="stable")
+    Dt = D.T.astype(np.float64)
+    out = np.zeros((len(r64), 3))
+    for s in range(0, len(r64), block):
+        idx = order[s:s + block]
+        c = n64[idx].sum(axis=0)
+        cn = float(np.linalg.norm(c))
+        if cn > 1e-6:
+            c /= cn
+            rho = float(np.arccos(np.clip(np.min(n64[idx] @ c), -1.0, 1.0)))
+            # kept: the pixel's height over the plane of some normal in the cone can be below ramp/2
+            # (the margin, 1e-3 rad, covers the float32 rounding of the ramp's argument, ~1e-6)
+            ang = np.arccos(np.clip(Dt @ c, -1.0, 1.0))
+            keep = np.flatnonzero(ang > 0.5 * np.pi - rho - np.arcsin(min(1.0, 0.5 * ramp)) - 1e-3)
+        else:
+            keep = np.arange(D.shape[1])
+        Dk = D[:, keep]
+        nb, rb = nk[idx], rk[idx]
+        below = np.multiply(nb[:, 0:1], Dk[0])
+        below += nb[:, 1:2] * Dk[1]
+        below += nb[:, 2:3] * Dk[2]
+        below += half
         np.clip(below, 0.0, 1.0, out=below)
-        # p_α(c) = α² / (4π ((α² − 1) cos²(θ/2) + 1)²), cos²(θ/2) = (1 + c)/2, as glossy.reflection_lobe
-        q = r[s:s + block] @ D
-        q *= np.float32(0.5) * (a2 - np.float32(1.0))
-        q += np.float32(0.5) * (a2 - np.float32(1.0)) + np.float32(1.0)
+        q = np.multiply(rb[:, 0:1], Dk[0])
+        q += rb[:, 1:2] * Dk[1]
+        q += rb[:, 2:3] * Dk[2]
+        q += k0
         np.square(q, out=q)
         np.divide(below, q, out=below)
-        out[s:s + block] = (below @ Lw) * (float(a2) / (4.0 * np.pi))
-    return out
+        out[idx] = below @ Lw[keep]
+    return out * (float(a2) / (4.0 * np.pi))
 
 
 def hemisphere_coeffs(normals_sh, n_bands: int) -> np.ndarray:
@@ -252,20 +290,31 @@ def glossy_environment(image, roughness: float, light_coeffs, rotation=None, *, 
     return GlossyEnvironment(pf, block_mean(img, cut_rows(pf.alpha, img.shape[0])), L, rotation)
 
 
+def environment_cut(env: GlossyEnvironment, refl_sh, normals_sh) -> np.ndarray:
+    """(m, 3) :func:`horizon_cut` of ``env``'s probe at SH-frame reflections and normals (m, 3), turned by R⁻¹."""
+    r = np.asarray(refl_sh, dtype=np.float64)
+    nrm = np.asarray(normals_sh, dtype=np.float64)
+    rr, nr = (r, nrm) if env.rotation is None else (r @ env.rotation, nrm @ env.rotation)
+    return horizon_cut(env.cut_probe, rr, nr, env.prefiltered.alpha)
+
+
 def specular_environment(env: GlossyEnvironment, L_in, UL, refl_sh, normals_sh, f0, n_bands: int,
-                         route: str = "ratio") -> np.ndarray:
+                         route: str = "ratio", cut=None) -> np.ndarray:
     """(m, 3) the specular of the module docstring's ``route`` at m pixels.
 
     ``L_in`` and ``UL`` (m, c, 3) the interpolated M (D L) and U(n) (D L);
     ``refl_sh``, ``normals_sh`` (m, 3) unit, SH frame; ``f0`` (m, 3).
+    ``cut`` (m, 3) the below-plane part where the caller has it (interpolated
+    from the vertices, :func:`prtbake.glossyrender.render_glossy`), else
+    :func:`environment_cut` at the pixels.
     """
     if route not in ROUTES[:2]:
         raise ValueError(f"route must be one of {ROUTES[:2]}, got {route!r}")
     r = np.asarray(refl_sh, dtype=np.float64)
     nrm = np.asarray(normals_sh, dtype=np.float64)
     # the light turned by R is the probe read at R⁻¹ω: turn the lookups, not the probe (row-wise x @ R = R⁻¹ x)
-    rr, nr = (r, nrm) if env.rotation is None else (r @ env.rotation, nrm @ env.rotation)
-    S = env.prefiltered.lookup(rr) - horizon_cut(env.cut_probe, rr, nr, env.prefiltered.alpha)
+    rr = r if env.rotation is None else r @ env.rotation
+    S = env.prefiltered.lookup(rr) - (environment_cut(env, r, nrm) if cut is None else np.asarray(cut))
     S = np.maximum(S, 0.0)
     n = int(n_bands)
     g = np.repeat(lobe_gains(n, env.prefiltered.roughness), 2 * np.arange(n) + 1)

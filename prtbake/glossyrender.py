@@ -23,8 +23,11 @@ from .frames import sh_frame_matrix
 from .glossy import check_lobe, incident_radiance, lobe_gains, material_of, matrix_light, reflect, \
     specular_colour, specular_radiance
 
-__all__ = ["GlossyRelit", "relight_glossy", "render_glossy", "PIXEL_BLOCK"]
+__all__ = ["GlossyRelit", "relight_glossy", "render_glossy", "PIXEL_BLOCK", "GRAZING_COS"]
 
+#: below this n·v at any of a triangle's vertices, the prefiltered routes' cut is summed at its pixels, not
+#: interpolated from the vertices (docs/glossy.md: the gap that leaves)
+GRAZING_COS = 0.5
 #: pixels shaded at once (a block's interpolated L_in is PIXEL_BLOCK × c × 3 float64: 12 MB at 4 bands)
 PIXEL_BLOCK = 32768
 
@@ -62,7 +65,7 @@ def relight_glossy(tf, light_coeffs, rotation=None, *, on_sharp: str = "warn") -
 
 
 def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env=None,
-                  route: str | None = None) -> np.ndarray:
+                  route: str | None = None, vertex_cut: bool | None = None) -> np.ndarray:
     """(H, W, 3) float32 image of a glossy transfer's relit terms through ``camera`` (see the module docstring).
 
     ``scene`` the mesh's :class:`~prtbake.raycast.RayScene`; ``background``
@@ -72,8 +75,11 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env
     occlusion by ``route`` "ratio" (the default with ``env``) or
     "difference" (:mod:`prtbake.glossyenv`); ``route="sh"`` (the default
     without ``env``) is the SH-only zonal convolution of L_in.
+    ``vertex_cut`` sums the prefiltered routes' below-plane cut at the hit
+    triangles' vertices and interpolates it (True), or at every pixel
+    (False); None picks the vertices where they are fewer than the pixels.
     """
-    from .glossyenv import ROUTES, specular_environment, unshadowed_incident
+    from .glossyenv import ROUTES, environment_cut, specular_environment, unshadowed_incident
     from .pixeltruth import surface_at_hits
 
     route = route if route is not None else ("sh" if env is None else "ratio")
@@ -98,6 +104,21 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env
     N_sh = np.asarray(tf.normals, dtype=np.float64) @ P.T
     N_sh /= np.maximum(np.linalg.norm(N_sh, axis=1, keepdims=True), 1e-300)  # a .glb's normals are float32
     UL = unshadowed_incident(N_sh, env.light, n) if route != "sh" else None
+    cut_v = None
+    if route != "sh" and len(h):
+        # the below-plane cut is smooth in (r, n) across a triangle: where the hit triangles have fewer vertices
+        # than there are hit pixels, it is summed at those vertices (r the reflection of the eye's direction
+        # there) and interpolated like L_in, else at each pixel (docs/glossy.md gives the measured gap)
+        used = np.unique(F[hits.prim[h]])
+        if vertex_cut if vertex_cut is not None else len(used) < len(h):
+            vv = np.asarray(camera.eye, dtype=np.float64)[None, :] - V[used]
+            r_v = reflect(vv / np.linalg.norm(vv, axis=1, keepdims=True), N_sh[used] @ P)
+            cut_v = np.zeros((len(V), 3))
+            cut_v[used] = environment_cut(env, r_v @ P.T, N_sh[used])
+            # near grazing the lobe's core crosses the plane and the cut changes fast across a triangle: a
+            # triangle with a vertex seen at n·v < GRAZING_COS gets its cut summed at its pixels
+            grazing = np.zeros(len(V), dtype=bool)
+            grazing[used] = np.einsum("ij,ij->i", vv, N_sh[used] @ P) < GRAZING_COS * np.linalg.norm(vv, axis=1)
     for s in range(0, len(h), PIXEL_BLOCK):
         rows = h[s:s + PIXEL_BLOCK]
         sub = type(hits)(hit=hits.hit[rows], prim=hits.prim[rows], u=hits.u[rows], v=hits.v[rows], t=hits.t[rows],
@@ -115,7 +136,13 @@ def render_glossy(scene, tf, relit: GlossyRelit, camera, background=None, *, env
             out[rows] = diff + specular_radiance(L_px, r @ P.T, f0, gains)
             continue
         U_px = (w0[:, :, None] * UL[f[:, 0]] + u[:, :, None] * UL[f[:, 1]] + w[:, :, None] * UL[f[:, 2]])
-        out[rows] = diff + specular_environment(env, L_px, U_px, r @ P.T, nrm @ P.T, f0, n, route)
+        cut = None
+        if cut_v is not None:
+            cut = w0 * cut_v[f[:, 0]] + u * cut_v[f[:, 1]] + w * cut_v[f[:, 2]]
+            g = np.flatnonzero(grazing[f].any(axis=1))
+            if len(g):
+                cut[g] = environment_cut(env, r[g] @ P.T, nrm[g] @ P.T)
+        out[rows] = diff + specular_environment(env, L_px, U_px, r @ P.T, nrm @ P.T, f0, n, route, cut)
     if background is not None and len(h) < len(d):
         miss = np.flatnonzero(~hits.hit)
         out[miss] = background(d[miss])

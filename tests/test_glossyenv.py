@@ -199,3 +199,62 @@ def test_table_heights_fit_any_probe():
     pf = PrefilteredProbe(np.full((50, 100, 3), 0.25), 1.0)  # 32 rows wanted, 25 too coarse: all 50
     assert pf.table.shape == (50, 100, 3)
     np.testing.assert_allclose(pf.table, 0.25, rtol=1e-11)
+
+
+def test_horizon_cut_skipping_is_the_dense_sum():
+    """The blocked, pruned float32 cut against the same ramp-weighted sum over every coarse pixel in float64.
+
+    Skipped pixels weigh exactly 0, so the only gap is float32 rounding: the inputs round at 6e-8 relative, the
+    ramp's argument (|n·ω|/ramp ≤ 21 at 64 rows) at ~1e-6 absolute, and a sum of ≤ 8 192 positive terms at most
+    8 192 × 6e-8 = 5e-4 of itself in the worst order (measured: 1.3e-6 at roughness 0.4, 2.4e-7 at 1), so 1e-3
+    of each pixel's sum (all terms are positive) holds on any machine; a pruning rule that drops pixels the
+    cone's normals see below their planes loses whole rows of the ramp and fails.  Normals coherent (sorted
+    blocks, small cones) and scattered (wide cones) both."""
+    rng = np.random.default_rng(11)
+    img = rng.random((64, 128, 3)) + 0.1
+    base = rng.normal(size=3)
+    n = np.concatenate([base + 0.1 * rng.normal(size=(150, 3)), rng.normal(size=(150, 3))])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.normal(size=(300, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v *= np.sign(np.einsum("ij,ij->i", n, v))[:, None]
+    r = 2 * np.einsum("ij,ij->i", n, v)[:, None] * n - v
+    for roughness in (0.4, 1.0):
+        alpha = Material(roughness).alpha
+        D = latlong_directions(64, 128).reshape(-1, 3)
+        w = np.repeat(latlong_row_solid_angle(64, 128), 128)
+        ramp = np.clip(0.5 - (n @ D.T) / (2 * np.sin(0.5 * np.pi / 64)), 0.0, 1.0)
+        terms = reflection_lobe(r @ D.T, alpha) * ramp * w
+        want = terms @ img.reshape(-1, 3)
+        got = horizon_cut(img, r, n, alpha, block=32)
+        assert np.all(np.abs(got - want) <= 1e-3 * want), roughness
+
+
+def test_vertex_cut_matches_the_pixel_cut():
+    """render_glossy sums the cut at the hit triangles' vertices where they are fewer than the pixels (and at the
+    pixels of triangles seen near grazing): against the cut at every pixel, on the open sphere at 120x90 (2 562
+    vertices, 5 348 hit pixels), the image's relative RMS gap is measured at 1.4e-4 and the largest pixel's at
+    2.1e-4 of the brightest (deterministic but for float32 rounding, ~1e-6); the cut is itself 0.7 % RMS from the
+    hard step (docs/glossy.md), so a gap within 0.5 % RMS and 2 % at any pixel adds nothing beside it, and a cut
+    interpolated wrongly (a lost vertex, the wrong reflection) fails.  Where the vertices outnumber the pixels
+    the image is the per-pixel one, bit for bit."""
+    mesh = _open_sphere()
+    rs = RayScene(mesh.vertices, mesh.faces)
+    lit = resolve_probe(str(scenes_dir() / "probes" / "studio.exr"), n_bands=4, up=mesh.up)
+    tf = bake(mesh, n_bands=4, mode="glossy", samples=16, material=Material(0.4, 1.0))
+    R = rotation_matrix(30.0, 10.0, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        relit = relight_glossy(tf, lit.coeffs, R)
+    env = glossy_environment(lit.image, 0.4, lit.coeffs, R)
+    cam = frame_mesh(mesh.vertices, up=mesh.up, width=120, height=90)
+    at_v = render_glossy(rs, tf, relit, cam, env=env, vertex_cut=True)
+    at_p = render_glossy(rs, tf, relit, cam, env=env, vertex_cut=False)
+    hit = np.any(at_p != 0, axis=2)
+    gap = np.sqrt(np.mean((at_v - at_p)[hit] ** 2)) / np.sqrt(np.mean(at_p[hit] ** 2))
+    assert gap < 5e-3, gap
+    assert np.abs(at_v - at_p).max() < 2e-2 * at_p.max()
+    np.testing.assert_array_equal(render_glossy(rs, tf, relit, cam, env=env), at_v)
+    small = frame_mesh(mesh.vertices, up=mesh.up, width=40, height=30)  # ~700 hit pixels, 2 562 vertices
+    np.testing.assert_array_equal(render_glossy(rs, tf, relit, small, env=env),
+                                  render_glossy(rs, tf, relit, small, env=env, vertex_cut=False))
