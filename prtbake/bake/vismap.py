@@ -67,24 +67,48 @@ class VismapResult(NamedTuple):
     stats: Stats
 
 
-def _trace(plan: Plan, ids: np.ndarray, world32: np.ndarray, mask: np.ndarray, vis: np.ndarray,
+#: a float32 3-vector as one 12-byte item: gathering rows of (n, 3) float32 through this view moves
+#: each row as one element, several times faster than np.take(..., axis=0) on the (n, 3) array
+_ROW = np.dtype((np.void, 12))
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """(n,) 12-byte items viewing the rows of a C-contiguous (n, 3) float32 array (see :data:`_ROW`)."""
+    return np.ascontiguousarray(a, dtype=np.float32).view(_ROW).reshape(-1)
+
+
+def _trace(plan: Plan, origins: np.ndarray, dirs: np.ndarray, mask: np.ndarray, vis: np.ndarray,
            stats: Stats) -> None:
-    """Trace the cells ``mask`` (K, m) of the vertices ``ids`` and write their bits into ``vis`` (K, m)."""
-    m = mask.shape[1]
-    per_vertex = np.count_nonzero(mask, axis=1)
-    rows = max(1, VISMAP_BLOCK_RAYS // max(1, m))
+    """Trace the cells ``mask`` (K, L) and write their bits into ``vis`` (K, L), both C-contiguous.
+
+    Row k is a vertex (ray origin ``origins[k]``), column j a cell of the
+    level's lattice (direction ``dirs[j]``), both as :func:`_rows` items.
+    Rays go to Embree grouped per vertex, cells in row-major order, in blocks
+    of whole vertices holding at most :data:`VISMAP_BLOCK_RAYS` rays (one
+    vertex at least): Embree answers each ray on its own, so the blocking
+    changes no bit, and a sparse level costs one call, not one per few rows.
+    """
+    K, L = mask.shape
+    counts = np.count_nonzero(mask, axis=1)
+    ends = np.cumsum(counts)
     flat_vis = vis.reshape(-1)
-    for s in range(0, len(ids), rows):
-        flat = np.flatnonzero(mask[s:s + rows])  # row-major: grouped per vertex
-        if len(flat) == 0:
-            continue
-        o = np.repeat(plan.origins32[ids[s:s + rows]], per_vertex[s:s + rows], axis=0)
-        d = np.take(world32, flat % m, axis=0)
-        t0 = time.perf_counter()
-        occ = plan.scene.occluded_internal(o, d)
-        stats.ray_seconds += time.perf_counter() - t0
-        stats.rays += len(o)
-        flat_vis[s * m + flat] = ~occ
+    r0 = 0
+    while r0 < K:
+        before = int(ends[r0] - counts[r0])
+        r1 = max(r0 + 1, int(np.searchsorted(ends, before + VISMAP_BLOCK_RAYS, side="right")))
+        n = int(ends[r1 - 1]) - before
+        if n:
+            flat = np.flatnonzero(mask[r0:r1])  # row-major: grouped per vertex
+            per_vertex = counts[r0:r1]
+            col = flat - np.repeat(np.arange(0, (r1 - r0) * L, L), per_vertex)
+            o = np.repeat(origins[r0:r1], per_vertex).view(np.float32).reshape(-1, 3)
+            d = np.take(dirs, col).view(np.float32).reshape(-1, 3)
+            t0 = time.perf_counter()
+            occ = plan.scene.occluded_internal(o, d)
+            stats.ray_seconds += time.perf_counter() - t0
+            stats.rays += n
+            flat_vis[r0 * L + flat] = ~occ
+        r0 = r1
 
 
 @functools.lru_cache(maxsize=16)
@@ -118,28 +142,42 @@ def _near(flags: np.ndarray, res: int, s: int) -> np.ndarray:
     return rows[:, :, :-2] | rows[:, :, 1:-1] | rows[:, :, 2:]
 
 
-def _refine(vis3: np.ndarray, above3: np.ndarray, s: int) -> np.ndarray:
-    """One level of the coarse-to-fine pass: the new cells of the ``s/2`` lattice to trace, (K, res, res) bool.
+def _doubled(flags: np.ndarray) -> np.ndarray:
+    """(K, nb, 1, nb) uint16 whose two bytes are each the flag of (K, nb, nb) bool ``flags``."""
+    return (flags.view(np.uint8).astype(np.uint16) * np.uint16(0x0101))[:, :, None, :]
 
-    The blocks are ``s × s`` cells with their sample at the low corner
-    (``vis3[:, ::s, ::s]``, all set).  A block whose 3 × 3 neighbourhood of
-    samples above the tangent plane is all open or all blocked fills its new
-    cells from its own sample here; one with both, or whose own sample is
-    below the tangent plane, is returned to be traced.
+
+def _refine(val: np.ndarray, known: np.ndarray, above_h: np.ndarray, res: int, s: int) -> tuple:
+    """One level of the coarse-to-fine pass, on the lattices of the ``s`` and ``s/2`` spacings.
+
+    ``val`` and ``known`` (K, nb, nb) are the bits and the above-the-tangent-
+    plane flags of the blocks' samples (cells ``[::s, ::s]`` of the map);
+    ``above_h`` is the flag of every cell of the ``s/2`` lattice (cells
+    ``[::s/2, ::s/2]``).  A block whose 3 × 3 neighbourhood of samples above
+    the tangent plane is all open or all blocked fills its new cells from its
+    own sample here; one with both, or whose own sample is below the tangent
+    plane, has them returned to be traced.  Returns (the ``s/2`` lattice's
+    bits with the filled cells set, the cells to trace), both like ``above_h``.
     """
-    res = vis3.shape[1]
-    h = s // 2
-    known = np.ascontiguousarray(above3[:, ::s, ::s])
-    val = np.ascontiguousarray(vis3[:, ::s, ::s])
     mixed = (_near(known & val, res, s) & _near(known & ~val, res, s)) | ~known
     fill = val & ~mixed  # the bit a block's new cells take where it is not traced
-    trace = np.zeros_like(vis3)
-    for dv, du in ((0, h), (h, 0), (h, h)):
-        todo = above3[:, dv::s, du::s]
-        nv, nu = todo.shape[1:]
-        trace[:, dv::s, du::s] = todo & mixed[:, :nv, :nu]
-        vis3[:, dv::s, du::s] = todo & fill[:, :nv, :nu]
-    return trace
+    K, nb, _ = val.shape
+    n = above_h.shape[1]
+    if n != 2 * nb:  # the last block row and column are cut by the map's edge: pad them to whole blocks
+        padded = np.zeros((K, 2 * nb, 2 * nb), dtype=bool)
+        padded[:, :n, :n] = above_h
+        above_h = padded
+    # a block's flag goes to its 2 × 2 cells of the finer lattice: two neighbouring cells of a row read as one
+    # uint16 meets the flag's byte doubled (× 0x0101), broadcast over the block's two rows, so each
+    # test is one pass over contiguous memory (np.repeat or size-2 axes cost several times more)
+    pairs = above_h.view(np.uint16).reshape(K, nb, 2, nb)
+    trace = (pairs & _doubled(mixed)).view(bool).reshape(K, 2 * nb, 2 * nb)
+    val_h = (pairs & _doubled(fill)).view(bool).reshape(K, 2 * nb, 2 * nb)
+    trace[:, ::2, ::2] = False  # the samples themselves are known
+    val_h[:, ::2, ::2] = val
+    if n != 2 * nb:
+        trace, val_h = np.ascontiguousarray(trace[:, :n, :n]), np.ascontiguousarray(val_h[:, :n, :n])
+    return val_h, trace
 
 
 def coarse_step(res: int) -> int:
@@ -174,20 +212,28 @@ def vismap_chunk(plan: Plan, k: int, step: int | None = None) -> VismapResult:
     normals32 = plan.frames[ids][:, :, 2].astype(np.float32)  # the normal is the frame's third column
     with one_blas_thread():  # a product this thin only spins OpenBLAS's threads on a loaded machine
         above = normals32 @ world32.T > 0  # (K, m)
-    vis = np.zeros(above.shape, dtype=bool)
+    origins = _rows(plan.origins32[ids])
     stats = Stats()
     if step == 1:
-        _trace(plan, ids, world32, above, vis, stats)
+        vis = np.zeros(above.shape, dtype=bool)
+        _trace(plan, origins, _rows(world32), above, vis, stats)
     else:
-        vis3, above3 = vis.reshape(-1, res, res), above.reshape(-1, res, res)  # row = v index
-        coarse = np.zeros_like(above3)
-        coarse[:, ::step, ::step] = above3[:, ::step, ::step]
-        _trace(plan, ids, world32, coarse.reshape(above.shape), vis, stats)
+        # each level works on its own lattice of cells (every s-th in u and v), contiguous, so no
+        # pass runs over the full res² grid before the last
+        above3, world3 = above.reshape(-1, res, res), _rows(world32).reshape(res, res)  # row = v index
         s = step
+        known = np.ascontiguousarray(above3[:, ::s, ::s])
+        vis = np.zeros_like(known)
+        _trace(plan, origins, world3[::s, ::s].ravel(), known.reshape(len(ids), -1), vis.reshape(len(ids), -1),
+               stats)
         while s > 1:
-            trace = _refine(vis3, above3, s)
-            _trace(plan, ids, world32, trace.reshape(above.shape), vis, stats)
-            s //= 2
+            h = s // 2
+            above_h = np.ascontiguousarray(above3[:, ::h, ::h]) if h > 1 else above3
+            vis, trace = _refine(vis, known, above_h, res, s)
+            _trace(plan, origins, world3[::h, ::h].ravel(), trace.reshape(len(ids), -1),
+                   vis.reshape(len(ids), -1), stats)
+            known, s = above_h, h
+        vis = vis.reshape(above.shape)
     bits = pack_bits(vis)  # (K, map_bytes(res))
     stats.busy_seconds = time.perf_counter() - t_start
     return VismapResult(ids, bits, stats)
