@@ -84,31 +84,28 @@ def _trace(plan: Plan, origins: np.ndarray, dirs: np.ndarray, mask: np.ndarray, 
     Row k is a vertex (ray origin ``origins[k]``), column j a cell of the
     level's lattice (direction ``dirs[j]``), both as :func:`_rows` items.
     Rays go to Embree grouped per vertex, cells in row-major order, in blocks
-    of whole vertices holding at most :data:`VISMAP_BLOCK_RAYS` rays (one
-    vertex at least): Embree answers each ray on its own, so the blocking
-    changes no bit, and a sparse level costs one call, not one per few rows.
+    of whole vertices holding at most :data:`VISMAP_BLOCK_RAYS` cells of the
+    lattice (one vertex at least), so memory is O(block); Embree answers each
+    ray on its own, so the blocking changes no bit.
     """
     K, L = mask.shape
-    counts = np.count_nonzero(mask, axis=1)
-    ends = np.cumsum(counts)
+    rows = max(1, VISMAP_BLOCK_RAYS // L)
     flat_vis = vis.reshape(-1)
-    r0 = 0
-    while r0 < K:
-        before = int(ends[r0] - counts[r0])
-        r1 = max(r0 + 1, int(np.searchsorted(ends, before + VISMAP_BLOCK_RAYS, side="right")))
-        n = int(ends[r1 - 1]) - before
-        if n:
-            flat = np.flatnonzero(mask[r0:r1])  # row-major: grouped per vertex
-            per_vertex = counts[r0:r1]
-            col = flat - np.repeat(np.arange(0, (r1 - r0) * L, L), per_vertex)
-            o = np.repeat(origins[r0:r1], per_vertex).view(np.float32).reshape(-1, 3)
-            d = np.take(dirs, col).view(np.float32).reshape(-1, 3)
-            t0 = time.perf_counter()
-            occ = plan.scene.occluded_internal(o, d)
-            stats.ray_seconds += time.perf_counter() - t0
-            stats.rays += n
-            flat_vis[r0 * L + flat] = ~occ
-        r0 = r1
+    for r0 in range(0, K, rows):
+        flat = np.flatnonzero(mask[r0:r0 + rows])  # row-major: grouped per vertex
+        if len(flat) == 0:
+            continue
+        # flat is sorted, so each vertex's rays end where the next vertex's row starts
+        starts = np.arange(0, min(rows, K - r0) * L, L)
+        per_vertex = np.diff(np.searchsorted(flat, starts), append=len(flat))
+        col = flat - np.repeat(starts, per_vertex)
+        o = np.repeat(origins[r0:r0 + rows], per_vertex).view(np.float32).reshape(-1, 3)
+        d = np.take(dirs, col).view(np.float32).reshape(-1, 3)
+        t0 = time.perf_counter()
+        occ = plan.scene.occluded_internal(o, d)
+        stats.ray_seconds += time.perf_counter() - t0
+        stats.rays += len(flat)
+        flat_vis[r0 * L + flat] = ~occ
 
 
 @functools.lru_cache(maxsize=16)
@@ -159,9 +156,11 @@ def _refine(val: np.ndarray, known: np.ndarray, above_h: np.ndarray, res: int, s
     plane, has them returned to be traced.  Returns (the ``s/2`` lattice's
     bits with the filled cells set, the cells to trace), both like ``above_h``.
     """
-    mixed = (_near(known & val, res, s) & _near(known & ~val, res, s)) | ~known
+    K = len(val)
+    near = _near(np.concatenate([known & val, known & ~val]), res, s)  # one call: open, then blocked
+    mixed = (near[:K] & near[K:]) | ~known
     fill = val & ~mixed  # the bit a block's new cells take where it is not traced
-    K, nb, _ = val.shape
+    nb = val.shape[1]
     n = above_h.shape[1]
     if n != 2 * nb:  # the last block row and column are cut by the map's edge: pad them to whole blocks
         padded = np.zeros((K, 2 * nb, 2 * nb), dtype=bool)
