@@ -135,8 +135,15 @@ def _near(flags: np.ndarray, res: int, s: int) -> np.ndarray:
     pad = np.zeros((K, nb + 2, nb + 2), dtype=bool)
     pad[:, 1:-1, 1:-1] = flags
     pad[:, pv, pu] = flags.reshape(K, nb * nb)[:, src]
-    rows = pad[:, :-2] | pad[:, 1:-1] | pad[:, 2:]
-    return rows[:, :, :-2] | rows[:, :, 1:-1] | rows[:, :, 2:]
+    rows = pad[:, :-2] | pad[:, 1:-1] | pad[:, 2:]  # (K, nb, nb + 2)
+    # the columns' OR over the flattened rows shifted by 0, 1, 2: one long pass instead of K·nb short
+    # ones; the last two columns of each row mix in the next row and are cut off
+    flat = rows.reshape(-1)
+    out = np.empty_like(rows)
+    near = out.reshape(-1)[:-2]
+    np.bitwise_or(flat[:-2], flat[1:-1], out=near)
+    near |= flat[2:]
+    return out[:, :, :nb]
 
 
 def _doubled(flags: np.ndarray) -> np.ndarray:
