@@ -14,7 +14,8 @@ import pytest
 
 from prtbake import procedural
 from prtbake.bake import bake
-from prtbake.glossy import Material
+from prtbake.frames import sh_frame_matrix
+from prtbake.glossy import Material, lobe_gains, reflect, specular_colour, specular_radiance
 from prtbake.glossyrender import relight_glossy, render_glossy
 from prtbake.image import to_display
 from prtbake.mesh import Mesh
@@ -24,7 +25,8 @@ from prtbake.scenes import resolve_probe
 from prtbake.viewer.server import ViewerServer
 
 from test_view_browser import STUDIO, _camera, _edges, _snapshot, page  # noqa: F401 (page: the fixture)
-from tolerances import VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT, VIEWER_P99_8BIT
+from tolerances import VIEWER_GLOSSY_VERTEX_RTOL, VIEWER_MAX_8BIT, VIEWER_MEAN_8BIT, VIEWER_MOVED_8BIT, \
+    VIEWER_P99_8BIT
 
 pytestmark = pytest.mark.slow
 
@@ -71,3 +73,41 @@ def test_glossy_page_matches_render_glossy_and_the_highlight_follows_the_camera(
     # the same floor points seen from elsewhere: compare the reference's own change, not pixels
     (g0, r0), (g1, r1) = shots
     assert np.abs(r1 - r0).mean() > VIEWER_MOVED_8BIT / 5 and np.abs(g1 - g0).mean() > VIEWER_MOVED_8BIT / 5
+
+
+def test_glossy_moving_camera_frames_use_the_per_vertex_lobe_and_the_exact_frame_follows(glossy_tf, page):  # noqa: F811
+    """While the camera moves the page draws forward from a per-vertex lobe (diffuse + F0 x the lobe about
+    each vertex's own reflected view direction): that radiance equals the float64 sum here; once the camera
+    stops the exact per-pixel frame is drawn again."""
+    lighting = resolve_probe(str(STUDIO), n_bands=4, up="y")
+    rot = (30.0, 0.0, 0.0)
+    with ViewerServer(glossy_tf, lighting, exposure=-1.0, rotation=rot) as server:
+        d = page(server)
+        cam = _camera(d)
+        got = np.asarray(d.execute_script("return window.prtbakeView.glossyVertexRadiance()"),
+                         dtype=np.float64).reshape(-1, 3)
+        relit = relight_glossy(glossy_tf, lighting.coeffs, rotation_matrix(*rot), on_sharp="ignore")
+        V = np.asarray(glossy_tf.vertices, dtype=np.float64)
+        nrm = np.asarray(glossy_tf.normals, dtype=np.float64)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        to_eye = np.asarray(cam.eye, dtype=np.float64)[None, :] - V
+        to_eye /= np.linalg.norm(to_eye, axis=1, keepdims=True)
+        r = reflect(to_eye, nrm)
+        r /= np.linalg.norm(r, axis=1, keepdims=True)
+        mat = Material(0.5, 0.5)
+        spec = specular_radiance(relit.incident, r @ sh_frame_matrix(glossy_tf.up).T,
+                                 specular_colour(glossy_tf.albedo, mat.metallic), lobe_gains(4, mat.roughness))
+        want = np.asarray(relit.diffuse, dtype=np.float64) + spec
+        err = float(np.abs(got - want).max() / np.abs(want).max())
+        print(f"glossy per-vertex lobe: max error {err:.2e} of max |radiance|")
+        assert err <= VIEWER_GLOSSY_VERTEX_RTOL
+        # the highlight depends on the eye: a vertex-independent sum would not follow it
+        assert np.abs(spec).max() > 100 * VIEWER_GLOSSY_VERTEX_RTOL * np.abs(want).max()
+        d.execute_script("window.prtbakeView.setSpin('camera')")
+        import time
+        time.sleep(0.5)
+        moving = d.execute_script("return window.prtbakeView.renderPath()")
+        d.execute_script("window.prtbakeView.setSpin(false)")
+        assert moving.startswith("forward"), moving
+        time.sleep(0.5)  # the exact frame follows 150 ms after the last move
+        assert d.execute_script("return window.prtbakeView.renderPath()") == "deferred"

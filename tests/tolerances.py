@@ -44,6 +44,14 @@ VIEWER_MOVED_8BIT = 5.0
 #: (~6e-8 relative each): measured <= 3.1e-7 (9 bands), 1.2e-7 (4 bands); 10x the worst.  A float32
 #: step in the rotation itself or a coefficient in the wrong slot is >= 1e-4.
 VIEWER_RADIANCE_RTOL = 3e-6
+#: a glossy mode's per-vertex lobe (the moving-camera frames) against the float64 sum, relative to the
+#: largest radiance: float32 throughout — the view and reflected directions normalised (a few 6e-8
+#: roundings each), the SH recurrence to 4 bands (each y ~ 10 roundings), 16 products a channel of
+#: L_in that was itself a float32 sum of 16 terms in JavaScript's float64 then stored as float32:
+#: ~50 roundings of terms no larger than a few times the result, so ~1e-5 at worst (measured 1.7e-7 on
+#: the sphere on a floor); the wrong
+#: reflection (the view vector not mirrored) or a coefficient in the wrong slot is >= 1e-2
+VIEWER_GLOSSY_VERTEX_RTOL = 2e-5
 #: the page's two ways to the same pixels (forward while the camera moves, the hit buffer once it is
 #: still) interpolate in different float32 orders: measured identical (0 pixels differ, SwiftShader);
 #: one level allows another rasteriser's rounding, a wrong vertex or corner is tens of levels

@@ -93,6 +93,13 @@ def add_arguments(p):
     p.add_argument("--visibility", default="auto", metavar="auto|N|off",
                    help="visibility maps baked with the mesh for the 'light + sun turning' case (default auto; "
                         "off: no sun case)")
+    p.add_argument("--cases", default=None, metavar="NAME;...",
+                   help="measure only these cases, separated by ';' (e.g. 'light turning;light + sun turning'; default all)")
+    p.add_argument("--default-path-only", action="store_true",
+                   help="measure only the transfer path the page takes by itself (not the forced texture path)")
+    p.add_argument("--profile", action="store_true",
+                   help="also profile each case once on the default path: mean ms a frame per stage, each stage "
+                        "waiting for the GPU (so those frames are slower than the measured ones)")
     p.add_argument("--screenshot", default=None, metavar="FILE.png", help="also save a screenshot of the page")
     p.add_argument("--rotate", default="60,15,0", metavar="YAW,PITCH,ROLL",
                    help="light rotation for --screenshot (default 60,15,0)")
@@ -182,6 +189,18 @@ def _measure(driver, seconds, spin):
     return frames / ((b["now"] - a["now"]) / 1000), 1000 * (cb - ca) / max(frames, 1)
 
 
+def _profile(driver, seconds, spin):
+    """The page's per-stage profile (``prtbakeView.profile()``: mean ms a frame of each stage, every stage
+    ended by a one-pixel read-back) over ``seconds`` of ``spin``."""
+    driver.execute_script("window.prtbakeView.setSpin(arguments[0])", spin)
+    time.sleep(min(0.5, seconds))
+    driver.execute_script("window.prtbakeView.setProfile(true)")
+    time.sleep(seconds)
+    prof = driver.execute_script("return window.prtbakeView.profile()")
+    driver.execute_script("const v = window.prtbakeView; v.setProfile(false); v.setSpin(false); v.setContinuous(false);")
+    return prof
+
+
 def run(args) -> int:
     from ..commands.render import parse_size
     from ..errors import PrtbakeError
@@ -240,9 +259,10 @@ def run(args) -> int:
             default = driver.execute_script("return window.prtbakeView.transferPath()")
             paths = [(default, base)] + ([("texture", base + "&transfer=texture")] if default != "texture" else [])
             print(f"transfer path the page takes: {default}")
-            if default == "cpca":  # a compressed file: its one path, whatever the query asks
+            if default == "cpca" or args.default_path_only:  # a compressed file has one path
                 paths = paths[:1]
-            results = {}
+            wanted = None if args.cases is None else {c.strip() for c in args.cases.split(";") if c.strip()}
+            results, profiles = {}, {}
             for _ in range(args.repeats):
                 for path, url in paths:
                     load_page(driver, url)
@@ -257,6 +277,8 @@ def run(args) -> int:
                         cases.append(("orbit full + cull", "camera", True, False))
                     if lights:
                         cases.insert(1, ("light + sun turning", "light", None, True))
+                    if wanted is not None:
+                        cases = [c for c in cases if c[0] in wanted]
                     for case, spin, cull, lod in cases:
                         driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
                                               "window.prtbakeView.setLod(arguments[1])", cull, lod)
@@ -271,6 +293,15 @@ def run(args) -> int:
                         for case, spin in (("light, vertex rho", "light"), ("orbit, vertex rho", "camera")):
                             results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
                         driver.execute_script("window.prtbakeView.setMode(arguments[0])", names[0])
+                    if args.profile and _ == args.repeats - 1 and path == default:
+                        for case, spin, cull, lod in cases:
+                            driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
+                                                  "window.prtbakeView.setLod(arguments[1])", cull, lod)
+                            if lights:
+                                driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
+                                                      case == "light + sun turning")
+                            profiles[case] = _profile(driver, args.seconds, spin)
+                        driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
             print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
@@ -279,14 +310,21 @@ def run(args) -> int:
                 cpu = statistics.median(x[1] for x in v)
                 print(f"{case:18s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
                       f"{cpu:12.1f}")
+            if profiles:
+                print(f"profile ({default} path, each stage waited for; ms a frame, mean over {args.seconds:g} s):")
+                for case, prof in profiles.items():
+                    stages = ", ".join(f"{k} {v:.1f}" for k, v in prof.items() if k != "frames")
+                    print(f"  {case:18s} {prof['frames']:4d} frames: {stages}")
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"CPU ms/frame: user + system time of every browser process per frame drawn "
                   f"({os.cpu_count()} cores, load average {load:.1f} at the end)")
-            worst = statistics.median(x[0] for x in results[("light turning", default)])
-            print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
-                  f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
-                  f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
-            if lights:
+            have = lambda case: (case, default) in results  # noqa: E731 (--cases may leave some out)
+            if have("light turning"):
+                worst = statistics.median(x[0] for x in results[("light turning", default)])
+                print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
+                      f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
+                      f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
+            if lights and have("light + sun turning") and have("light turning"):
                 sun = statistics.median(x[0] for x in results[("light + sun turning", default)])
                 ratios = [a[0] / b[0] for a, b in zip(results[("light + sun turning", default)],
                                                       results[("light turning", default)], strict=True)]
@@ -294,15 +332,16 @@ def run(args) -> int:
                       f"{sun / TARGET_FPS:.2f} x the {TARGET_FPS:.0f} fps target ("
                       f"{'meets' if sun >= TARGET_FPS else 'misses'} it); {statistics.median(ratios):.2f} x the "
                       f"SH-only frame rate (median of paired repeats)")
-            if tf.textured:
+            if tf.textured and wanted is None:
                 for case, peer in (("light turning", "light, vertex rho"), ("camera orbiting", "orbit, vertex rho")):
                     ratios = [a[0] / b[0] for a, b in zip(results[(case, default)], results[(peer, default)],
                                                           strict=True)]
                     print(f"texture bake, {case}: {statistics.median(ratios):.2f} x the frame rate of its vertex "
                           f"route in the same page (median of paired repeats, {min(ratios):.2f}-{max(ratios):.2f})")
-            orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
-            print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
-                  f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
+            if have("camera orbiting"):
+                orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
+                print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
+                      f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
             if args.screenshot:
                 from ..io import atomic_output
 

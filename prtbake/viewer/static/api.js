@@ -98,7 +98,14 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
         ...li, now: last ? last.directions[k] : null, cells: last ? last.counts[k] : 0 })) };
     },
     vertexRadiance: () => renderer.vertexRadiance(),
+    // a glossy mode: per vertex the diffuse radiance plus F0 x the lobe about the reflection of the
+    // direction to the eye, (v, 3) flat — what its frames interpolate while the camera moves
+    glossyVertexRadiance: () => renderer.glossyVertexRadiance(),
     frameStats: () => renderer.frameStats(),
+    // a per-stage profile: setProfile(true) makes each stage wait for the GPU (so frames are slower),
+    // profile() the mean ms a frame per stage since then ("light (JS)", "PRT pass", "sun pass", ...)
+    setProfile(on) { renderer.setProfile(on); },
+    profile: () => renderer.profile(),
     render() { draw(); renderer.finish(); return renderer.frameStats(); },
     snapshot() { draw(); return renderer.snapshot(); },
     lightCoefficients: () => renderer.lightCoefficients(),

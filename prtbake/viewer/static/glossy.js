@@ -13,31 +13,71 @@
 // The background is drawn first by the resolve pass (background only); this pass draws the mesh
 // pixels over it and discards the misses.  Texture units: 8 L_in, 9 the vertex table.
 
-import { floatTexture, program } from "./gl.js";
-import { DISPLAY_GLSL, FULL_VS } from "./shaders.js";
+import { capturePoints, floatTexture, program } from "./gl.js";
+import { DISPLAY_GLSL, FULL_VS, PRT_FS } from "./shaders.js";
 
 // the most bands the fragment shader evaluates (36 coefficients)
 export const GLOSSY_MAX_BANDS = 6;
 
-// The fragment shader of a mode of n bands: its loops have constant bounds, so the compiler unrolls
-// them and every SH index is a constant (software WebGL keeps Y in registers, not in memory).
-const glossyFS = (n) => `#version 300 es
+// The SH of the reflected direction d as straight-line GLSL for n bands: Y<i> = uCoef[i] Q_l^m
+// times Re/Im (x + i y)^m, the associated Legendre recurrence on Q_l^m = P_l^m / sin^m theta
+// (Q_m^m = (2m-1)!!, Q_{m+1}^m = (2m+1) z Q_m^m, then the three-term step) unrolled here in
+// JavaScript, so the shader has no arrays and no loops: software WebGL keeps each value in a register
+// (a dynamically indexed array goes through memory, the slowest thing SwiftShader does per pixel).
+function shSource(n) {
+  const lines = [];
+  let dfact = 1;  // (2m - 1)!!
+  for (let m = 0; m < n; ++m) {
+    if (m === 1) lines.push("  float re1 = d.x, im1 = d.y;");
+    if (m > 1) {
+      lines.push(`  float re${m} = re${m - 1} * d.x - im${m - 1} * d.y, im${m} = re${m - 1} * d.y + im${m - 1} * d.x;`);
+    }
+    if (m > 0) dfact *= 2 * m - 1;
+    for (let l = m; l < n; ++l) {
+      let q;
+      if (l === m) q = `${dfact.toFixed(1)}`;
+      else if (l === m + 1) q = `${(2 * m + 1) * dfact}.0 * d.z`;
+      else q = `(${2 * l - 1}.0 * d.z * q${l - 1}_${m} - ${l + m - 1}.0 * q${l - 2}_${m}) / ${l - m}.0`;
+      lines.push(`  float q${l}_${m} = ${q};`);
+      const c = l * (l + 1);
+      if (m === 0) lines.push(`  float y${c} = uCoef[${c}] * q${l}_0;`);
+      else lines.push(`  float y${c + m} = uCoef[${c + m}] * q${l}_${m} * re${m}, y${c - m} = uCoef[${c - m}] * q${l}_${m} * im${m};`);
+    }
+  }
+  return lines.join("\n");
+}
+
+// The fragment shader of a mode of n bands, generated unrolled (every SH index a constant).  The
+// lobe is linear in L_in, so the three corners' L_in are interpolated texel by texel first and the
+// lobe's SH dotted with that once per channel (prtbake.glossyrender interpolates L_in the same way).
+const glossyFS = (n) => {
+  const C = n * n, K = Math.ceil(C / 4);
+  const yv = (i) => (i < C ? `y${i}` : "0.0");
+  let sum = "";
+  for (let t = 0; t < K; ++t) sum += `  vec4 Y${t} = vec4(${yv(4 * t)}, ${yv(4 * t + 1)}, ${yv(4 * t + 2)}, ${yv(4 * t + 3)});\n`;
+  for (let ch = 0; ch < 3; ++ch) {
+    const terms = [];
+    for (let t = 0; t < K; ++t) {
+      const o = ch * K + t;
+      terms.push(`dot(Y${t}, w.x * at(uLin, uLinShift, b0 + ${o}) + w.y * at(uLin, uLinShift, b1 + ${o}) + ` +
+                 `w.z * at(uLin, uLinShift, b2 + ${o}))`);
+    }
+    sum += `  spec.${"rgb"[ch]} = ${terms.join("\n    + ")};\n`;
+  }
+  return `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
 precision highp usampler2D;
-#define N ${n}
-#define C ${n * n}
-#define K ${Math.ceil((n * n) / 4)}
 uniform usampler2D uHitFace;
 uniform usampler2D uHitUV;
 uniform sampler2D uRadiance;
 uniform int uRadShift;
-uniform sampler2D uLin;        // L_in: vertex v, channel ch, texel t at index (v * 3 + ch) * K + t
+uniform sampler2D uLin;        // L_in: vertex v, channel ch, texel t at index (v * 3 + ch) * ${K} + t
 uniform int uLinShift;         // the texture's width is 2^uLinShift (shifts and masks, no division)
 uniform sampler2D uVert;       // vertex v: texel 2v the normal (xyz), 2v + 1 the specular colour F0
 uniform int uVertShift;
-uniform float uCoef[C];        // per coefficient: the lobe gain g_l times the SH constant (sqrt 2) K_l^|m|
+uniform float uCoef[${C}];     // per coefficient: the lobe gain g_l times the SH constant (sqrt 2) K_l^|m|
 uniform vec3 uForward, uRight, uUp;
 uniform float uTanHalf;
 uniform vec2 uSize;
@@ -49,36 +89,6 @@ vec3 radianceOf(uint v) {
   int i = int(v);
   return texelFetch(uRadiance, ivec2(i & ((1 << uRadShift) - 1), i >> uRadShift), 0).rgb;
 }
-float Y[4 * K];
-void evalSH(vec3 d) {
-  // Q_l^m = P_l^m / sin^m: Q_m^m = (2m-1)!!, Q_{m+1}^m = (2m+1) z Q_m^m, then the three-term recurrence
-  for (int i = C; i < 4 * K; ++i) Y[i] = 0.0;
-  float re = 1.0, im = 0.0, qmm = 1.0;
-  for (int m = 0; m < N; ++m) {
-    if (m > 0) {
-      float r2 = re * d.x - im * d.y;
-      im = re * d.y + im * d.x;
-      re = r2;
-      qmm *= float(2 * m - 1);
-    }
-    float q2 = 0.0, q1 = qmm;
-    for (int l = 0; l < N; ++l) {
-      if (l < m) continue;
-      float q;
-      if (l == m) q = qmm;
-      else if (l == m + 1) q = float(2 * m + 1) * d.z * qmm;
-      else q = (float(2 * l - 1) * d.z * q1 - float(l + m - 1) * q2) / float(l - m);
-      if (l > m) { q2 = q1; q1 = q; }
-      int c = l * (l + 1);
-      if (m == 0) {
-        Y[c] = uCoef[c] * q;
-      } else {
-        Y[c + m] = uCoef[c + m] * q * re;
-        Y[c - m] = uCoef[c - m] * q * im;
-      }
-    }
-  }
-}
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);
   uvec4 f = texelFetch(uHitFace, p, 0);
@@ -86,31 +96,70 @@ void main() {
   uvec2 uvb = texelFetch(uHitUV, p, 0).xy;
   float u = uintBitsToFloat(uvb.x), v = uintBitsToFloat(uvb.y);
   vec3 w = vec3(1.0 - u - v, u, v);
-  int vi[3] = int[3](int(f.x), int(f.y), int(f.z));
-  vec3 n = vec3(0.0), f0 = vec3(0.0);
-  for (int k = 0; k < 3; ++k) {
-    n += w[k] * at(uVert, uVertShift, 2 * vi[k]).xyz;
-    f0 += w[k] * at(uVert, uVertShift, 2 * vi[k] + 1).rgb;
-  }
-  n = normalize(n);
+  int i0 = int(f.x), i1 = int(f.y), i2 = int(f.z);
+  vec3 n = normalize(w.x * at(uVert, uVertShift, 2 * i0).xyz + w.y * at(uVert, uVertShift, 2 * i1).xyz +
+                     w.z * at(uVert, uVertShift, 2 * i2).xyz);
+  vec3 f0 = w.x * at(uVert, uVertShift, 2 * i0 + 1).rgb + w.y * at(uVert, uVertShift, 2 * i1 + 1).rgb +
+            w.z * at(uVert, uVertShift, 2 * i2 + 1).rgb;
   float x = (2.0 * gl_FragCoord.x / uSize.x - 1.0) * uTanHalf * (uSize.x / uSize.y);
   float y = (2.0 * gl_FragCoord.y / uSize.y - 1.0) * uTanHalf;
   vec3 toEye = -normalize(uForward + x * uRight + y * uUp);
   vec3 r = normalize(2.0 * dot(n, toEye) * n - toEye);
-  evalSH(normalize(uP * r));
-  vec3 spec = vec3(0.0);
-  for (int k = 0; k < 3; ++k) {
-    for (int ch = 0; ch < 3; ++ch) {
-      float s = 0.0;
-      for (int t = 0; t < K; ++t) {
-        s += dot(vec4(Y[4 * t], Y[4 * t + 1], Y[4 * t + 2], Y[4 * t + 3]), at(uLin, uLinShift, (vi[k] * 3 + ch) * K + t));
-      }
-      spec[ch] += w[k] * s;
-    }
-  }
-  vec3 diffuse = w.x * radianceOf(f.x) + w.y * radianceOf(f.y) + w.z * radianceOf(f.z);
+  vec3 d = normalize(uP * r);
+${shSource(n)}
+  int b0 = i0 * ${3 * K}, b1 = i1 * ${3 * K}, b2 = i2 * ${3 * K};
+  vec3 spec;
+${sum}  vec3 diffuse = w.x * radianceOf(f.x) + w.y * radianceOf(f.y) + w.z * radianceOf(f.z);
   outColor = vec4(display(diffuse + f0 * spec), 1.0);
 }`;
+};
+
+// The per-vertex lobe, for the frames drawn while the camera moves: the same sum at each vertex,
+// its own normal and F0, the view direction from the eye to the vertex, added to pass 1's diffuse
+// radiance and captured by transform feedback, so that the forward path (and the coarse proxy of a
+// large mesh) interpolates the whole radiance across each triangle instead of evaluating the lobe
+// per pixel.  Highlights narrower than a triangle blur there; the exact per-pixel frame follows when
+// the camera stops.
+const glossyVS = (n) => {
+  const C = n * n, K = Math.ceil(C / 4);
+  const yv = (i) => (i < C ? `y${i}` : "0.0");
+  let sum = "";
+  for (let t = 0; t < K; ++t) sum += `  vec4 Y${t} = vec4(${yv(4 * t)}, ${yv(4 * t + 1)}, ${yv(4 * t + 2)}, ${yv(4 * t + 3)});\n`;
+  for (let ch = 0; ch < 3; ++ch) {
+    const terms = [];
+    for (let t = 0; t < K; ++t) terms.push(`dot(Y${t}, at(uLin, uLinShift, b + ${ch * K + t}))`);
+    sum += `  spec.${"rgb"[ch]} = ${terms.join(" + ")};\n`;
+  }
+  return `#version 300 es
+precision highp float;
+precision highp int;
+precision highp sampler2D;
+in vec3 aPos;
+in vec4 aDiffuse;              // pass 1's radiance
+uniform sampler2D uLin;
+uniform int uLinShift;
+uniform sampler2D uVert;
+uniform int uVertShift;
+uniform float uCoef[${C}];
+uniform vec3 uEye;
+uniform mat3 uP;
+out vec4 vRadiance;
+vec4 at(sampler2D s, int sh, int i) { return texelFetch(s, ivec2(i & ((1 << sh) - 1), i >> sh), 0); }
+void main() {
+  int i = gl_VertexID;
+  vec3 n = normalize(at(uVert, uVertShift, 2 * i).xyz);
+  vec3 f0 = at(uVert, uVertShift, 2 * i + 1).rgb;
+  vec3 toEye = normalize(uEye - aPos);
+  vec3 r = normalize(2.0 * dot(n, toEye) * n - toEye);
+  vec3 d = normalize(uP * r);
+${shSource(n)}
+  int b = i * ${3 * K};
+  vec3 spec;
+${sum}  vRadiance = vec4(aDiffuse.rgb + f0 * spec, 0.0);
+  gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
+  gl_PointSize = 1.0;
+}`;
+};
 
 // (l - m)! / (l + m)! without forming either factorial
 function factorialRatio(l, m) {
@@ -153,6 +202,8 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     }
   }
   const prog = program(gl, FULL_VS, glossyFS(n));
+  const vprog = program(gl, glossyVS(n), PRT_FS, ["vRadiance"], ["aPos", "aDiffuse"]);
+  const vaos = new Map();  // the per-vertex pass's vertex array, one per (positions, diffuse) pair
   let Pcol = null;  // P column-major, for GL (set by draw from the row-major scene.P)
 
   // L_in = M L' per vertex, from the rotated light Lr ((nl^2, 3) row-major) of nl bands
@@ -206,5 +257,40 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 
-  return { setLight, draw, n_bands: n };
+  // the per-vertex lobe of the frames drawn while the camera moves: outBuf (v, 4) = diffuse (v, 4)
+  // + F0 x the lobe seen from eye (world), by transform feedback; posBuf the (v, 3) positions
+  function vertexPass({ eye, P, posBuf, diffuseBuf, outBuf, feedback }) {
+    if (Pcol === null) Pcol = new Float32Array([P[0], P[3], P[6], P[1], P[4], P[7], P[2], P[5], P[8]]);
+    gl.useProgram(vprog.p);
+    const U = vprog.u;
+    gl.activeTexture(gl.TEXTURE8);
+    gl.bindTexture(gl.TEXTURE_2D, linTex);
+    gl.uniform1i(U.uLin, 8);
+    gl.uniform1i(U.uLinShift, lshift);
+    gl.activeTexture(gl.TEXTURE9);
+    gl.bindTexture(gl.TEXTURE_2D, vertTex);
+    gl.uniform1i(U.uVert, 9);
+    gl.uniform1i(U.uVertShift, vshift);
+    gl.uniform1fv(U.uCoef, coef);
+    gl.uniform3fv(U.uEye, eye);
+    gl.uniformMatrix3fv(U.uP, false, Pcol);
+    const key = diffuseBuf;
+    if (!vaos.has(key)) {
+      const a = gl.createVertexArray();
+      gl.bindVertexArray(a);
+      gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+      gl.enableVertexAttribArray(0);
+      gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+      gl.bindBuffer(gl.ARRAY_BUFFER, diffuseBuf);
+      gl.enableVertexAttribArray(1);
+      gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 16, 0);
+      gl.bindVertexArray(null);
+      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      vaos.set(key, a);
+    }
+    gl.bindVertexArray(vaos.get(key));
+    capturePoints(gl, feedback, outBuf, nv);
+  }
+
+  return { setLight, draw, vertexPass, n_bands: n };
 }

@@ -34,7 +34,26 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
                                  vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
-               lastPath: null, frames: 0, times: [], drawMs: [] };
+               lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
+  // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
+  // wall time is the GPU work it queued (SwiftShader runs it on the CPU); off, nothing is waited for
+  // gl.finish() returns before Chromium's GPU process has run the work; reading one pixel back
+  // waits for every command queued before it
+  const syncPixel = new Uint8Array(4);
+  function syncGPU() {
+    const fb = gl.getParameter(gl.FRAMEBUFFER_BINDING);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, syncPixel);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+  }
+  function stage(name, fn) {
+    if (rs.prof === null) return fn();
+    const t0 = performance.now();
+    const out = fn();
+    syncGPU();
+    rs.prof[name] = (rs.prof[name] || 0) + performance.now() - t0;
+    return out;
+  }
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
 
   // -- geometry --------------------------------------------------------------------------------
@@ -86,13 +105,14 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   const posBuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
   gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
-  function meshVertexArray(faces) {  // positions and the radiance as attributes, indexed by faces
+  // positions and the radiance (radianceBuf, or a glossy mode's diffuse + lobe) as attributes, indexed by faces
+  function meshVertexArray(faces, radiance = radianceBuf) {
     const a = gl.createVertexArray();
     gl.bindVertexArray(a);
     gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
     gl.enableVertexAttribArray(0);
     gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
-    gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.bindBuffer(gl.ARRAY_BUFFER, radiance);
     gl.enableVertexAttribArray(1);
     gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
     if (texturing) texturing.bindAttributes();
@@ -204,6 +224,17 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
 
   // a glossy mode's specular pass (glossy.js); null for the others
   const glossy = modes.map((m, i) => (m.glossy ? createGlossy({ gl, nv, mode: m, buf: glossyBufs[i], maxTex }) : null));
+  // while the camera moves a glossy mode is drawn forward from the per-vertex lobe (glossy.js
+  // vertexPass) written here, through these vertex arrays (the mesh and the coarse proxy)
+  let glossyBuf = null, glossyMeshVao = null, glossyProxyVao = null;
+  if (glossy.some((g) => g !== null)) {
+    glossyBuf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, glossyBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, nv * 16, gl.DYNAMIC_COPY);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    glossyMeshVao = meshVertexArray(indices, glossyBuf);
+    glossyProxyVao = proxy ? meshVertexArray(proxy.faces, glossyBuf) : null;
+  }
 
   // -- lighting ---------------------------------------------------------------------------------
   const nl = light.n_bands;
@@ -263,13 +294,15 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     gl.bindVertexArray(m.vao);
     const withLights = vismap !== null && vismap.isOn();
-    capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, nv);
-    if (withLights) vismap.run(rs.R, shBuf, radianceBuf);
-    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
-    gl.activeTexture(gl.TEXTURE5);
-    gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
-    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
+    stage("PRT pass", () => capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, nv));
+    if (withLights) stage("sun pass", () => vismap.run(rs.R, shBuf, radianceBuf));
+    stage("radiance copy", () => {
+      gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
+      gl.activeTexture(gl.TEXTURE5);
+      gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
+      gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
+    });
     rs.radianceDirty = false;
   }
 
@@ -292,16 +325,20 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   function draw() {
     const t0 = performance.now();
     resize();
-    if (st.lightDirty) updateLight();
+    if (st.lightDirty) stage("light (JS)", updateLight);
     if (rs.radianceDirty) radiancePass();
     const w = canvas.width, h = canvas.height;
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    // a glossy mode draws its moving-camera frames from a half-resolution hit buffer (st.lod)
+    // a glossy mode draws its moving-camera frames forward with the per-vertex lobe (st.lodMesh:
+    // the coarse shading, and the proxy of a large mesh) or else from a half-resolution hit buffer
+    // (st.lod alone): the lobe per pixel at a quarter of the pixels
     const gpass = glossy[st.mode];
     const textured = texturing !== null && modes[st.mode].textured === true;
-    const gHalf = gpass !== null && st.forcePath === null && st.lod && performance.now() < st.movingUntil;
+    const gMoving = gpass !== null && st.forcePath === null && performance.now() < st.movingUntil;
+    const gVertex = gMoving && st.lodMesh;
+    const gHalf = gMoving && st.lod && !gVertex;
     const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
     ensureHitTarget(hw, hh);
     const cull = cullNow();
@@ -310,9 +347,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
     // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
-    const path = gpass ? "deferred" : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+    const path = gpass ? (gVertex ? "forward" : "deferred") : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
       (rs.hitKey === camKey || !moved ? "deferred" : "forward");
-    if (path === "deferred" && rs.hitKey !== camKey) {
+    if (path === "deferred" && rs.hitKey !== camKey) stage("hit buffer", () => {
       gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
       gl.viewport(0, 0, hw, hh);
       gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
@@ -330,11 +367,11 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.disable(gl.DEPTH_TEST);
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       rs.hitKey = camKey;
-    }
+    });
     // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
     const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
-    const lod = gpass ? gHalf : moving && st.lod;
-    const coarse = !gpass && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
+    const lod = gpass && !gVertex ? gHalf : moving && st.lod;
+    const coarse = (!gpass || gVertex) && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
     rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : `${path}${lod ? "-half" : ""}`;
     // M = R^T P (column-major for GL) for the background
@@ -376,8 +413,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     if (path === "deferred" && gpass) {
       gl.disable(gl.DEPTH_TEST);
-      fullScreen(1);  // the background everywhere, then the mesh pixels over it
-      gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift });
+      stage("background", () => fullScreen(1));  // the background everywhere, then the mesh pixels over it
+      stage("glossy lobe", () => gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift }));
       if (lod) {
         gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
         gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
@@ -386,8 +423,13 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       }
     } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
-      fullScreen(0);
-    } else {
+      stage("resolve", () => fullScreen(0));
+    } else stage("forward", () => {
+      if (gVertex) {
+        stage("glossy vertex lobe", () => gpass.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf,
+                                                             outBuf: glossyBuf, feedback }));
+        gl.viewport(0, 0, rw, rh);
+      }
       gl.clearColor(0, 0, 0, 1);
       gl.clearDepth(1);
       gl.depthMask(true);
@@ -400,7 +442,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniform1f(meshProg.u.uScale, scaleExp);
       gl.uniform1i(meshProg.u.uTonemap, tm);
       if (texturing) texturing.setUniforms(meshProg, textured, false);
-      gl.bindVertexArray(coarse ? proxyVao : meshVao);
+      gl.bindVertexArray(gVertex ? (coarse ? glossyProxyVao : glossyMeshVao) : coarse ? proxyVao : meshVao);
       gl.drawElements(gl.TRIANGLES, coarse ? proxy.faces.length : nf * 3, gl.UNSIGNED_INT, 0);
       gl.disable(gl.CULL_FACE);
       if (st.background) {
@@ -416,9 +458,11 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
         gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
         gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       }
-    }
+    });
     gl.bindVertexArray(null);
+    if (rs.prof !== null) syncGPU();
     const t1 = performance.now();
+    if (rs.prof !== null) { rs.prof.frames += 1; rs.prof["draw total"] = (rs.prof["draw total"] || 0) + t1 - t0; }
     rs.frames += 1;
     rs.times.push(t1);
     rs.drawMs.push(t1 - t0);
@@ -448,6 +492,21 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     return Array.from(out.filter((_, i) => i % 4 !== 3));
   }
 
+  // a glossy mode's per-vertex diffuse + lobe as seen from the current eye (the radiance its
+  // moving-camera frames interpolate), (v, 3) flat; null for another mode
+  function glossyVertexRadiance() {
+    const g = glossy[st.mode];
+    if (!g) return null;
+    if (st.lightDirty) updateLight();
+    if (rs.radianceDirty) radiancePass();
+    g.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf, outBuf: glossyBuf, feedback });
+    const out = new Float32Array(nv * 4);
+    gl.bindBuffer(gl.ARRAY_BUFFER, glossyBuf);
+    gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return Array.from(out.filter((_, i) => i % 4 !== 3));
+  }
+
   // the rotated SH-frame light D(R) L, (nl^2, 3) flat, brought up to date first
   function lightCoefficients() { if (st.lightDirty) updateLight(); return Array.from(rs.Rotated); }
 
@@ -457,13 +516,23 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
              maxTextureSize: maxTex };
   }
 
+  // setProfile(true) starts a per-stage profile (each stage then waits for the GPU: slower frames),
+  // false stops it; profile() is the mean ms a frame of each stage since it started
+  function setProfile(on) { rs.prof = on ? { frames: 0 } : null; }
+  function profile() {
+    if (rs.prof === null) return null;
+    const n = Math.max(rs.prof.frames, 1), out = { frames: rs.prof.frames };
+    for (const [k, v] of Object.entries(rs.prof)) if (k !== "frames") out[k] = v / n;
+    return out;
+  }
+
   return {
-    nv, nf, nl, modes, proxy, maxTex, vismap,
+    nv, nf, nl, modes, proxy, maxTex, vismap, setProfile, profile,
     draw,                           // one frame now; returns whether back faces were culled
     finish: () => gl.finish(),
     snapshot: () => canvas.toDataURL("image/png"),  // the last frame drawn (in the same task)
     cull: cullNow,
     lastPath: () => rs.lastPath,
-    frameStats, vertexRadiance, lightCoefficients, glInfo,
+    frameStats, vertexRadiance, glossyVertexRadiance, lightCoefficients, glInfo,
   };
 }
