@@ -269,14 +269,15 @@ def run(args) -> int:
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
-                    cases = [("light turning", "light", None, True), ("camera orbiting", "camera", None, True),
-                             ("orbit, full res", "camera", None, False)]
+                    cases = [("light turning", "light", None, True), ("light, full res", "light", None, False),
+                             ("camera orbiting", "camera", None, True), ("orbit, full res", "camera", None, False)]
                     if path == default:
-                        cases[2:2] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
+                        cases[3:3] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
                                       ("orbit, coarse", "camera", None, {"half": False, "mesh": True})]
                         cases.append(("orbit full + cull", "camera", True, False))
                     if lights:
-                        cases.insert(1, ("light + sun turning", "light", None, True))
+                        cases[1:1] = [("light + sun turning", "light", None, True),
+                                      ("light + sun, full res", "light", None, False)]
                     if wanted is not None:
                         cases = [c for c in cases if c[0] in wanted]
                     for case, spin, cull, lod in cases:
@@ -284,7 +285,7 @@ def run(args) -> int:
                                               "window.prtbakeView.setLod(arguments[1])", cull, lod)
                         if lights:
                             driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
-                                                  case == "light + sun turning")
+                                                  case.startswith("light + sun"))
                         results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
                     driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
                     if tf.textured:
@@ -299,22 +300,22 @@ def run(args) -> int:
                                                   "window.prtbakeView.setLod(arguments[1])", cull, lod)
                             if lights:
                                 driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
-                                                      case == "light + sun turning")
+                                                      case.startswith("light + sun"))
                             profiles[case] = _profile(driver, args.seconds, spin)
                         driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
-            print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
+            print(f"{'case':21s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
                 fps = [x[0] for x in v]
                 med = statistics.median(fps)
                 cpu = statistics.median(x[1] for x in v)
-                print(f"{case:18s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
+                print(f"{case:21s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
                       f"{cpu:12.1f}")
             if profiles:
                 print(f"profile ({default} path, each stage waited for; ms a frame, mean over {args.seconds:g} s):")
                 for case, prof in profiles.items():
                     stages = ", ".join(f"{k} {v:.1f}" for k, v in prof.items() if k != "frames")
-                    print(f"  {case:18s} {prof['frames']:4d} frames: {stages}")
+                    print(f"  {case:21s} {prof['frames']:4d} frames: {stages}")
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"CPU ms/frame: user + system time of every browser process per frame drawn "
                   f"({os.cpu_count()} cores, load average {load:.1f} at the end)")

@@ -52,17 +52,19 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
       st.forcePath = p; invalidate();
     },
     renderPath: () => renderer.lastPath(),
-    // true / false: both levels of detail of a moving camera; {half, mesh}: either one
+    // true / false: every level of detail (a moving camera's half resolution and coarse mesh, a
+    // dragged light's half resolution); {half, mesh, light}: any of them
     setLod(on) {
       if (on !== null && typeof on === "object") {
         if ("half" in on) st.lod = Boolean(on.half);
         if ("mesh" in on) st.lodMesh = Boolean(on.mesh);
+        if ("light" in on) st.lodLight = Boolean(on.light);
       } else {
-        st.lod = st.lodMesh = Boolean(on);
+        st.lod = st.lodMesh = st.lodLight = Boolean(on);
       }
       syncUI(); invalidate();
     },
-    getLod: () => ({ half: st.lod, mesh: st.lodMesh,
+    getLod: () => ({ half: st.lod, mesh: st.lodMesh, light: st.lodLight,
                      proxy: proxy && { triangles: proxy.triangles, clusters: proxy.clusters, grid: proxy.grid, ms: proxy.ms } }),
     proxyFaces: () => (proxy ? Array.from(proxy.faces) : null),
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },

@@ -62,6 +62,16 @@ export function createLoop({ st, renderer, panel }) {
     settleTimer = setTimeout(() => invalidate(), 160);
   }
 
+  // While the light is dragged (or spun), with the camera still, frames may be drawn from a
+  // half-resolution hit buffer (st.lodLight); 150 ms after the last turn one exact frame follows.
+  // A rotation set through the hook (setProbeRotation) is always exact.
+  let lightTimer = null;
+  function lightMoving() {
+    st.lightMovingUntil = performance.now() + 150;
+    clearTimeout(lightTimer);
+    lightTimer = setTimeout(() => invalidate(), 160);
+  }
+
   function orbit(yawDeg, pitchDeg) {
     st.cam.eye = orbitEye(st.cam, yawDeg, pitchDeg);
     cameraMoving();
@@ -78,13 +88,14 @@ export function createLoop({ st, renderer, panel }) {
       } else {
         st.rot[0] = (st.rot[0] + deg) % 360;
         st.lightDirty = true;
+        lightMoving();
         panel.syncUI();
       }
     }
     if (st.dirty || st.lightDirty || st.continuous || st.spin) draw();
     if (st.continuous || st.spin) schedule();
   }
-  return { draw, schedule, invalidate, cameraMoving, orbit };
+  return { draw, schedule, invalidate, cameraMoving, lightMoving, orbit };
 }
 
 // The listeners: the panel's inputs call the hook `api`; the canvas's drags turn the light (0.5° a
@@ -99,7 +110,7 @@ export function bindControls({ doc, win, canvas, st, scene, cam0, loop, panel, a
   $("mode").addEventListener("change", (e) => { st.mode = Number(e.target.value); invalidate(true); syncUI(); });
   $("background").addEventListener("change", (e) => { api.setBackground(e.target.checked); });
   $("cull").addEventListener("change", (e) => { api.setCull(e.target.checked); });
-  $("lod").addEventListener("change", (e) => { api.setLod({ half: e.target.checked }); });
+  $("lod").addEventListener("change", (e) => { api.setLod({ half: e.target.checked, light: e.target.checked }); });
   $("lod-mesh").addEventListener("change", (e) => { api.setLod({ mesh: e.target.checked }); });
   $("spin").addEventListener("change", (e) => { api.setSpin(e.target.checked); });
   $("reset").addEventListener("click", () => {
@@ -123,6 +134,7 @@ export function bindControls({ doc, win, canvas, st, scene, cam0, loop, panel, a
     } else {
       st.rot[0] += dx * 0.5;
       st.rot[1] += dy * 0.5;
+      loop.lightMoving();
       invalidate(true); syncUI();
     }
   });

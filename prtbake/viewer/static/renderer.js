@@ -33,7 +33,7 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null.
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
                                  vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
-  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
+  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, 
                lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
   // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
   // wall time is the GPU work it queued (SwiftShader runs it on the CPU); off, nothing is waited for
@@ -145,27 +145,28 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the half-resolution buffer is incomplete (status ${status})`);
     lodSize = [w, h];
   }
-  // pass 2's target: the hit textures and a depth buffer, the canvas's size
-  const hitFbo = gl.createFramebuffer();
-  const hitDepth = gl.createRenderbuffer();
-  let hitFace = null, hitUV = null, hitSize = [0, 0];
-  function ensureHitTarget(w, h) {
-    if (hitSize[0] === w && hitSize[1] === h) return;
-    if (hitFace) { gl.deleteTexture(hitFace); gl.deleteTexture(hitUV); }
-    hitFace = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
-    hitUV = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
-    gl.bindRenderbuffer(gl.RENDERBUFFER, hitDepth);
+  // pass 2's targets: the hit textures and a depth buffer, one at the canvas's size and one at half
+  // of it (the frames drawn while the light is dragged, and a glossy mode's while the camera moves);
+  // each keeps the camera it was drawn for (key), so switching between them redraws neither
+  const hitFull = { fbo: gl.createFramebuffer(), depth: gl.createRenderbuffer(), face: null, uv: null, size: [0, 0], key: null };
+  const hitHalf = { fbo: gl.createFramebuffer(), depth: gl.createRenderbuffer(), face: null, uv: null, size: [0, 0], key: null };
+  function ensureHitTarget(ht, w, h) {
+    if (ht.size[0] === w && ht.size[1] === h) return;
+    if (ht.face) { gl.deleteTexture(ht.face); gl.deleteTexture(ht.uv); }
+    ht.face = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    ht.uv = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, ht.depth);
     gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, hitFace, 0);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, hitUV, 0);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, ht.face, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, ht.uv, 0);
     gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
-    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, hitDepth);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, ht.depth);
     const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the hit buffer is incomplete (status ${status})`);
-    hitSize = [w, h];
-    rs.hitKey = null;
+    ht.size = [w, h];
+    ht.key = null;
   }
   const prtProg = program(gl, PRT_VS, PRT_FS, ["vRadiance"]);
   const prtVao = gl.createVertexArray();  // no attributes: the vertex is gl_VertexID
@@ -331,26 +332,34 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    // a glossy mode draws its moving-camera frames forward with the per-vertex lobe (st.lodMesh:
-    // the coarse shading, and the proxy of a large mesh) or else from a half-resolution hit buffer
-    // (st.lod alone): the lobe per pixel at a quarter of the pixels
+    // While the camera moves, frames are drawn forward (at half resolution and with the coarse
+    // proxy, st.lod and st.lodMesh); while the light is dragged (camera still), from a half-resolution
+    // hit buffer (st.lodLight), the per-pixel resolve being most of such a frame.  A glossy mode,
+    // while either moves, is drawn forward with the per-vertex lobe (st.lodMesh) or else from the
+    // half-resolution hit buffer (st.lod alone): the lobe per pixel at a quarter of the pixels.  The
+    // exact frame follows 150 ms after the last move.
+    const now = performance.now();
+    const camMoving = st.forcePath === null && now < st.movingUntil;
+    const lightMoving = st.forcePath === null && st.lodLight && now < st.lightMovingUntil;
     const gpass = glossy[st.mode];
     const textured = texturing !== null && modes[st.mode].textured === true;
-    const gMoving = gpass !== null && st.forcePath === null && performance.now() < st.movingUntil;
+    const gMoving = gpass !== null && (camMoving || lightMoving);
     const gVertex = gMoving && st.lodMesh;
     const gHalf = gMoving && st.lod && !gVertex;
-    const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
-    ensureHitTarget(hw, hh);
+    const dHalf = gpass === null && lightMoving && !camMoving;
+    const ht = gHalf || dHalf ? hitHalf : hitFull;
+    const hw = ht === hitHalf ? Math.ceil(w / 2) : w, hh = ht === hitHalf ? Math.ceil(h / 2) : h;
+    ensureHitTarget(ht, hw, hh);
     const cull = cullNow();
     const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
     const moved = camKey !== rs.camKey;
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
-    // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
+    // a glossy mode is deferred unless it moves: its lobe is evaluated per pixel from the hit buffer
     const path = gpass ? (gVertex ? "forward" : "deferred") : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
-      (rs.hitKey === camKey || !moved ? "deferred" : "forward");
-    if (path === "deferred" && rs.hitKey !== camKey) stage("hit buffer", () => {
-      gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+      (ht.key === camKey || !moved ? "deferred" : "forward");
+    if (path === "deferred" && ht.key !== camKey) stage("hit buffer", () => {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
       gl.viewport(0, 0, hw, hh);
       gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
       gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
@@ -366,11 +375,17 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.disable(gl.CULL_FACE);
       gl.disable(gl.DEPTH_TEST);
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-      rs.hitKey = camKey;
+      ht.key = camKey;
     });
+    if (path === "deferred") {  // the resolve and the glossy pass read the target drawn for this frame
+      gl.activeTexture(gl.TEXTURE3);
+      gl.bindTexture(gl.TEXTURE_2D, ht.face);
+      gl.activeTexture(gl.TEXTURE4);
+      gl.bindTexture(gl.TEXTURE_2D, ht.uv);
+    }
     // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
-    const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
-    const lod = gpass && !gVertex ? gHalf : moving && st.lod;
+    const moving = path === "forward" && (camMoving || (gVertex && lightMoving));
+    const lod = path === "deferred" ? gHalf || dHalf : moving && st.lod;
     const coarse = (!gpass || gVertex) && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
     rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : `${path}${lod ? "-half" : ""}`;
@@ -424,6 +439,12 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
       stage("resolve", () => fullScreen(0));
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
     } else stage("forward", () => {
       if (gVertex) {
         stage("glossy vertex lobe", () => gpass.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf,

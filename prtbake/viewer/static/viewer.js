@@ -76,14 +76,16 @@ async function main() {
   // The view state, shared by the modules that are handed it: what the hook and the controls set
   // (the light rotation in degrees, exposure, tone map, mode index, background, camera, fixed
   // canvas size, continuous redraw, culling null | bool, forced render path, the two levels of
-  // detail, spin and its last time stamp), until when the camera counts as moving, and the flags
+  // detail, and half resolution while the light is dragged, spin and its last time stamp), until when
+  // the camera and the light count as moving, and the flags
   // of a frame due (dirty) and of a light to rotate again (lightDirty), both cleared by the
   // renderer.
   const cam0 = copyCamera(scene.camera);
   const st = {
     rot: scene.rotation.slice(), exposure: scene.exposure, tonemap: scene.tonemap, mode: 0, background: true,
     cam: copyCamera(cam0), fixedSize: null, continuous: false, cullSetting: null, forcePath: null,
-    lod: true, lodMesh: true, movingUntil: 0, spin: false, lastSpin: null, lightDirty: true, dirty: true,
+    lod: true, lodMesh: true, lodLight: true, movingUntil: 0, lightMovingUntil: 0, spin: false, lastSpin: null,
+    lightDirty: true, dirty: true,
   };
   const sizeParam = url.searchParams.get("size");
   if (sizeParam && /^\d+x\d+$/.test(sizeParam)) st.fixedSize = sizeParam.split("x").map(Number);
