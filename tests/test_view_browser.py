@@ -518,7 +518,8 @@ def test_a_small_mesh_gets_no_proxy(bakes, page):
 
     with ViewerServer(bakes["shadowed"], str(SKY)) as server:
         d = page(server)
-        assert d.execute_script("return window.prtbakeView.getLod()") == {"half": True, "mesh": True, "proxy": None}
+        assert d.execute_script("return window.prtbakeView.getLod()") == {"half": True, "mesh": True, "light": True,
+                                                                            "proxy": None}
         assert d.execute_script("return window.prtbakeView.proxyFaces()") is None
         assert not d.find_element(By.ID, "lod-mesh-row").is_displayed()
         with pytest.raises(Exception, match="no coarse proxy"):
@@ -529,8 +530,13 @@ def test_a_small_mesh_gets_no_proxy(bakes, page):
         d.execute_script("window.prtbakeView.setSpin(false)")
 
 
-def test_compact_lights_through_the_visibility_maps(page):
+@pytest.mark.parametrize("radius2, form", [(0.05, "unrolled"), (0.25, "loop")])
+def test_compact_lights_through_the_visibility_maps(page, radius2, form):
     """Compact lights (scene.json "lights") are added per vertex through the visibility maps on the GPU.
+
+    Both forms of the shader: the cells and weights as uniforms in unrolled code (a point light's 4
+    cells and a 0.05 rad disk's 2 points x 4 fit the uniform slots), and read from the cell texture
+    in loops (a 0.25 rad disk covers 36 points at 24², past the slots).
 
     The reference is Python's: the SH residual relit (:func:`relight`) plus, per light,
     (ρ/π) E max(0, n·R s) V(R s, a) with V from :meth:`prtbake.visibility.VisibilityMaps.lookup`
@@ -549,7 +555,7 @@ def test_compact_lights_through_the_visibility_maps(page):
     s1 = P @ (np.array([0.4, 1.0, 0.3]) / np.linalg.norm([0.4, 1.0, 0.3]))
     s2 = P @ (np.array([-0.7, 0.6, 0.2]) / np.linalg.norm([-0.7, 0.6, 0.2]))
     lights = [{"direction": s1.tolist(), "radius": 0.0, "irradiance": [2.0, 1.8, 1.5]},
-              {"direction": s2.tolist(), "radius": 0.05, "irradiance": [0.5, 0.6, 0.7]}]
+              {"direction": s2.tolist(), "radius": radius2, "irradiance": [0.5, 0.6, 0.7]}]
     residual = np.asarray(lighting.coeffs) * 0.5
     n_sh = tf.normals @ P.T
     rho_pi = tf.albedo.astype(np.float64) / np.pi
@@ -573,14 +579,14 @@ def test_compact_lights_through_the_visibility_maps(page):
                 ref += term
             err = float(np.abs(got - ref)[keep].max() / np.abs(ref).max())
             print(f"rotation {rot}: max |GPU - reference| = {err:.2e} of max |B| on {keep.sum()} vertices")
-            assert keep.sum() > 0.8 * len(ref)
+            assert keep.sum() > (0.8 if radius2 < 0.1 else 0.5) * len(ref)
             assert err <= VIEWER_RADIANCE_RTOL, (rot, err)
             # the point light casts a shadow: lit vertices with and without it
             lit = n_sh @ (R @ s1) > 0.2
             v1 = tf.visibility.lookup(R @ s1, 0.0)[lit]
             assert (v1 == 0).any() and (v1 == 1).any()
         state = d.execute_script("return window.prtbakeView.compactLights()")
-        assert state["on"] and state["res"] == 24 and state["lights"][0]["cells"] <= 4
+        assert state["on"] and state["res"] == 24 and state["lights"][0]["cells"] <= 4 and state["form"] == form
         np.testing.assert_allclose(state["lights"][0]["now"], R @ s1, atol=1e-12)
         d.execute_script("window.prtbakeView.setCompactLights(false)")
         off = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))

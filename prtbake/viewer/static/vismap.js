@@ -42,9 +42,15 @@ function wrapCell(iu, iv, res) {
   return [iu, iv];
 }
 
-function diskPoints(s, radius, res) {
+// how many sunflower points cover a disk of that radius (prtbake.visibility: one per cell's area,
+// 1 for a disk smaller than a cell, at most MAX_DISK_POINTS); the direction does not change it
+export function diskPointCount(radius, res) {
   const spacing = Math.sqrt(4 * Math.PI) / res;
-  const k = Math.min(MAX_DISK_POINTS, Math.max(1, Math.ceil(Math.PI * (2 * radius / spacing) ** 2)));
+  return Math.min(MAX_DISK_POINTS, Math.max(1, Math.ceil(Math.PI * (2 * radius / spacing) ** 2)));
+}
+
+function diskPoints(s, radius, res) {
+  const k = diskPointCount(radius, res);
   if (k === 1) return [s];
   const a = Math.abs(s[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0];
   const cross = (p, q) => [p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]];
@@ -90,7 +96,13 @@ export function cellWeights(res, s, radius) {
 
 // -- the pass --------------------------------------------------------------------------------
 // Transform feedback, one run per vertex: pass 1's radiance in (aSH), the lights added, out again.
-export const VISMAP_VS = `#version 300 es
+// Two forms of one sum: where every light's cells fit in UNIFORM_SLOTS (a sun smaller than a cell
+// has at most 4, the bilinear footprint of its one point), the cells and weights are uniforms and
+// the loops are unrolled with constant bounds (vismapUniformSource); larger disks read them from
+// the cell texture in loops (VISMAP_VS).  Software WebGL runs the first several times faster: no
+// texture fetch per cell for the weights, no dynamically indexed uniform arrays.
+export const UNIFORM_SLOTS = 64;
+const VISMAP_HEAD = `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
@@ -101,9 +113,6 @@ in vec4 aRho;                  // albedo / pi (rgb), 0
 uniform usampler2D uVis;       // RGBA32UI: vertex i's map in texels i*uTexels .. i*uTexels + uTexels - 1
 uniform int uVisWidth;
 uniform int uTexels;
-uniform sampler2D uCells;      // RGBA32F, row k: light k's (cell, weight) pairs
-uniform int uLights;
-uniform int uCount[${MAX_LIGHTS}];
 uniform vec3 uDir[${MAX_LIGHTS}];     // R s_k, SH frame
 uniform float uRadius[${MAX_LIGHTS}];
 uniform vec3 uE[${MAX_LIGHTS}];
@@ -137,6 +146,17 @@ float diskAbove(float c, float a) {
   float x = clamp((PI / 2.0 - acos(c)) / a, -1.0, 1.0);
   return 1.0 - (acos(x) - x * sqrt(1.0 - x * x)) / PI;
 }
+`;
+
+const VISMAP_TAIL = `  vRadiance = vec4(b, 0.0);
+  gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
+  gl_PointSize = 1.0;
+}`;
+
+export const VISMAP_VS = `${VISMAP_HEAD}
+uniform sampler2D uCells;      // RGBA32F, row k: light k's (cell, weight) pairs
+uniform int uLights;
+uniform int uCount[${MAX_LIGHTS}];
 void main() {
   vec3 b = aSH.rgb;
   int base = gl_VertexID * uTexels;
@@ -152,10 +172,33 @@ void main() {
     v = min(1.0, v / max(diskAbove(c, uRadius[k]), 1e-12));
     b += aRho.rgb * uE[k] * (shade * v);
   }
-  vRadiance = vec4(b, 0.0);
-  gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
-  gl_PointSize = 1.0;
-}`;
+${VISMAP_TAIL}`;
+
+// The unrolled form for lights whose slot counts (4 x their disk points) are `slots`, in all at
+// most UNIFORM_SLOTS: slot j holds cell uCellU[j >> 2][j & 3] with weight uWeightU[j >> 2][j & 3]
+// (unused slots weight 0, so they add nothing); the same terms in the same order as VISMAP_VS.
+export function vismapUniformSource(slots) {
+  const total = slots.reduce((a, b) => a + b, 0);
+  const nvec = Math.max(1, Math.ceil(total / 4));
+  let body = "", j = 0;
+  slots.forEach((n, k) => {
+    body += `  {\n    float c = dot(aNormal.xyz, uDir[${k}]);\n    float shade = diskCosine(c, uRadius[${k}]);\n` +
+            "    if (shade > 0.0) {\n      float v = 0.0;\n";
+    for (let m = 0; m < n; ++m, ++j) {
+      const comp = "xyzw"[j & 3];
+      body += `      v += uWeightU[${j >> 2}].${comp} * bitOf(base, int(uCellU[${j >> 2}].${comp}));\n`;
+    }
+    body += `      v = min(1.0, v / max(diskAbove(c, uRadius[${k}]), 1e-12));\n` +
+            `      b += aRho.rgb * uE[${k}] * (shade * v);\n    }\n  }\n`;
+  });
+  return `${VISMAP_HEAD}
+uniform vec4 uCellU[${nvec}];
+uniform vec4 uWeightU[${nvec}];
+void main() {
+  vec3 b = aSH.rgb;
+  int base = gl_VertexID * uTexels;
+${body}${VISMAP_TAIL}`;
+}
 
 const VISMAP_FS = `#version 300 es
 precision highp float;
@@ -180,7 +223,13 @@ export function createVismapPass(gl, scene, buf, feedback) {
   const visTex = floatTexture(gl, 6, gl.RGBA32UI, gl.RGBA_INTEGER, width, height, words, gl.UNSIGNED_INT);
   const cellData = new Float32Array(MAX_CELLS * MAX_LIGHTS * 4);
   const cellTex = floatTexture(gl, 7, gl.RGBA32F, gl.RGBA, MAX_CELLS, MAX_LIGHTS, cellData);
-  const prog = program(gl, VISMAP_VS, VISMAP_FS, ["vRadiance"], ["aSH", "aNormal", "aRho"]);
+  const slots = lights.map((li) => 4 * diskPointCount(li.radius, res));
+  const unrolled = slots.reduce((a, b) => a + b, 0) <= UNIFORM_SLOTS;
+  const prog = program(gl, unrolled ? vismapUniformSource(slots) : VISMAP_VS, VISMAP_FS, ["vRadiance"],
+                       ["aSH", "aNormal", "aRho"]);
+  const slotStart = slots.map((_, k) => slots.slice(0, k).reduce((a, b) => a + b, 0));
+  const nvec = Math.max(1, Math.ceil(slots.reduce((a, b) => a + b, 0) / 4));
+  const cellU = new Float32Array(4 * nvec), weightU = new Float32Array(4 * nvec);
   const attrBuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, attrBuf);
   gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(buf, 0, nv * 8), gl.STATIC_DRAW);
@@ -213,14 +262,19 @@ export function createVismapPass(gl, scene, buf, feedback) {
       return d.map((x) => x / n);
     });
     cellData.fill(0);
+    cellU.fill(0);
+    weightU.fill(0);
     const counts = out.map((d, k) => {
       const [cells, weights] = cellWeights(res, d, lights[k].radius);
       cells.forEach((c, m) => { cellData[(k * MAX_CELLS + m) * 4] = c; cellData[(k * MAX_CELLS + m) * 4 + 1] = weights[m]; });
+      if (unrolled) cells.forEach((c, m) => { cellU[slotStart[k] + m] = c; weightU[slotStart[k] + m] = weights[m]; });
       return cells.length;
     });
-    gl.activeTexture(gl.TEXTURE7);
-    gl.bindTexture(gl.TEXTURE_2D, cellTex);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, MAX_CELLS, MAX_LIGHTS, gl.RGBA, gl.FLOAT, cellData);
+    if (!unrolled) {
+      gl.activeTexture(gl.TEXTURE7);
+      gl.bindTexture(gl.TEXTURE_2D, cellTex);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, MAX_CELLS, MAX_LIGHTS, gl.RGBA, gl.FLOAT, cellData);
+    }
     state.last = { directions: out, counts };
     return state.last;
   }
@@ -235,9 +289,14 @@ export function createVismapPass(gl, scene, buf, feedback) {
     gl.uniform1i(U.uCells, 7);
     gl.uniform1i(U.uVisWidth, width);
     gl.uniform1i(U.uTexels, T);
-    gl.uniform1i(U.uLights, state.on ? lights.length : 0);
     const pad = (a, n, w) => { const o = new Float32Array(n * w); a.forEach((x, i) => o.set(x, i * w)); return o; };
-    gl.uniform1iv(U.uCount, Int32Array.from({ length: MAX_LIGHTS }, (_, k) => counts[k] || 0));
+    if (unrolled) {
+      gl.uniform4fv(U.uCellU, cellU);
+      gl.uniform4fv(U.uWeightU, weightU);
+    } else {
+      gl.uniform1i(U.uLights, state.on ? lights.length : 0);
+      gl.uniform1iv(U.uCount, Int32Array.from({ length: MAX_LIGHTS }, (_, k) => counts[k] || 0));
+    }
     gl.uniform3fv(U.uDir, pad(directions, MAX_LIGHTS, 3));
     gl.uniform1fv(U.uRadius, Float32Array.from({ length: MAX_LIGHTS }, (_, k) => (lights[k] ? lights[k].radius : 0)));
     gl.uniform3fv(U.uE, pad(lights.map((li) => li.irradiance), MAX_LIGHTS, 3));
@@ -246,7 +305,7 @@ export function createVismapPass(gl, scene, buf, feedback) {
   }
 
   return {
-    lights, res, run,
+    lights, res, run, unrolled,
     setOn(on) { state.on = Boolean(on); },
     isOn: () => state.on,
     lastLights: () => state.last,
