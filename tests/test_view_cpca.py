@@ -19,7 +19,8 @@ from prtbake.scenes import resolve_probe
 from prtbake.transfer import load_transfer
 from prtbake.viewer.server import ViewerServer
 
-from test_view_browser import SKY, _await_ready
+from test_view_browser import SKY, _await_ready, _snapshot
+from tolerances import VIEWER_PATHS_8BIT
 
 pytestmark = pytest.mark.slow
 
@@ -71,3 +72,36 @@ def test_page_relights_the_compressed_form(compressed, browser):
                 excess = float((np.abs(got - ref) / bound).max())
                 print(f"{name} {bits}-bit, rotation {rot}: max |GPU - relight| / bound = {excess:.3f}")
                 assert excess <= 1.0, (name, bits, rot, excess)
+
+
+def test_still_camera_relights_only_the_vertices_it_sees(compressed, browser):
+    """From a still camera the page relights only the vertices its hit buffer names (the subset, renumbered):
+    the frame equals the forward path's, which relights every vertex, and turning the light keeps it so."""
+    lighting = resolve_probe(str(SKY), n_bands=4, up="y")
+    path = compressed[("coloured", 8)]
+    n = len(load_transfer(path).vertices)
+    with ViewerServer(path, lighting) as server:
+        browser.get(server.url + "?size=160x120")
+        r = _await_ready(browser)
+        assert r["ok"], f"the page failed: {r.get('error')}"
+        # look at the sphere from close by, so that part of the mesh is out of the frame
+        browser.execute_script("window.prtbakeView.setCamera(arguments[0])",
+                               {"eye": [0.0, 0.6, 1.2], "target": [0.0, 0.4, 0.0]})
+        for rot in ((0, 0, 0), (73.0, -41.0, 12.0)):
+            browser.execute_script("window.prtbakeView.setProbeRotation(...arguments[0])", list(rot))
+            shots, subsets = {}, {}
+            for p in ("deferred", "forward"):
+                browser.execute_script("window.prtbakeView.setRenderPath(arguments[0])", p)
+                shots[p] = _snapshot(browser)
+                subset = subsets[p] = browser.execute_script("return window.prtbakeView.radianceSubset()")
+                if p == "deferred":
+                    assert subset is not None and 0 < subset < n, subset
+                else:
+                    assert subset is None
+            print(f"rotation {rot}: subset of {subsets['deferred']} of {n} vertices; paths differ by at most "
+                  f"{np.abs(shots['deferred'] - shots['forward']).max()}")
+            assert np.abs(shots["deferred"] - shots["forward"]).max() <= VIEWER_PATHS_8BIT
+            assert shots["deferred"].std() > 5  # a picture, not a blank frame
+        # the per-vertex radiance read through the hook is still every vertex's
+        got = browser.execute_script("return window.prtbakeView.vertexRadiance()")
+        assert len(got) == 3 * n

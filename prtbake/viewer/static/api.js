@@ -100,6 +100,9 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
         ...li, now: last ? last.directions[k] : null, cells: last ? last.counts[k] : 0 })) };
     },
     vertexRadiance: () => renderer.vertexRadiance(),
+    // how many vertices the last frame's PRT pass relit: a compressed mode drawn from a still
+    // camera's hit buffer relights only the vertices it names; null: every vertex
+    radianceSubset: () => renderer.radianceSubset(),
     // a glossy mode: per vertex the diffuse radiance plus F0 x the lobe about the reflection of the
     // direction to the eye, (v, 3) flat — what its frames interpolate while the camera moves
     glossyVertexRadiance: () => renderer.glossyVertexRadiance(),

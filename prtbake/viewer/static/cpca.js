@@ -88,6 +88,52 @@ export function createCpcaMode(gl, m, buf, nv, maxTex) {
   }
   gl.bindVertexArray(null);
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
+  // The pass over a subset of the vertices (renderer.js: those a still camera's hit buffer names),
+  // list[j] = the source vertex of subset vertex j: their per-vertex sections gathered into a second
+  // buffer of the same layout, so that the pass runs over list.length vertices instead of all.
+  const subBuf = gl.createBuffer();
+  const subVao = gl.createVertexArray();
+  const src = new Uint8Array(buf);
+  const align4 = (x) => (x + 3) & ~3;
+  function gather(from, stride, out, at, list) {
+    const n = list.length;
+    if (stride === 1) {
+      for (let j = 0; j < n; ++j) out[at + j] = src[from + list[j]];
+      return;
+    }
+    for (let j = 0; j < n; ++j) {
+      const a = from + list[j] * stride, b = at + j * stride;
+      for (let k = 0; k < stride; ++k) out[b + k] = src[a + k];
+    }
+  }
+  function setSubset(list) {
+    const n = list.length, ib = bytes[c.id_type], wrow = P * wb;
+    const oW = align4(n * ib), oS = oW + align4(n * wrow), total = oS + (c.scaled ? align4(n * 6) : 0);
+    const out = new Uint8Array(Math.max(4, total));
+    gather(o.ids, ib, out, 0, list);
+    gather(o.weights, wrow, out, oW, list);
+    if (c.scaled) gather(o.scale, 6, out, oS, list);
+    gl.bindVertexArray(subVao);
+    gl.bindBuffer(gl.ARRAY_BUFFER, subBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, out, gl.DYNAMIC_DRAW);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribIPointer(0, 1, glType[c.id_type], ib, 0);
+    for (let j = 0; j < nw; ++j) {
+      gl.enableVertexAttribArray(1 + j);
+      gl.vertexAttribPointer(1 + j, Math.min(4, P - 4 * j), glType[c.weight_type], false, wrow, oW + 4 * j * wb);
+    }
+    if (c.scaled) {
+      gl.enableVertexAttribArray(scaleLoc);
+      gl.vertexAttribPointer(scaleLoc, 3, gl.HALF_FLOAT, false, 6, oS);
+    } else {
+      gl.disableVertexAttribArray(scaleLoc);
+      gl.vertexAttrib3f(scaleLoc, 1, 1, 1);
+    }
+    gl.bindVertexArray(null);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return subVao;
+  }
+
   const table = new Float32Array(K * (P + 1) * 4);
   const tex = floatTexture(gl, TEX_UNIT, gl.RGBA32F, gl.RGBA, P + 1, K, table);
   if (!(ARRAYS[c.id_type] && ARRAYS[c.weight_type])) throw new Error(`transfer ${m.name}: unknown types ${c.id_type}, ${c.weight_type}`);
@@ -118,6 +164,6 @@ export function createCpcaMode(gl, m, buf, nv, maxTex) {
     gl.uniform1i(prog.u.uG, TEX_UNIT);
   }
 
-  return { ...m, K: m.texels_per_channel, per: 0, prog, vao, path: "cpca", project, bind,
+  return { ...m, K: m.texels_per_channel, per: 0, prog, vao, path: "cpca", project, bind, setSubset,
            uploadBytes: buf.byteLength };
 }

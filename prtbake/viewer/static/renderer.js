@@ -33,7 +33,7 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null.
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
                                  vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
-  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, 
+  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, layout: null, camKey: null, 
                lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
   // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
   // wall time is the GPU work it queued (SwiftShader runs it on the CPU); off, nothing is waited for
@@ -277,7 +277,9 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     rs.radianceDirty = true;
   }
 
-  function radiancePass() {
+  // sub: null (every vertex, radianceBuf and radTex indexed by vertex) or a hit target's subset
+  // (compactFor): only the vertices its hit buffer names, at their subset indices
+  function radiancePass(sub = null) {
     const m = modes[st.mode];
     gl.useProgram(m.prog.p);
     if (m.path === "cpca") {
@@ -293,18 +295,54 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniform1i(m.prog.u.uK, m.K);
       gl.uniform1i(m.prog.u.uColoured, m.coloured ? 1 : 0);
     }
-    gl.bindVertexArray(m.vao);
+    gl.bindVertexArray(sub ? sub.vao : m.vao);
+    const count = sub ? sub.n : nv;
     const withLights = vismap !== null && vismap.isOn();
-    stage("PRT pass", () => capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, nv));
+    stage("PRT pass", () => capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, count));
     if (withLights) stage("sun pass", () => vismap.run(rs.R, shBuf, radianceBuf));
     stage("radiance copy", () => {
       gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
       gl.activeTexture(gl.TEXTURE5);
       gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
-      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
+      const rows = Math.min(radTex.height, Math.max(1, Math.ceil(count / radTex.width)));
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, rows, gl.RGBA, gl.FLOAT, 0);
       gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
     });
     rs.radianceDirty = false;
+    rs.layout = sub;
+  }
+
+  // A clustered-PCA mode relit while the camera is still: its per-vertex pass costs the same for
+  // every vertex whether seen or not (software WebGL spends most of it per vertex, not on the sum),
+  // and a large mesh has many times more vertices than the canvas shows.  So the hit buffer is read
+  // back once per camera (and target), the vertices its pixels name are listed (list[j] = vertex),
+  // the pass runs over those only, writing vertex list[j] at j, and the resolve reads a copy of the
+  // hit buffer's faces renumbered to j — the same sum for each pixel, at the subset's cost.  Other
+  // modes keep the whole pass (glossy, texture bakes and the visibility maps index by vertex).
+  const subsetScratch = new Int32Array(nv).fill(-1);
+  function compactFor(ht, w, h) {
+    if (ht.compact && ht.compact.key === ht.key && ht.compact.mode === st.mode) return ht.compact;
+    const px = new Uint32Array(w * h * 4);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
+    gl.readBuffer(gl.COLOR_ATTACHMENT0);
+    gl.readPixels(0, 0, w, h, gl.RGBA_INTEGER, gl.UNSIGNED_INT, px);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    const list = [];
+    for (let i = 0; i < px.length; i += 4) {
+      if (px[i + 3] !== 1) continue;
+      for (let k = 0; k < 3; ++k) {
+        const v = px[i + k];
+        let j = subsetScratch[v];
+        if (j < 0) { j = list.length; subsetScratch[v] = j; list.push(v); }
+        px[i + k] = j;
+      }
+    }
+    for (const v of list) subsetScratch[v] = -1;
+    const ids = Uint32Array.from(list);
+    if (ht.compact) gl.deleteTexture(ht.compact.face);
+    const face = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, px, gl.UNSIGNED_INT);
+    ht.compact = { key: ht.key, mode: st.mode, n: ids.length, face, vao: modes[st.mode].setSubset(ids) };
+    return ht.compact;
   }
 
   function resize() {
@@ -327,7 +365,6 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const t0 = performance.now();
     resize();
     if (st.lightDirty) stage("light (JS)", updateLight);
-    if (rs.radianceDirty) radiancePass();
     const w = canvas.width, h = canvas.height;
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
@@ -377,9 +414,13 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       ht.key = camKey;
     });
+    const m = modes[st.mode];
+    const sub = path === "deferred" && m.path === "cpca" && !gpass && !textured && vismap === null
+      ? stage("subset", () => compactFor(ht, hw, hh)) : null;
+    if (rs.radianceDirty || rs.layout !== sub) radiancePass(sub);
     if (path === "deferred") {  // the resolve and the glossy pass read the target drawn for this frame
       gl.activeTexture(gl.TEXTURE3);
-      gl.bindTexture(gl.TEXTURE_2D, ht.face);
+      gl.bindTexture(gl.TEXTURE_2D, sub ? sub.face : ht.face);
       gl.activeTexture(gl.TEXTURE4);
       gl.bindTexture(gl.TEXTURE_2D, ht.uv);
     }
@@ -505,7 +546,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   // pass 1's output, (v, 3) flat, brought up to date first
   function vertexRadiance() {
     if (st.lightDirty) updateLight();
-    if (rs.radianceDirty) radiancePass();
+    if (rs.radianceDirty || rs.layout !== null) radiancePass();
     const out = new Float32Array(nv * 4);
     gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
     gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
@@ -519,7 +560,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     const g = glossy[st.mode];
     if (!g) return null;
     if (st.lightDirty) updateLight();
-    if (rs.radianceDirty) radiancePass();
+    if (rs.radianceDirty || rs.layout !== null) radiancePass();
     g.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf, outBuf: glossyBuf, feedback });
     const out = new Float32Array(nv * 4);
     gl.bindBuffer(gl.ARRAY_BUFFER, glossyBuf);
@@ -555,5 +596,6 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     cull: cullNow,
     lastPath: () => rs.lastPath,
     frameStats, vertexRadiance, glossyVertexRadiance, lightCoefficients, glInfo,
+    radianceSubset: () => (rs.layout ? rs.layout.n : null),  // vertices the last pass relit, null: all
   };
 }
