@@ -74,16 +74,27 @@ def test_page_relights_the_compressed_form(compressed, browser):
                 assert excess <= 1.0, (name, bits, rot, excess)
 
 
-def test_still_camera_relights_only_the_vertices_it_sees(compressed, browser):
-    """From a still camera the page relights only the vertices its hit buffer names (the subset, renumbered):
-    the frame equals the forward path's, which relights every vertex, and turning the light keeps it so."""
+@pytest.mark.parametrize("which", ["compressed", "attributes"])
+def test_still_camera_relights_only_the_vertices_it_sees(compressed, browser, tmp_path, which):
+    """From a still camera the page relights only the vertices its hit buffer names (the subset, renumbered;
+    ``?subset_min=0`` asks for it on this small mesh): the frame equals the forward path's, which relights
+    every vertex, and turning the light keeps it so — for a compressed file and an uncompressed bake (the
+    vertex-attribute path)."""
+    from prtbake.transfer import save_transfer
+
     lighting = resolve_probe(str(SKY), n_bands=4, up="y")
     path = compressed[("coloured", 8)]
+    if which == "attributes":
+        m = procedural.sphere_on_plane(2, 12)
+        mesh = Mesh.from_arrays(m["vertices"], m["faces"], m["normals"], m["albedo"])
+        path = save_transfer(tmp_path / "plain.npz", bake(mesh, 4, "shadowed", samples=32, seed=1, workers=2))
     n = len(load_transfer(path).vertices)
     with ViewerServer(path, lighting) as server:
-        browser.get(server.url + "?size=160x120")
+        browser.get(server.url + "?size=160x120&subset_min=0")
         r = _await_ready(browser)
         assert r["ok"], f"the page failed: {r.get('error')}"
+        assert browser.execute_script("return window.prtbakeView.transferPath()") == (
+            "cpca" if which == "compressed" else "attributes")
         # look at the sphere from close by, so that part of the mesh is out of the frame
         browser.execute_script("window.prtbakeView.setCamera(arguments[0])",
                                {"eye": [0.0, 0.6, 1.2], "target": [0.0, 0.4, 0.0]})

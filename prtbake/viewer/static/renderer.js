@@ -24,15 +24,21 @@ import { createVismapPass } from "./vismap.js";
 import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
          TONEMAP_IDS } from "./shaders.js";
 
+// Meshes above this many vertices relight only the vertices a still camera sees (compactFor); the
+// page's ?subset_min=N changes it (the tests use 0 on small meshes)
+export const SUBSET_MIN_VERTICES = 50000;
+
 // The renderer of one scene.  gl, canvas: the context (gl.js createContext) and its canvas; scene,
 // light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
 // (ArrayBuffers, one transfer per mode); sh: shrot.js's exports; st: the view state; forceTexture:
 // the float-texture transfer path even where the vertex attributes would do (?transfer=texture);
 // vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null);
 // glossyBufs: per mode, its /api/glossy payload (a glossy mode) or null; texturingBufs: a texture
-// bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null.
+// bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null; subsetMinVertices:
+// above it, the subset pass (compactFor).
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
-                                 vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
+                                 vismapBuf = null, glossyBufs = [], texturingBufs = null,
+                                 subsetMinVertices = SUBSET_MIN_VERTICES }) {
   const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, layout: null, camKey: null, 
                lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
   // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
@@ -212,6 +218,22 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.bindVertexArray(null);
       gl.bindBuffer(gl.ARRAY_BUFFER, null);
       mode.path = "attributes";
+      // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
+      const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
+      mode.setSubset = (list) => {
+        const row = per * 4, out = new Float32Array(Math.max(1, list.length) * row);
+        for (let j = 0; j < list.length; ++j) out.set(data.subarray(list[j] * row, list[j] * row + row), j * row);
+        gl.bindVertexArray(subVao);
+        gl.bindBuffer(gl.ARRAY_BUFFER, subBuf);
+        gl.bufferData(gl.ARRAY_BUFFER, out, gl.DYNAMIC_DRAW);
+        for (let j = 0; j < per; ++j) {
+          gl.enableVertexAttribArray(j);
+          gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
+        }
+        gl.bindVertexArray(null);
+        gl.bindBuffer(gl.ARRAY_BUFFER, null);
+        return subVao;
+      };
     } else {
       const padded = new Float32Array(width * height * 4);
       padded.set(data);
@@ -312,13 +334,15 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     rs.layout = sub;
   }
 
-  // A clustered-PCA mode relit while the camera is still: its per-vertex pass costs the same for
-  // every vertex whether seen or not (software WebGL spends most of it per vertex, not on the sum),
-  // and a large mesh has many times more vertices than the canvas shows.  So the hit buffer is read
-  // back once per camera (and target), the vertices its pixels name are listed (list[j] = vertex),
-  // the pass runs over those only, writing vertex list[j] at j, and the resolve reads a copy of the
-  // hit buffer's faces renumbered to j — the same sum for each pixel, at the subset's cost.  Other
-  // modes keep the whole pass (glossy, texture bakes and the visibility maps index by vertex).
+  // A large mesh relit while the camera is still: the per-vertex pass costs the same for every
+  // vertex whether seen or not (software WebGL spends most of it per vertex, not on the sum), and a
+  // large mesh has many times more vertices than the canvas shows.  So the hit buffer is read back
+  // once per camera (and target), the vertices its pixels name are listed (list[j] = vertex), the
+  // pass runs over those only, writing vertex list[j] at j, and the resolve reads a copy of the hit
+  // buffer's faces renumbered to j — the same sum for each pixel, at the subset's cost.  For the
+  // attribute and compressed paths (their per-vertex data is gathered into a second buffer); the
+  // texture path, glossy modes, texture bakes and the visibility maps index by vertex and keep the
+  // whole pass, as does a mesh below SUBSET_MIN_VERTICES (the read-back costs more than it saves).
   const subsetScratch = new Int32Array(nv).fill(-1);
   function compactFor(ht, w, h) {
     if (ht.compact && ht.compact.key === ht.key && ht.compact.mode === st.mode) return ht.compact;
@@ -415,8 +439,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       ht.key = camKey;
     });
     const m = modes[st.mode];
-    const sub = path === "deferred" && m.path === "cpca" && !gpass && !textured && vismap === null
-      ? stage("subset", () => compactFor(ht, hw, hh)) : null;
+    const sub = path === "deferred" && m.setSubset && nv > subsetMinVertices && !gpass && !textured &&
+      !(vismap !== null && vismap.isOn()) ? stage("subset", () => compactFor(ht, hw, hh)) : null;
     if (rs.radianceDirty || rs.layout !== sub) radiancePass(sub);
     if (path === "deferred") {  // the resolve and the glossy pass read the target drawn for this frame
       gl.activeTexture(gl.TEXTURE3);

@@ -92,7 +92,9 @@ async function main() {
 
   const renderer = createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st,
                                     forceTexture: url.searchParams.get("transfer") === "texture", vismapBuf,
-                                    glossyBufs, texturingBufs });
+                                    glossyBufs, texturingBufs,
+                                    ...(url.searchParams.has("subset_min")
+                                      ? { subsetMinVertices: Number(url.searchParams.get("subset_min")) } : {}) });
   const panel = createPanel({ doc: document, st, renderer });
   const loop = createLoop({ st, renderer, panel });
   const api = createApi({ st, scene, renderer, loop, panel, sh });
