@@ -97,6 +97,10 @@ def add_arguments(p):
                    help="measure only these cases, separated by ';' (e.g. 'light turning;light + sun turning'; default all)")
     p.add_argument("--default-path-only", action="store_true",
                    help="measure only the transfer path the page takes by itself (not the forced texture path)")
+    p.add_argument("--peer-static", default=None, metavar="DIR",
+                   help="also serve the page from another copy of viewer/static (e.g. an earlier commit's, "
+                        "from git archive) in a second browser, and measure every case of the default path on "
+                        "it interleaved with this one's: the ratios are this page's frame rate over the peer's")
     p.add_argument("--profile", action="store_true",
                    help="also profile each case once on the default path: mean ms a frame per stage, each stage "
                         "waiting for the GPU (so those frames are slower than the measured ones)")
@@ -233,6 +237,7 @@ def run(args) -> int:
             f", {tf.visibility.res}² visibility maps" if tf.visibility is not None else "") + \
             f" in {time.perf_counter() - t0:.1f} s"
     driver, profile = start_chromium(window)
+    peer_driver = peer_server = peer_profile = None
     try:
         lights = []
         if tf.visibility is not None and args.visibility != "off":
@@ -243,6 +248,13 @@ def run(args) -> int:
             s = to_sh_frame(np.array([0.5, 0.8, 0.3]) / np.linalg.norm([0.5, 0.8, 0.3]), tf.up)
             lights = [{"direction": s.tolist(), "radius": SUN_RADIUS, "irradiance": [3.0, 2.9, 2.7]}]
         served = [tf, tf.with_vertex_albedo()] if tf.textured else tf  # the texture's peer: its vertex route
+        if args.peer_static:
+            if not Path(args.peer_static, "index.html").is_file():
+                raise PrtbakeError(f"--peer-static {args.peer_static}: no index.html there")
+            peer_server = ViewerServer(served, probe, exposure=args.exposure, window=args.window, lights=lights,
+                                       static_dir=args.peer_static)
+            peer_server.__enter__()
+            peer_driver, peer_profile = start_chromium(window)
         with ViewerServer(served, probe, exposure=args.exposure, window=args.window, lights=lights) as server:
             base = f"{server.url}?size={w}x{h}"
             load_page(driver, base)
@@ -280,13 +292,17 @@ def run(args) -> int:
                                       ("light + sun, full res", "light", None, False)]
                     if wanted is not None:
                         cases = [c for c in cases if c[0] in wanted]
+                    peer = peer_driver is not None and path == default
+                    if peer:
+                        load_page(peer_driver, f"{peer_server.url}?size={w}x{h}")
                     for case, spin, cull, lod in cases:
-                        driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
-                                              "window.prtbakeView.setLod(arguments[1])", cull, lod)
-                        if lights:
-                            driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
-                                                  case.startswith("light + sun"))
-                        results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
+                        for drv, key in ((driver, path), (peer_driver, "peer")) if peer else ((driver, path),):
+                            drv.execute_script("window.prtbakeView.setCull(arguments[0]);"
+                                               "window.prtbakeView.setLod(arguments[1])", cull, lod)
+                            if lights:
+                                drv.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
+                                                   case.startswith("light + sun"))
+                            results.setdefault((case, key), []).append(_measure(drv, args.seconds, spin))
                     driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
                     if tf.textured:
                         names = driver.execute_script("return window.prtbakeView.modes")
@@ -306,11 +322,23 @@ def run(args) -> int:
             print(f"{'case':21s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
+                if path == "peer":
+                    continue
                 fps = [x[0] for x in v]
                 med = statistics.median(fps)
                 cpu = statistics.median(x[1] for x in v)
                 print(f"{case:21s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
                       f"{cpu:12.1f}")
+            if peer_driver is not None:
+                print(f"against the peer page ({args.peer_static}), the same cases interleaved in a second browser:")
+                for (case, path), v in list(results.items()):
+                    if path != "peer":
+                        continue
+                    ours = results[(case, default)]
+                    ratios = [a[0] / b[0] for a, b in zip(ours, v, strict=True)]
+                    print(f"  {case:21s} peer {statistics.median(x[0] for x in v):6.1f} fps, this page "
+                          f"{statistics.median(x[0] for x in ours):6.1f}: {statistics.median(ratios):.2f} x the peer "
+                          f"(median of paired repeats, {min(ratios):.2f}-{max(ratios):.2f})")
             if profiles:
                 print(f"profile ({default} path, each stage waited for; ms a frame, mean over {args.seconds:g} s):")
                 for case, prof in profiles.items():
@@ -358,4 +386,9 @@ def run(args) -> int:
     finally:
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+        if peer_driver is not None:
+            peer_driver.quit()
+            shutil.rmtree(peer_profile, ignore_errors=True)
+        if peer_server is not None:
+            peer_server.__exit__(None, None, None)
     return 0
