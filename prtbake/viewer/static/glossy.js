@@ -50,20 +50,24 @@ function shSource(n) {
 // The fragment shader of a mode of n bands, generated unrolled (every SH index a constant).  The
 // lobe is linear in L_in, so the three corners' L_in are interpolated texel by texel first and the
 // lobe's SH dotted with that once per channel (prtbake.glossyrender interpolates L_in the same way).
-const glossyFS = (n) => {
+// GLSL of spec.rgb = sum_t dot(Y_t, L_t) for n bands: the SH (shSource's y<i>) packed four to a
+// vec4 Y<t>, then per channel ch the K terms, lin(o) the GLSL of the vec4 L_in texel at offset o = ch K + t
+function lobeSum(n, lin, sep = " + ") {
   const C = n * n, K = Math.ceil(C / 4);
   const yv = (i) => (i < C ? `y${i}` : "0.0");
   let sum = "";
   for (let t = 0; t < K; ++t) sum += `  vec4 Y${t} = vec4(${yv(4 * t)}, ${yv(4 * t + 1)}, ${yv(4 * t + 2)}, ${yv(4 * t + 3)});\n`;
   for (let ch = 0; ch < 3; ++ch) {
-    const terms = [];
-    for (let t = 0; t < K; ++t) {
-      const o = ch * K + t;
-      terms.push(`dot(Y${t}, w.x * at(uLin, uLinShift, b0 + ${o}) + w.y * at(uLin, uLinShift, b1 + ${o}) + ` +
-                 `w.z * at(uLin, uLinShift, b2 + ${o}))`);
-    }
-    sum += `  spec.${"rgb"[ch]} = ${terms.join("\n    + ")};\n`;
+    const terms = Array.from({ length: K }, (_, t) => `dot(Y${t}, ${lin(ch * K + t)})`);
+    sum += `  spec.${"rgb"[ch]} = ${terms.join(sep)};\n`;
   }
+  return sum;
+}
+
+const glossyFS = (n) => {
+  const C = n * n, K = Math.ceil(C / 4);
+  const sum = lobeSum(n, (o) => `w.x * at(uLin, uLinShift, b0 + ${o}) + w.y * at(uLin, uLinShift, b1 + ${o}) + ` +
+                              `w.z * at(uLin, uLinShift, b2 + ${o})`, "\n    + ");
   return `#version 300 es
 precision highp float;
 precision highp int;
@@ -122,14 +126,7 @@ ${sum}  vec3 diffuse = w.x * radianceOf(f.x) + w.y * radianceOf(f.y) + w.z * rad
 // the camera stops.
 const glossyVS = (n) => {
   const C = n * n, K = Math.ceil(C / 4);
-  const yv = (i) => (i < C ? `y${i}` : "0.0");
-  let sum = "";
-  for (let t = 0; t < K; ++t) sum += `  vec4 Y${t} = vec4(${yv(4 * t)}, ${yv(4 * t + 1)}, ${yv(4 * t + 2)}, ${yv(4 * t + 3)});\n`;
-  for (let ch = 0; ch < 3; ++ch) {
-    const terms = [];
-    for (let t = 0; t < K; ++t) terms.push(`dot(Y${t}, at(uLin, uLinShift, b + ${ch * K + t}))`);
-    sum += `  spec.${"rgb"[ch]} = ${terms.join(" + ")};\n`;
-  }
+  const sum = lobeSum(n, (o) => `at(uLin, uLinShift, b + ${o})`);
   return `#version 300 es
 precision highp float;
 precision highp int;
@@ -204,7 +201,7 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   const prog = program(gl, FULL_VS, glossyFS(n));
   const vprog = program(gl, glossyVS(n), PRT_FS, ["vRadiance"], ["aPos", "aDiffuse"]);
   const vaos = new Map();  // the per-vertex pass's vertex array, one per (positions, diffuse) pair
-  let Pcol = null;  // P column-major, for GL (set by draw from the row-major scene.P)
+  let Pcol = null;  // P column-major, for GL (set by useWith from the row-major scene.P)
 
   // L_in = M L' per vertex, from the rotated light Lr ((nl^2, 3) row-major) of nl bands
   function setLight(Lr, nl) {
@@ -227,16 +224,12 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, lw, lh, gl.RGBA, gl.FLOAT, lin);
   }
 
-  // the mesh pixels of one frame: v = { f, r, u, t } of camera.js viewProj, size [w, h], P (row-major),
-  // scale 2^exposure, tonemap id, radShift of the radiance table
-  function draw({ f, r, u, t, size, P, scale, tonemap, radShift }) {
+  // use program pr with what both of its passes read: L_in, the vertex table, the lobe's
+  // coefficients and P (row-major; column-major for GL); returns its uniform locations
+  function useWith(pr, P) {
     if (Pcol === null) Pcol = new Float32Array([P[0], P[3], P[6], P[1], P[4], P[7], P[2], P[5], P[8]]);
-    gl.useProgram(prog.p);
-    const U = prog.u;
-    gl.uniform1i(U.uHitFace, 3);
-    gl.uniform1i(U.uHitUV, 4);
-    gl.uniform1i(U.uRadiance, 5);
-    gl.uniform1i(U.uRadShift, radShift);
+    gl.useProgram(pr.p);
+    const U = pr.u;
     gl.activeTexture(gl.TEXTURE8);
     gl.bindTexture(gl.TEXTURE_2D, linTex);
     gl.uniform1i(U.uLin, 8);
@@ -246,12 +239,23 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
     gl.uniform1i(U.uVert, 9);
     gl.uniform1i(U.uVertShift, vshift);
     gl.uniform1fv(U.uCoef, coef);
+    gl.uniformMatrix3fv(U.uP, false, Pcol);
+    return U;
+  }
+
+  // the mesh pixels of one frame: v = { f, r, u, t } of camera.js viewProj, size [w, h], P (row-major),
+  // scale 2^exposure, tonemap id, radShift of the radiance table
+  function draw({ f, r, u, t, size, P, scale, tonemap, radShift }) {
+    const U = useWith(prog, P);
+    gl.uniform1i(U.uHitFace, 3);
+    gl.uniform1i(U.uHitUV, 4);
+    gl.uniform1i(U.uRadiance, 5);
+    gl.uniform1i(U.uRadShift, radShift);
     gl.uniform3fv(U.uForward, f);
     gl.uniform3fv(U.uRight, r);
     gl.uniform3fv(U.uUp, u);
     gl.uniform1f(U.uTanHalf, t);
     gl.uniform2f(U.uSize, size[0], size[1]);
-    gl.uniformMatrix3fv(U.uP, false, Pcol);
     gl.uniform1f(U.uScale, scale);
     gl.uniform1i(U.uTonemap, tonemap);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
@@ -260,20 +264,8 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   // the per-vertex lobe of the frames drawn while the camera moves: outBuf (v, 4) = diffuse (v, 4)
   // + F0 x the lobe seen from eye (world), by transform feedback; posBuf the (v, 3) positions
   function vertexPass({ eye, P, posBuf, diffuseBuf, outBuf, feedback }) {
-    if (Pcol === null) Pcol = new Float32Array([P[0], P[3], P[6], P[1], P[4], P[7], P[2], P[5], P[8]]);
-    gl.useProgram(vprog.p);
-    const U = vprog.u;
-    gl.activeTexture(gl.TEXTURE8);
-    gl.bindTexture(gl.TEXTURE_2D, linTex);
-    gl.uniform1i(U.uLin, 8);
-    gl.uniform1i(U.uLinShift, lshift);
-    gl.activeTexture(gl.TEXTURE9);
-    gl.bindTexture(gl.TEXTURE_2D, vertTex);
-    gl.uniform1i(U.uVert, 9);
-    gl.uniform1i(U.uVertShift, vshift);
-    gl.uniform1fv(U.uCoef, coef);
+    const U = useWith(vprog, P);
     gl.uniform3fv(U.uEye, eye);
-    gl.uniformMatrix3fv(U.uP, false, Pcol);
     const key = diffuseBuf;
     if (!vaos.has(key)) {
       const a = gl.createVertexArray();

@@ -206,33 +206,27 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       // vertex attributes: one buffer, per texels (vec4) a vertex, interleaved
       const names = Array.from({ length: per }, (_, j) => `aT${j}`);
       mode.prog = program(gl, prtAttribSource(K, m.coloured), PRT_FS, ["vRadiance"], names);
-      mode.vao = gl.createVertexArray();
-      gl.bindVertexArray(mode.vao);
-      const buf = gl.createBuffer();
-      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
-      for (let j = 0; j < per; ++j) {
-        gl.enableVertexAttribArray(j);
-        gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
-      }
-      gl.bindVertexArray(null);
-      gl.bindBuffer(gl.ARRAY_BUFFER, null);
-      mode.path = "attributes";
-      // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
-      const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
-      mode.setSubset = (list) => {
-        const row = per * 4, out = new Float32Array(Math.max(1, list.length) * row);
-        for (let j = 0; j < list.length; ++j) out.set(data.subarray(list[j] * row, list[j] * row + row), j * row);
-        gl.bindVertexArray(subVao);
-        gl.bindBuffer(gl.ARRAY_BUFFER, subBuf);
-        gl.bufferData(gl.ARRAY_BUFFER, out, gl.DYNAMIC_DRAW);
+      // rows (per vec4s a vertex, interleaved) into buffer buf as attributes 0 .. per - 1 of vertex array va
+      const fill = (va, buf, rows, usage) => {
+        gl.bindVertexArray(va);
+        gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+        gl.bufferData(gl.ARRAY_BUFFER, rows, usage);
         for (let j = 0; j < per; ++j) {
           gl.enableVertexAttribArray(j);
           gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
         }
         gl.bindVertexArray(null);
         gl.bindBuffer(gl.ARRAY_BUFFER, null);
-        return subVao;
+        return va;
+      };
+      mode.vao = fill(gl.createVertexArray(), gl.createBuffer(), data, gl.STATIC_DRAW);
+      mode.path = "attributes";
+      // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
+      const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
+      mode.setSubset = (list) => {
+        const row = per * 4, out = new Float32Array(Math.max(1, list.length) * row);
+        for (let j = 0; j < list.length; ++j) out.set(data.subarray(list[j] * row, list[j] * row + row), j * row);
+        return fill(subVao, subBuf, out, gl.DYNAMIC_DRAW);
       };
     } else {
       const padded = new Float32Array(width * height * 4);
