@@ -536,7 +536,8 @@ def test_compact_lights_through_the_visibility_maps(page, radius2, form):
 
     Both forms of the shader: the cells and weights as uniforms in unrolled code (a point light's 4
     cells and a 0.05 rad disk's 2 points x 4 fit the uniform slots), and read from the cell texture
-    in loops (a 0.25 rad disk covers 36 points at 24², past the slots).
+    in loops (a 0.25 rad disk covers 36 points at 24², past the slots); the first in the PRT pass's own
+    shader run, the second as a pass of its own after it.
 
     The reference is Python's: the SH residual relit (:func:`relight`) plus, per light,
     (ρ/π) E max(0, n·R s) V(R s, a) with V from :meth:`prtbake.visibility.VisibilityMaps.lookup`
@@ -587,6 +588,8 @@ def test_compact_lights_through_the_visibility_maps(page, radius2, form):
             assert (v1 == 0).any() and (v1 == 1).any()
         state = d.execute_script("return window.prtbakeView.compactLights()")
         assert state["on"] and state["res"] == 24 and state["lights"][0]["cells"] <= 4 and state["form"] == form
+        # the unrolled form runs in the PRT pass's own shader (one pass), the loop form after it
+        assert state["fused"] == (form == "unrolled")
         np.testing.assert_allclose(state["lights"][0]["now"], R @ s1, atol=1e-12)
         d.execute_script("window.prtbakeView.setCompactLights(false)")
         off = np.reshape(d.execute_script("return window.prtbakeView.vertexRadiance()"), (-1, 3))

@@ -96,7 +96,8 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
       if (!vm) return null;
       renderer.vertexRadiance();  // brings the lights' state up to date
       const last = vm.lastLights();
-      return { on: vm.isOn(), res: vm.res, form: vm.unrolled ? "unrolled" : "loop", lights: vm.lights.map((li, k) => ({
+      return { on: vm.isOn(), res: vm.res, form: vm.unrolled ? "unrolled" : "loop",
+               fused: Boolean(renderer.modes[st.mode].fused), lights: vm.lights.map((li, k) => ({
         ...li, now: last ? last.directions[k] : null, cells: last ? last.counts[k] : 0 })) };
     },
     vertexRadiance: () => renderer.vertexRadiance(),

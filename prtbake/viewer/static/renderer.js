@@ -21,7 +21,8 @@ import { createGlossy } from "./glossy.js";
 import { createTexturing } from "./texture.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
-import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
+import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribParts, prtAttribSource,
+         RESOLVE_FS,
          TONEMAP_IDS } from "./shaders.js";
 
 // Meshes above this many vertices relight only the vertices a still camera sees (compactFor); the
@@ -221,6 +222,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       };
       mode.vao = fill(gl.createVertexArray(), gl.createBuffer(), data, gl.STATIC_DRAW);
       mode.path = "attributes";
+      // with compact lights: the PRT sum and the lights in one pass where vismap.js can (else two)
+      mode.fused = vismap ? vismap.fuse(prtAttribParts(K, m.coloured), mode.vao) : null;
       // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
       const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
       mode.setSubset = (list) => {
@@ -297,6 +300,14 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   // (compactFor): only the vertices its hit buffer names, at their subset indices
   function radiancePass(sub = null) {
     const m = modes[st.mode];
+    const withLights = vismap !== null && vismap.isOn();
+    if (withLights && m.fused && sub === null) {
+      stage("PRT + sun pass", () => m.fused.run(rs.R, (pr) => gl.uniform4fv(pr.u.uL, rs.lightUniform), radianceBuf));
+      copyRadiance(nv);
+      rs.radianceDirty = false;
+      rs.layout = null;
+      return;
+    }
     gl.useProgram(m.prog.p);
     if (m.path === "cpca") {
       m.bind();
@@ -313,9 +324,15 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     gl.bindVertexArray(sub ? sub.vao : m.vao);
     const count = sub ? sub.n : nv;
-    const withLights = vismap !== null && vismap.isOn();
     stage("PRT pass", () => capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, count));
     if (withLights) stage("sun pass", () => vismap.run(rs.R, shBuf, radianceBuf));
+    copyRadiance(count);
+    rs.radianceDirty = false;
+    rs.layout = sub;
+  }
+
+  // radianceBuf's first count vertices into the radiance table (whole rows)
+  function copyRadiance(count) {
     stage("radiance copy", () => {
       gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
       gl.activeTexture(gl.TEXTURE5);
@@ -324,8 +341,6 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, rows, gl.RGBA, gl.FLOAT, 0);
       gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
     });
-    rs.radianceDirty = false;
-    rs.layout = sub;
   }
 
   // A large mesh relit while the camera is still: the per-vertex pass costs the same for every

@@ -57,18 +57,23 @@ void main() { outColor = vec4(0.0); }`;
 // that fit the 16 attributes WebGL2 guarantees (grey up to 8 bands, coloured up to 4): the loop is
 // unrolled, attribute aT<i> holding texel i of the vertex's row, the light a uniform array.
 export const MAX_ATTRIB_TEXELS = 16;
-export function prtAttribSource(K, coloured) {
+// prtAttribParts: that shader's declarations (the light uniform, the attributes) and the body that
+// sums into vec3 b, apart, so that vismap.js can add the compact lights in the same shader run
+export function prtAttribParts(K, coloured) {
   const per = coloured ? 3 * K : K;
-  let decl = "", body = "";
+  let decl = `uniform vec4 uL[${3 * K}];   // uL[ch * K + k]: channel ch's coefficients 4k .. 4k+3\n`, body = "";
   for (let i = 0; i < per; ++i) decl += `in vec4 aT${i};\n`;
   for (let k = 0; k < K; ++k) {
     body += coloured
       ? `  b += vec3(dot(aT${k}, uL[${k}]), dot(aT${K + k}, uL[${K + k}]), dot(aT${2 * K + k}, uL[${2 * K + k}]));\n`
       : `  b += vec3(dot(aT${k}, uL[${k}]), dot(aT${k}, uL[${K + k}]), dot(aT${k}, uL[${2 * K + k}]));\n`;
   }
+  return { decl, body, names: Array.from({ length: per }, (_, j) => `aT${j}`) };
+}
+export function prtAttribSource(K, coloured) {
+  const { decl, body } = prtAttribParts(K, coloured);
   return `#version 300 es
 precision highp float;
-uniform vec4 uL[${3 * K}];   // uL[ch * K + k]: channel ch's coefficients 4k .. 4k+3
 ${decl}out vec4 vRadiance;
 void main() {
   vec3 b = vec3(0.0);

@@ -102,12 +102,13 @@ export function cellWeights(res, s, radius) {
 // the cell texture in loops (VISMAP_VS).  Software WebGL runs the first several times faster: no
 // texture fetch per cell for the weights, no dynamically indexed uniform arrays.
 export const UNIFORM_SLOTS = 64;
-const VISMAP_HEAD = `#version 300 es
+// input: the declarations of what the radiance starts from (pass 1's output, or the PRT pass's own)
+const vismapHead = (input) => `#version 300 es
 precision highp float;
 precision highp int;
 precision highp sampler2D;
 precision highp usampler2D;
-in vec4 aSH;                   // pass 1's radiance (rgb, 0)
+${input}
 in vec4 aNormal;               // SH-frame unit normal, 0
 in vec4 aRho;                  // albedo / pi (rgb), 0
 uniform usampler2D uVis;       // RGBA32UI: vertex i's map in texels i*uTexels .. i*uTexels + uTexels - 1
@@ -148,6 +149,8 @@ float diskAbove(float c, float a) {
 }
 `;
 
+const VISMAP_HEAD = vismapHead("in vec4 aSH;                   // pass 1's radiance (rgb, 0)");
+
 const VISMAP_TAIL = `  vRadiance = vec4(b, 0.0);
   gl_Position = vec4(0.0, 0.0, 0.0, 1.0);
   gl_PointSize = 1.0;
@@ -177,7 +180,9 @@ ${VISMAP_TAIL}`;
 // The unrolled form for lights whose slot counts (4 x their disk points) are `slots`, in all at
 // most UNIFORM_SLOTS: slot j holds cell uCellU[j >> 2][j & 3] with weight uWeightU[j >> 2][j & 3]
 // (unused slots weight 0, so they add nothing); the same terms in the same order as VISMAP_VS.
-export function vismapUniformSource(slots) {
+// prt: null (the radiance in from pass 1, aSH) or shaders.js prtAttribParts' {decl, body}: the
+// PRT sum and the lights in one shader run (one transform-feedback pass instead of two)
+export function vismapUniformSource(slots, prt = null) {
   const total = slots.reduce((a, b) => a + b, 0);
   const nvec = Math.max(1, Math.ceil(total / 4));
   let body = "", j = 0;
@@ -191,12 +196,11 @@ export function vismapUniformSource(slots) {
     body += `      v = min(1.0, v / max(diskAbove(c, uRadius[${k}]), 1e-12));\n` +
             `      b += aRho.rgb * uE[${k}] * (shade * v);\n    }\n  }\n`;
   });
-  return `${VISMAP_HEAD}
+  return `${prt ? vismapHead(prt.decl) : VISMAP_HEAD}
 uniform vec4 uCellU[${nvec}];
 uniform vec4 uWeightU[${nvec}];
 void main() {
-  vec3 b = aSH.rgb;
-  int base = gl_VertexID * uTexels;
+${prt ? `  vec3 b = vec3(0.0);\n${prt.body}` : "  vec3 b = aSH.rgb;\n"}  int base = gl_VertexID * uTexels;
 ${body}${VISMAP_TAIL}`;
 }
 
@@ -279,10 +283,11 @@ export function createVismapPass(gl, scene, buf, feedback) {
     return state.last;
   }
 
-  function run(R, inBuf, outBuf) {
+  // the uniforms of program pr (this pass's, or a fused one's) for the lights turned by R
+  function setUniforms(pr, R) {
     const { directions, counts } = turned(R);
-    gl.useProgram(prog.p);
-    const U = prog.u;
+    gl.useProgram(pr.p);
+    const U = pr.u;
     gl.activeTexture(gl.TEXTURE6);
     gl.bindTexture(gl.TEXTURE_2D, visTex);
     gl.uniform1i(U.uVis, 6);
@@ -300,12 +305,42 @@ export function createVismapPass(gl, scene, buf, feedback) {
     gl.uniform3fv(U.uDir, pad(directions, MAX_LIGHTS, 3));
     gl.uniform1fv(U.uRadius, Float32Array.from({ length: MAX_LIGHTS }, (_, k) => (lights[k] ? lights[k].radius : 0)));
     gl.uniform3fv(U.uE, pad(lights.map((li) => li.irradiance), MAX_LIGHTS, 3));
+  }
+
+  function run(R, inBuf, outBuf) {
+    setUniforms(prog, R);
     gl.bindVertexArray(vaoFor(inBuf));
     capturePoints(gl, feedback, outBuf, nv);
   }
 
+  // The PRT pass and the lights in one shader run, for a vertex-attribute transfer (prt: shaders.js
+  // prtAttribParts of the mode) whose vertex array vao holds its prt.names.length attributes: null
+  // where the lights need the loop form or the two extra attributes do not fit.  Returns
+  // { run(R, setPrt, outBuf) }, setPrt(program) setting the PRT's own uniform.
+  function fuse(prt, vao) {
+    const loc = prt.names.length;
+    if (!unrolled || loc + 2 > gl.getParameter(gl.MAX_VERTEX_ATTRIBS)) return null;
+    const fp = program(gl, vismapUniformSource(slots, prt), VISMAP_FS, ["vRadiance"], [...prt.names, "aNormal", "aRho"]);
+    gl.bindVertexArray(vao);  // the normal and albedo beside the transfer's attributes (the plain PRT program ignores them)
+    gl.bindBuffer(gl.ARRAY_BUFFER, attrBuf);
+    gl.enableVertexAttribArray(loc);
+    gl.vertexAttribPointer(loc, 4, gl.FLOAT, false, 32, 0);
+    gl.enableVertexAttribArray(loc + 1);
+    gl.vertexAttribPointer(loc + 1, 4, gl.FLOAT, false, 32, 16);
+    gl.bindVertexArray(null);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return {
+      run(R, setPrt, outBuf) {
+        setUniforms(fp, R);
+        setPrt(fp);
+        gl.bindVertexArray(vao);
+        capturePoints(gl, feedback, outBuf, nv);
+      },
+    };
+  }
+
   return {
-    lights, res, run, unrolled,
+    lights, res, run, fuse, unrolled,
     setOn(on) { state.on = Boolean(on); },
     isOn: () => state.on,
     lastLights: () => state.last,
