@@ -111,3 +111,34 @@ def test_glossy_moving_camera_frames_use_the_per_vertex_lobe_and_the_exact_frame
         assert moving.startswith("forward"), moving
         time.sleep(0.5)  # the exact frame follows 150 ms after the last move
         assert d.execute_script("return window.prtbakeView.renderPath()") == "deferred"
+
+
+def test_compressed_glossy_page_relights_from_the_compressed_matrices(glossy_tf, page, tmp_path):  # noqa: F811
+    """A compressed glossy file (matrices as clusters, weights and bases) is sent as it is stored, smaller than
+    its matrices, and the page's frame matches render_glossy of the compressed form as the whole one does."""
+    from prtbake.compress import compress_transfer_file, save_compressed
+    from prtbake.transfer import load_transfer
+
+    lighting = resolve_probe(str(STUDIO), n_bands=4, up="y")
+    ctf, _ = compress_transfer_file(glossy_tf, clusters=4, pca=3, matrix_clusters=6, matrix_pca=8)
+    path = tmp_path / "g.cpca.npz"
+    save_compressed(path, ctf)
+    back = load_transfer(path)
+    rot = (30.0, 0.0, 0.0)
+    with ViewerServer(back, lighting, exposure=-1.0, rotation=rot) as server:
+        import json
+
+        scene = json.loads(server._route("/api/scene.json")[0])
+        rec = next(m for m in scene["modes"] if m.get("glossy"))["glossy"]
+        assert rec["compressed"]["clusters"] == 6 and rec["compressed"]["pca"] == 8
+        size = len(server._route(rec["url"])[0])
+        whole = len(back.vertices) * (16 * 16 + 8) * 4
+        assert size < whole / 2, (size, whole)
+        d = page(server)
+        cam = _camera(d)
+        ref, edge, hit = _reference(back, lighting, cam, rot, -1.0)
+        got = _snapshot(d)
+        diff = np.abs(got - ref)[~edge]
+        mean, p99, big = float(diff.mean()), float(np.percentile(diff, 99)), int(diff.max())
+        print(f"compressed glossy: mean {mean:.4f}, p99 {p99:.0f}, max {big} (8-bit sRGB); payload {size} of {whole} bytes")
+        assert mean <= VIEWER_MEAN_8BIT and p99 <= VIEWER_P99_8BIT and big <= VIEWER_MAX_8BIT

@@ -21,8 +21,10 @@ path                       Content-Type                   body
                                                           (v, 3, 4·⌈c/4⌉) channel-major, zero-padded; a
                                                           compressed file's clusters, weights and bases
                                                           (:mod:`prtbake.viewer.cpca`)
-``/api/glossy/K.bin``      application/octet-stream       a glossy mode K: float32 matrices (v, c, c), then
-                                                          (v, 2, 4) normal and F0 (docs/glossy.md)
+``/api/glossy/K.bin``      application/octet-stream       a glossy mode K: float32 matrices (v, c, c) (a
+                                                          compressed file: its clusters, weights and bases,
+                                                          ``compressed`` in the record), then (v, 2, 4)
+                                                          normal and F0 (docs/glossy.md)
 ``/api/probe.bin``         application/octet-stream       float32 lat-long probe (H, W, 3), row 0 the top
 ``/api/texturing.bin``     application/octet-stream       only for a texture bake: float32 (v, 8) per vertex
                                                           s, t (image frame, after KHR_texture_transform),
@@ -269,12 +271,19 @@ def _glossy_payload(tf, k: int):
     vert = np.zeros((v, 2, 4), dtype="<f4")
     vert[:, 0, :3] = tf.normals
     vert[:, 1, :3] = specular_colour(tf.albedo, mat.metallic)
-    # the page's glossy shader reads whole matrices: a compressed file's are decompressed here, once at load
-    matrix = tf.matrix.decompress() if hasattr(tf.matrix, "decompress") else tf.matrix
-    body = np.ascontiguousarray(matrix, dtype="<f4").tobytes() + vert.tobytes()
     rec = {"url": f"/api/glossy/{k}.bin", "n_bands": tf.n_bands, "roughness": mat.roughness,
-           "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist(),
-           "layout": "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"}
+           "metallic": mat.metallic, "gains": lobe_gains(tf.n_bands, mat.roughness).tolist()}
+    if hasattr(tf.matrix, "project_light"):
+        # a compressed file's matrices go as they are stored (viewer/cpca.py's sections, m = c²): the page
+        # projects the light on each cluster's mean and basis matrices and sums the weights per vertex
+        from .cpca import cpca_payload
+
+        info, packed = cpca_payload(tf.matrix)
+        rec["compressed"] = info
+        rec["layout"] = "the compressed matrices (viewer/cpca.py sections), then (v, 2, 4): normal, F0"
+        return rec, (packed + vert.tobytes(), "application/octet-stream")
+    body = np.ascontiguousarray(tf.matrix, dtype="<f4").tobytes() + vert.tobytes()
+    rec["layout"] = "float32 matrices (v, c, c), then (v, 2, 4): normal, F0"
     return rec, (body, "application/octet-stream")
 
 

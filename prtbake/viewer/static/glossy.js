@@ -166,16 +166,34 @@ function factorialRatio(l, m) {
 }
 
 // The glossy pass of one mode.  gl: the context; nv: vertices; mode: the scene.json mode (its
-// `glossy` record: n_bands, gains); buf: the /api/glossy payload (float32 matrices (v, c, c), then
-// (v, 4) normals, then (v, 4) F0); maxTex: the largest texture side.
+// `glossy` record: n_bands, gains, compressed); buf: the /api/glossy payload (float32 matrices
+// (v, c, c), or a compressed file's sections (viewer/cpca.py), then (v, 4) normals, then (v, 4) F0);
+// maxTex: the largest texture side.
 export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   const g = mode.glossy;
   const n = g.n_bands, c = n * n, K = Math.ceil(c / 4);
   if (n > GLOSSY_MAX_BANDS) throw new Error(`glossy mode ${mode.name}: ${n} bands, the page draws at most ${GLOSSY_MAX_BANDS}`);
-  const all = new Float32Array(buf);
-  if (all.length !== nv * (c * c + 8)) throw new Error(`glossy ${mode.name}: ${all.length} floats, expected ${nv * (c * c + 8)}`);
-  const M = all.subarray(0, nv * c * c);
-  const vertData = all.subarray(nv * c * c);
+  // the matrices: whole (v, c, c), or a compressed file's sections (viewer/cpca.py, m = c²) read in place
+  const z = g.compressed || null;
+  let M = null, cz = null, vertData;
+  if (z) {
+    const ARR = { u8: Uint8Array, u16: Uint16Array, u32: Uint32Array, i8: Int8Array, i16: Int16Array, f32: Float32Array };
+    const Kc = z.clusters, Pc = z.pca, o = z.offsets;
+    const end = o.rows + Kc * (Pc + 1) * c * c * 4;
+    if (z.values !== c * c || z.channels !== 1 || !(ARR[z.id_type] && ARR[z.weight_type]) ||
+        buf.byteLength !== end + nv * 32) {
+      throw new Error(`glossy ${mode.name}: a compressed payload of ${buf.byteLength} bytes does not match its record`);
+    }
+    cz = { K: Kc, P: Pc, ids: new ARR[z.id_type](buf, o.ids, nv), codes: new ARR[z.weight_type](buf, o.weights, nv * Pc),
+           steps: new Float32Array(buf, o.steps, Kc * Pc), rows: new Float32Array(buf, o.rows, Kc * (Pc + 1) * c * c),
+           G: new Float64Array(Kc * (Pc + 1) * c * 3) };
+    vertData = new Float32Array(buf, end, nv * 8);
+  } else {
+    const all = new Float32Array(buf);
+    if (all.length !== nv * (c * c + 8)) throw new Error(`glossy ${mode.name}: ${all.length} floats, expected ${nv * (c * c + 8)}`);
+    M = all.subarray(0, nv * c * c);
+    vertData = all.subarray(nv * c * c);
+  }
   const texSize = (texels) => {  // [width (a power of two), height, log2 width]
     const shift = Math.min(Math.log2(maxTex) | 0, Math.max(0, Math.ceil(Math.log2(Math.max(1, texels)))));
     const w = 1 << shift;
@@ -207,6 +225,49 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
   function setLight(Lr, nl) {
     const cj = Math.min(c, nl * nl);
     const row = 3 * K * 4;
+    if (cz) {
+      compressedLight(Lr, cj, row);
+    } else {
+      wholeLight(Lr, cj, row);
+    }
+    gl.activeTexture(gl.TEXTURE8);
+    gl.bindTexture(gl.TEXTURE_2D, linTex);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, lw, lh, gl.RGBA, gl.FLOAT, lin);
+  }
+
+  // A compressed file (prtbake.compress, matrix=True): G_kp = step_kp B_kp L' (c x 3) for every cluster's
+  // mean (p = 0, step 1) and basis matrix, K (P + 1) c² products once per light change; then per vertex
+  // L_in = G_k0 + sum_p code_p G_kp — CompressedTransfer.relight's sum, with no matrix decompressed.
+  function compressedLight(Lr, cj, row) {
+    const { K: Kc, P: Pc, ids, codes, steps, rows, G } = cz;
+    for (let k = 0; k < Kc; ++k) {
+      for (let p = 0; p <= Pc; ++p) {
+        const s = p === 0 ? 1 : steps[k * Pc + p - 1];
+        const ro = (k * (Pc + 1) + p) * c * c, go = (k * (Pc + 1) + p) * c * 3;
+        for (let i = 0; i < c; ++i) {
+          let s0 = 0, s1 = 0, s2 = 0;
+          for (let j = 0; j < cj; ++j) {
+            const a = rows[ro + i * c + j];
+            s0 += a * Lr[3 * j]; s1 += a * Lr[3 * j + 1]; s2 += a * Lr[3 * j + 2];
+          }
+          G[go + 3 * i] = s0 * s; G[go + 3 * i + 1] = s1 * s; G[go + 3 * i + 2] = s2 * s;
+        }
+      }
+    }
+    for (let v = 0; v < nv; ++v) {
+      const k = ids[v], lo = v * row, g0 = k * (Pc + 1) * c * 3;
+      for (let i = 0; i < c; ++i) {
+        let s0 = G[g0 + 3 * i], s1 = G[g0 + 3 * i + 1], s2 = G[g0 + 3 * i + 2];
+        for (let p = 1; p <= Pc; ++p) {
+          const w = codes[v * Pc + p - 1], go = g0 + p * c * 3 + 3 * i;
+          s0 += w * G[go]; s1 += w * G[go + 1]; s2 += w * G[go + 2];
+        }
+        lin[lo + i] = s0; lin[lo + 4 * K + i] = s1; lin[lo + 8 * K + i] = s2;
+      }
+    }
+  }
+
+  function wholeLight(Lr, cj, row) {
     for (let v = 0; v < nv; ++v) {
       const mo = v * c * c, lo = v * row;
       for (let i = 0; i < c; ++i) {
@@ -219,9 +280,6 @@ export function createGlossy({ gl, nv, mode, buf, maxTex }) {
         lin[lo + i] = s0; lin[lo + 4 * K + i] = s1; lin[lo + 8 * K + i] = s2;
       }
     }
-    gl.activeTexture(gl.TEXTURE8);
-    gl.bindTexture(gl.TEXTURE_2D, linTex);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, lw, lh, gl.RGBA, gl.FLOAT, lin);
   }
 
   // use program pr with what both of its passes read: L_in, the vertex table, the lobe's
