@@ -10,7 +10,10 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 
 * ``light turning``: the light rotates every frame (``prtbakeView.setSpin("light")``), so every
   frame rotates the SH light in JavaScript, runs the per-vertex PRT pass and the full-screen pass
-  that interpolates it and looks up the background — what dragging the light costs;
+  that interpolates it and looks up the background — what dragging the light costs, with the page's
+  default while the light moves: the full-screen pass from a half-resolution hit buffer (the exact
+  frame follows when it stops);
+* ``light, full res``: the same with every frame exact (``setLod(false)``);
 * ``camera orbiting``: the camera orbits every frame (``setSpin("camera")``): the light is still,
   so the PRT pass is skipped, but the triangles are rasterised again — what shift-dragging costs,
   with the page's defaults while the camera moves: half-resolution frames and, for a mesh of more
@@ -28,7 +31,7 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   other cases run with the compact light switched off (``setCompactLights(false)``), so ``light
   turning`` is its SH-only peer in the same run.  The sun is added on top of the probe's own SH (the
   split that takes it out of the probe is :mod:`prtbake.lighting.compact`'s), which changes the
-  picture, not the work.
+  picture, not the work; ``light + sun, full res`` every frame exact.
 
 Each case is measured for the transfer path the page takes by itself (vertex attributes up to 16
 texels a vertex, i.e. up to 8 bands grey or 4 bands coloured; the float texture above that, such as
@@ -45,6 +48,14 @@ median of the paired ratios is printed (what sampling the texture costs).
 
 A compressed ``--transfer`` (``prtbake compress``) has one path, ``cpca``: the page holds the
 clusters, weights and bases and projects the light per frame (``viewer/static/cpca.js``).
+
+``--cases 'NAME;NAME'`` measures only those cases, ``--default-path-only`` only the path the page
+takes by itself, ``--profile`` adds the page's per-stage profile of each case (each stage waited for
+by a one-pixel read-back, so those frames are slower; ``prtbakeView.profile()``), and
+``--peer-static DIR`` serves another copy of ``viewer/static`` (e.g. an earlier commit's, from
+``git archive``) to a second browser and measures every case of the default path on it interleaved
+with this page's, printing the medians of the paired ratios: the way to compare two pages on a
+loaded machine.
 
 ``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
 ``--browser-size``, the light turned by ``--rotate``: that is how docs/figures/viewer.png is made
