@@ -389,6 +389,28 @@ def test_bench_view_runs_and_prints_the_ratio(bakes, browser, capsys, tmp_path):
         assert im.size[0] == 640 and im.getextrema() != ((0, 0),) * len(im.getbands())
 
 
+def test_bench_view_measures_chosen_cases_against_a_peer_page_and_profiles_them(bakes, browser, capsys, tmp_path):
+    """`bench view --cases` measures only those, `--peer-static` the same cases on another copy of the page
+    (here the same one) interleaved in a second browser, `--profile` each case's stages; a folder with no
+    page is one error line, exit 2 (the numbers are not checked)."""
+    from prtbake.cli import main
+    from prtbake.viewer.server import STATIC_DIR
+
+    args = ["bench", "view", "--transfer", str(bakes["shadowed"]), "--probe", str(SKY), "--repeats", "1",
+            "--seconds", "0.2", "--size", "96x72", "--default-path-only"]
+    rc = main(args + ["--cases", "light turning;light, full res", "--peer-static", str(STATIC_DIR), "--profile"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    table = [line.split()[0:3] for line in out.splitlines() if line.startswith("light")]
+    assert ["light", "turning", "attributes"] in table and ["light,", "full", "res"] in table
+    assert "camera orbiting" not in out and "texture" not in out.split("transfer path the page takes")[1]
+    assert out.count("x the peer (median of paired repeats") == 2
+    assert "PRT pass" in out and "resolve" in out  # the profile's stages
+    assert main(args + ["--peer-static", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("prtbake: error: --peer-static") and "index.html" in err[0]
+
+
 def test_bench_view_takes_the_texture_path_of_a_wide_bake(bakes, browser, capsys):
     """A bake above 16 texels a vertex (9 bands grey: 21) has only the texture path: `bench view`
     measures that path as the default instead of refusing the bake for not taking the attribute path."""
