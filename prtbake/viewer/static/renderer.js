@@ -40,7 +40,7 @@ export const SUBSET_MIN_VERTICES = 50000;
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
                                  vismapBuf = null, glossyBufs = [], texturingBufs = null,
                                  subsetMinVertices = SUBSET_MIN_VERTICES }) {
-  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, layout: null, camKey: null, 
+  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, layout: null, camKey: null,
                lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
   // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
   // wall time is the GPU work it queued (SwiftShader runs it on the CPU); off, nothing is waited for
