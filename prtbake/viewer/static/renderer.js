@@ -207,11 +207,12 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       // vertex attributes: one buffer, per texels (vec4) a vertex, interleaved
       const names = Array.from({ length: per }, (_, j) => `aT${j}`);
       mode.prog = program(gl, prtAttribSource(K, m.coloured), PRT_FS, ["vRadiance"], names);
-      // rows (per vec4s a vertex, interleaved) into buffer buf as attributes 0 .. per - 1 of vertex array va
+      // buffer buf (per vec4s a vertex, interleaved) as attributes 0 .. per - 1 of vertex array va, after
+      // uploading rows into it (unless null)
       const fill = (va, buf, rows, usage) => {
         gl.bindVertexArray(va);
         gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-        gl.bufferData(gl.ARRAY_BUFFER, rows, usage);
+        if (rows !== null) gl.bufferData(gl.ARRAY_BUFFER, rows, usage);
         for (let j = 0; j < per; ++j) {
           gl.enableVertexAttribArray(j);
           gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
@@ -220,10 +221,12 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
         gl.bindBuffer(gl.ARRAY_BUFFER, null);
         return va;
       };
-      mode.vao = fill(gl.createVertexArray(), gl.createBuffer(), data, gl.STATIC_DRAW);
+      const tbuf = gl.createBuffer();
+      mode.vao = fill(gl.createVertexArray(), tbuf, data, gl.STATIC_DRAW);
       mode.path = "attributes";
-      // with compact lights: the PRT sum and the lights in one pass where vismap.js can (else two)
-      mode.fused = vismap ? vismap.fuse(prtAttribParts(K, m.coloured), mode.vao) : null;
+      // with compact lights: the PRT sum and the lights in one pass where vismap.js can (else two),
+      // through a vertex array of its own (the same transfer buffer, plus the normal and albedo)
+      mode.fused = vismap ? vismap.fuse(prtAttribParts(K, m.coloured), fill(gl.createVertexArray(), tbuf, null)) : null;
       // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
       const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
       mode.setSubset = (list) => {

@@ -314,14 +314,15 @@ export function createVismapPass(gl, scene, buf, feedback) {
   }
 
   // The PRT pass and the lights in one shader run, for a vertex-attribute transfer (prt: shaders.js
-  // prtAttribParts of the mode) whose vertex array vao holds its prt.names.length attributes: null
+  // prtAttribParts of the mode) whose vertex array vao (this pass's own) holds its prt.names.length
+  // attributes, to which the normal and albedo are added: null
   // where the lights need the loop form or the two extra attributes do not fit.  Returns
   // { run(R, setPrt, outBuf) }, setPrt(program) setting the PRT's own uniform.
   function fuse(prt, vao) {
     const loc = prt.names.length;
     if (!unrolled || loc + 2 > gl.getParameter(gl.MAX_VERTEX_ATTRIBS)) return null;
     const fp = program(gl, vismapUniformSource(slots, prt), VISMAP_FS, ["vRadiance"], [...prt.names, "aNormal", "aRho"]);
-    gl.bindVertexArray(vao);  // the normal and albedo beside the transfer's attributes (the plain PRT program ignores them)
+    gl.bindVertexArray(vao);  // the normal and albedo beside the transfer's attributes
     gl.bindBuffer(gl.ARRAY_BUFFER, attrBuf);
     gl.enableVertexAttribArray(loc);
     gl.vertexAttribPointer(loc, 4, gl.FLOAT, false, 32, 0);
