@@ -95,6 +95,7 @@ def test_still_camera_relights_only_the_vertices_it_sees(compressed, browser, tm
         assert r["ok"], f"the page failed: {r.get('error')}"
         assert browser.execute_script("return window.prtbakeView.transferPath()") == (
             "cpca" if which == "compressed" else "attributes")
+        cam0 = browser.execute_script("return window.prtbakeView.getCamera()")
         # look at the sphere from close by, so that part of the mesh is out of the frame
         browser.execute_script("window.prtbakeView.setCamera(arguments[0])",
                                {"eye": [0.0, 0.6, 1.2], "target": [0.0, 0.4, 0.0]})
@@ -113,6 +114,27 @@ def test_still_camera_relights_only_the_vertices_it_sees(compressed, browser, tm
                   f"{np.abs(shots['deferred'] - shots['forward']).max()}")
             assert np.abs(shots["deferred"] - shots["forward"]).max() <= VIEWER_PATHS_8BIT
             assert shots["deferred"].std() > 5  # a picture, not a blank frame
+        # a dragged light draws from the half-resolution hit buffer (its own subset: fewer vertices, in
+        # another order, from the whole scene's view); once it stops, the exact frame's subset is the
+        # full-resolution one again (each target keeps its own)
+        import time
+
+        browser.execute_script("window.prtbakeView.setRenderPath(null); window.prtbakeView.setCamera(arguments[0])",
+                               cam0)
+        _snapshot(browser)  # the camera moved: drawn forward; the next frame from the hit buffer
+        _snapshot(browser)
+        full = browser.execute_script("return window.prtbakeView.radianceSubset()")
+        browser.execute_script("window.prtbakeView.setSpin('light')")
+        time.sleep(0.6)
+        during = browser.execute_script("return [window.prtbakeView.renderPath(), window.prtbakeView.radianceSubset()]")
+        browser.execute_script("window.prtbakeView.setSpin(false)")
+        time.sleep(0.5)
+        assert during[0] == "deferred-half" and 0 < during[1] < full, (during, full)
+        exact = _snapshot(browser)
+        assert browser.execute_script("return window.prtbakeView.renderPath()") == "deferred"
+        assert browser.execute_script("return window.prtbakeView.radianceSubset()") == full
+        browser.execute_script("window.prtbakeView.setRenderPath('forward')")
+        assert np.abs(exact - _snapshot(browser)).max() <= VIEWER_PATHS_8BIT
         # the per-vertex radiance read through the hook is still every vertex's
         got = browser.execute_script("return window.prtbakeView.vertexRadiance()")
         assert len(got) == 3 * n

@@ -89,10 +89,9 @@ export function createCpcaMode(gl, m, buf, nv, maxTex) {
   gl.bindVertexArray(null);
   gl.bindBuffer(gl.ARRAY_BUFFER, null);
   // The pass over a subset of the vertices (renderer.js: those a still camera's hit buffer names),
-  // list[j] = the source vertex of subset vertex j: their per-vertex sections gathered into a second
-  // buffer of the same layout, so that the pass runs over list.length vertices instead of all.
-  const subBuf = gl.createBuffer();
-  const subVao = gl.createVertexArray();
+  // list[j] = the source vertex of subset vertex j: their per-vertex sections gathered into a buffer
+  // of its own with the same layout, so that the pass runs over list.length vertices instead of all;
+  // returns { vao, buf } (the caller deletes them when done).
   const src = new Uint8Array(buf);
   const align4 = (x) => (x + 3) & ~3;
   function gather(from, stride, out, at, list) {
@@ -113,9 +112,10 @@ export function createCpcaMode(gl, m, buf, nv, maxTex) {
     gather(o.ids, ib, out, 0, list);
     gather(o.weights, wrow, out, oW, list);
     if (c.scaled) gather(o.scale, 6, out, oS, list);
+    const subVao = gl.createVertexArray(), subBuf = gl.createBuffer();
     gl.bindVertexArray(subVao);
     gl.bindBuffer(gl.ARRAY_BUFFER, subBuf);
-    gl.bufferData(gl.ARRAY_BUFFER, out, gl.DYNAMIC_DRAW);
+    gl.bufferData(gl.ARRAY_BUFFER, out, gl.STATIC_DRAW);
     gl.enableVertexAttribArray(0);
     gl.vertexAttribIPointer(0, 1, glType[c.id_type], ib, 0);
     for (let j = 0; j < nw; ++j) {
@@ -131,7 +131,7 @@ export function createCpcaMode(gl, m, buf, nv, maxTex) {
     }
     gl.bindVertexArray(null);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
-    return subVao;
+    return { vao: subVao, buf: subBuf };
   }
 
   const table = new Float32Array(K * (P + 1) * 4);

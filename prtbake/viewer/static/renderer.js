@@ -227,12 +227,12 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       // with compact lights: the PRT sum and the lights in one pass where vismap.js can (else two),
       // through a vertex array of its own (the same transfer buffer, plus the normal and albedo)
       mode.fused = vismap ? vismap.fuse(prtAttribParts(K, m.coloured), fill(gl.createVertexArray(), tbuf, null)) : null;
-      // the pass over a subset (compactFor): those vertices' rows gathered into a second buffer
-      const subBuf = gl.createBuffer(), subVao = gl.createVertexArray();
+      // the pass over a subset (compactFor): those vertices' rows gathered into a buffer of its own
       mode.setSubset = (list) => {
         const row = per * 4, out = new Float32Array(Math.max(1, list.length) * row);
         for (let j = 0; j < list.length; ++j) out.set(data.subarray(list[j] * row, list[j] * row + row), j * row);
-        return fill(subVao, subBuf, out, gl.DYNAMIC_DRAW);
+        const buf = gl.createBuffer();
+        return { vao: fill(gl.createVertexArray(), buf, out, gl.STATIC_DRAW), buf };
       };
     } else {
       const padded = new Float32Array(width * height * 4);
@@ -375,9 +375,13 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     for (const v of list) subsetScratch[v] = -1;
     const ids = Uint32Array.from(list);
-    if (ht.compact) gl.deleteTexture(ht.compact.face);
+    if (ht.compact) {  // each target keeps its own subset (both may be current: a dragged light's and the exact)
+      gl.deleteTexture(ht.compact.face);
+      gl.deleteVertexArray(ht.compact.vao);
+      gl.deleteBuffer(ht.compact.buf);
+    }
     const face = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, px, gl.UNSIGNED_INT);
-    ht.compact = { key: ht.key, mode: st.mode, n: ids.length, face, vao: modes[st.mode].setSubset(ids) };
+    ht.compact = { key: ht.key, mode: st.mode, n: ids.length, face, ...modes[st.mode].setSubset(ids) };
     return ht.compact;
   }
 
