@@ -87,6 +87,10 @@ def register(sub):
                         "radiance) misses the baked transfer at edge midpoints by more than --tol, and bake the "
                         "new vertices, until none does (default off; see docs/baking.md)")
     p.add_argument("--max-vertices", default=None, metavar="N", help="vertex budget of --refine auto")
+    p.add_argument("--refine-weight", default="edge", metavar="edge|area",
+                   help="--refine auto: compare each edge's miss with --tol as it is ('edge', default), or scaled by "
+                        "the square root of the area of its faces over the input's mean ('area': the per-pixel "
+                        "error's weighting; fewer vertices along hard shadows, more over large smooth faces)")
     p.add_argument("--compress", default=None, metavar="K,P|tol=T",
                    help="also write the clustered-PCA form beside OUT as OUT's stem + .cpca.npz: K clusters of P "
                         "basis vectors, or the smallest size whose relit error under --probe (default: analytic "
@@ -212,17 +216,18 @@ def run(args) -> int:
                            "(use --dask-workers for a local cluster)")
     if args.resume and args.checkpoint is False:
         raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
-    from ..refine import REFINE_MODES
+    from ..refine import REFINE_MODES, REFINE_WEIGHTS
 
     if args.refine not in REFINE_MODES:
         raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
     visibility = parse_visibility(args.visibility, args.mode)
-    if visibility != "off" and args.refine == "auto":
-        raise PrtbakeError("--visibility cannot be combined with --refine auto (the refined mesh's maps are not "
-                           "baked); bake the refined mesh again with --visibility")
     max_vertices = _int("--max-vertices", args.max_vertices, 1)
     if max_vertices is not None and args.refine == "off":
         raise PrtbakeError("--max-vertices is the budget of --refine auto")
+    if args.refine_weight not in REFINE_WEIGHTS:
+        raise PrtbakeError(f"--refine-weight must be 'edge' or 'area', got {args.refine_weight!r}")
+    if args.refine_weight != "edge" and args.refine == "off":
+        raise PrtbakeError("--refine-weight applies to --refine auto")
     if args.refine == "auto" and (args.resume or args.checkpoint):
         raise PrtbakeError("--refine auto bakes several meshes in turn: it cannot --checkpoint or --resume")
     use_checkpoint = args.resume or (args.checkpoint if args.checkpoint is not None else
@@ -237,9 +242,8 @@ def run(args) -> int:
         log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
     elif args.resume and not folder.is_dir():
         log(f"--resume: no {folder}; baking from the start")
-    if args.albedo == "texture" and (args.refine == "auto" or compress is not None):
-        raise PrtbakeError("--albedo texture does not combine with --refine auto or --compress yet: "
-                           "bake with --albedo vertex for those")
+    if args.albedo == "texture" and compress is not None:
+        raise PrtbakeError("--albedo texture does not combine with --compress yet: bake with --albedo vertex for that")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up, texture=args.texture)
     for note in mesh.notes:
@@ -249,9 +253,7 @@ def run(args) -> int:
         from ..materials import glossy_material
 
         material = glossy_material(args.mesh, *material_args, log=log)
-        if out.suffix.lower() != ".npz":
-            raise PrtbakeError(f"-o {out}: a glossy transfer (c² floats a vertex) is saved as .npz only")
-    light = None
+    light = lit = None
     probe_meta = None
     if args.probe is not None:
         if bands != "auto" and args.refine == "off":
@@ -278,7 +280,8 @@ def run(args) -> int:
         if args.refine == "auto":
             from ..refine import refine_bake
 
-            result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log,
+            result = refine_bake(mesh, tol=tol, max_vertices=max_vertices, light=light, log=log, lighting=lit,
+                                 weight=args.refine_weight,
                                  bake_kwargs={k: v for k, v in kw.items() if k not in ("checkpoint", "resume")})
         else:
             result = bake(mesh, **kw)

@@ -9,7 +9,9 @@ serves them all) is compared with the relit render of
   triangles (:func:`prtbake.refine.subdivide`, baked like the input),
 * adaptive refinement (:func:`prtbake.refine.refine_bake` with the probe's
   light, i.e. ``bake --refine auto --probe``) at each of ``--tols``, with a
-  budget of ``--budget`` × the input's vertices.
+  budget of ``--budget`` × the input's vertices; ``--weights edge,area``
+  also runs each tolerance with the area-weighted miss (variant
+  ``adaptive-area``, :data:`prtbake.refine.REFINE_WEIGHTS`).
 
 The figure is :func:`prtbake.pixeltruth.relative_rmse` with the truth's own
 noise taken out.  Beside it, per scene, the *band limit*: the PRT render of
@@ -68,8 +70,9 @@ def _scenes():
                         window="none", direction=(0.0, 0.25, 1.0)),
         "duck": dict(mesh=d / "meshes" / "gltf" / "Duck.glb", probe=grace, bands=8, window="none"),
         "spot": dict(mesh=d / "meshes" / "spot" / "spot_triangulated.obj", probe=grace, bands=8, window="none"),
-        # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at
-        "demo": dict(scene=repo / "sphere.toml", bands=12),
+        # the scene's own probe, window and camera, at the 12 bands the surface's share was measured at; the sun
+        # relit through visibility maps, as `demo` relights it (its limit in SH alone is the sun's band limit)
+        "demo": dict(scene=repo / "sphere.toml", bands=12, split=True),
     }
 
 
@@ -84,6 +87,8 @@ def add_arguments(p):
     p.add_argument("--max-uniform-vertices", type=int, default=150_000,
                    help="skip uniform levels whose estimated vertex count exceeds this (default 150000)")
     p.add_argument("--budget", type=float, default=10.0, help="adaptive vertex budget, x the input's (default 10)")
+    p.add_argument("--weights", default="edge",
+                   help="adaptive miss weightings to run, comma-separated: edge, area (default edge)")
     p.add_argument("--size", default="160x120", help="image size (default 160x120)")
     p.add_argument("--figure", default=None, help="also write a side-by-side PNG (input, refined, truth) here")
     p.add_argument("--workers", type=int, default=None)
@@ -121,7 +126,7 @@ def box_on_floor(floor_half: float = 2.0, box_half: float = 0.4, height: float =
 
 
 def _load(name: str, spec: dict):
-    """(mesh, Lighting, camera settings, bands) of a scene."""
+    """(mesh, Lighting, camera settings, bands) of a scene; a scene file's probe window goes into ``spec``."""
     from ..mesh import load_mesh
     from ..scenes import load_lighting, load_scene, resolve_probe
 
@@ -134,6 +139,7 @@ def _load(name: str, spec: dict):
         mesh = load_mesh(sc.mesh, up=sc.up)
         bands = spec.get("bands") or (sc.bake["bands"] if isinstance(sc.bake["bands"], int) else 8)
         cam = {k: sc.camera[k] for k in ("eye", "target", "direction", "fov")}
+        spec.setdefault("window", sc.probe["window"])
         return mesh, load_lighting(sc, bands), cam, bands
     mesh = load_mesh(spec["mesh"])
     light = resolve_probe(str(spec["probe"]), n_bands=spec["bands"], window=spec["window"])
@@ -143,18 +149,31 @@ def _load(name: str, spec: dict):
 # ----------------------------------------------------------------------------
 # measuring
 # ----------------------------------------------------------------------------
-def render_transfer(tf, light, cam):
-    """(H, W, 3) image of transfer file ``tf`` relit by SH coefficients ``light`` through camera ``cam``."""
+def render_transfer(tf, light, cam, window: str = "none"):
+    """(H, W, 3) image of transfer file ``tf`` relit by ``light`` (a Lighting) through camera ``cam``.
+
+    A transfer with visibility maps relights as ``render`` does: the probe's
+    compact lights split out of SH and seen through the maps
+    (:func:`prtbake.sunlight.relight_split`, ``window`` on the SH residual);
+    otherwise SH alone.  A texture
+    bake's albedo is sampled per pixel.
+    """
     from ..raycast import RayScene
     from ..relight import relight
     from ..render import render
 
-    rad = relight(np.asarray(tf.transfer, dtype=np.float64), light.coeffs, on_mismatch="ignore")
-    return render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam)
+    if tf.visibility is not None:
+        from ..sunlight import relight_split
+
+        rad = relight_split(tf, light, window=window)[0]
+    else:
+        rad = relight(np.asarray(tf.transfer, dtype=np.float64), light.coeffs, on_mismatch="ignore")
+    tex = tf.texturing if getattr(tf, "textured", False) else None
+    return render(RayScene(tf.vertices, tf.faces), tf.faces, rad, cam, **({"texturing": tex} if tex else {}))
 
 
 def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, size, workers, max_uniform=150_000,
-                  log=print):
+                  weights=("edge",), log=print):
     """Rows of :data:`HEADER` for one scene, and the images (input, best adaptive, truth)."""
     from ..bake import bake, ray_origin_dirs
     from ..groundtruth import LUMINANCE, ground_truth_radiance
@@ -163,7 +182,9 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     from ..refine import refine_bake, subdivide
     from ..render import frame_mesh, render
 
+    spec = dict(spec)
     mesh, light, camkw, bands = _load(name, spec)
+    window = spec.get("window", "none") if spec.get("split") else "none"
     w, h = size
     cam = frame_mesh(mesh.vertices, up=mesh.up, width=w, height=h, **{k: v for k, v in camkw.items() if v is not None})
     scene = RayScene(mesh.vertices, mesh.faces)
@@ -175,10 +196,12 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
     log(f"[{name}] truth {w}x{h} at {gt_samples} samples in {time.perf_counter() - t0:.1f} s "
         f"(noise {noise:.3f} of RMS)")
     kw = dict(n_bands=bands, samples=samples, workers=workers, seed=0)
+    if spec.get("split"):
+        kw["visibility"] = "auto"
     rows, images = [], {}
 
     def add(variant, level, tf, seconds, stopped="", passes=""):
-        img = render_transfer(tf, light, cam)
+        img = render_transfer(tf, light, cam, window)
         e = relative_rmse(img, truth)
         rows.append([name, variant, level, int(len(tf.vertices)), int(len(tf.faces)), seconds, e, band_limit,
                      noise, stopped, passes])
@@ -194,7 +217,7 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
                                  origin_dirs=ray_origin_dirs(mesh))
     img_vt = render(scene, mesh.faces, gt_v, cam)
     yv = img_vt[m] @ LUMINANCE
-    yp = render_transfer(tf_in, light, cam)[m] @ LUMINANCE
+    yp = render_transfer(tf_in, light, cam, window)[m] @ LUMINANCE
     band_limit = float(np.sqrt(np.mean((yp - yv) ** 2) / np.mean(yv ** 2)))
     images["input"] = add("input", 0, tf_in, t_in)
     for level in range(1, max_level + 1):
@@ -206,13 +229,15 @@ def measure_scene(name, spec, *, tols, samples, gt_samples, max_level, budget, s
         tf = bake(sub, **kw)
         add("uniform", 4 ** level, tf, time.perf_counter() - t)
     best = None
-    for tol in tols:
-        t = time.perf_counter()
-        tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), light=light.coeffs,
-                         bake_kwargs=kw)
-        img = add("adaptive", tol, tf, time.perf_counter() - t, tf.meta["refine"]["stopped"],
-                  tf.meta["refine"]["passes"])
-        best = img
+    for weight in weights:
+        for tol in tols:
+            t = time.perf_counter()
+            tf = refine_bake(mesh, tol=tol, max_vertices=int(budget * mesh.n_vertices), lighting=light, bake_kwargs=kw,
+                             weight=weight)
+            img = add("adaptive" if weight == "edge" else f"adaptive-{weight}", tol, tf, time.perf_counter() - t,
+                      tf.meta["refine"]["stopped"], tf.meta["refine"]["passes"])
+            if weight == weights[0]:
+                best = img
     images["refined"] = best
     images["truth"] = truth.image
     return rows, images
@@ -258,8 +283,10 @@ def plot(rows, path):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, s in enumerate(scenes):
         col = f"C{i}"
-        for variant, marker, ls in (("uniform", "s", "--"), ("adaptive", "o", "-")):
+        for variant, marker, ls in (("uniform", "s", "--"), ("adaptive", "o", "-"), ("adaptive-area", "^", "-.")):
             rs = [r for r in rows if r[0] == s and r[1] in ("input", variant)]
+            if len(rs) < 2:
+                continue
             rs.sort(key=lambda r: r[3])
             for ax, x in ((axes[0], 3), (axes[1], 5)):
                 ax.plot([r[x] for r in rs], [r[6] for r in rs], ls, marker=marker, color=col,
@@ -274,8 +301,8 @@ def plot(rows, path):
         ax.set_ylabel("per-pixel relative RMSE (truth's noise removed)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("input mesh (first point), uniform subdivision (dashed), adaptive refinement (solid); "
-                 "dotted: band limit", fontsize=9)
+    fig.suptitle("input mesh (first point), uniform subdivision (dashed), adaptive refinement (solid; "
+                 "area-weighted dash-dot); dotted: band limit", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
@@ -331,6 +358,12 @@ def run(args) -> int:
         raise PrtbakeError(f"--tols must be comma-separated numbers, got {args.tols!r}") from None
     if not tols or not all(t > 0 for t in tols):
         raise PrtbakeError(f"--tols must be positive, got {args.tols!r}")
+    from ..refine import REFINE_WEIGHTS
+
+    weights = tuple(w.strip() for w in str(args.weights).split(","))
+    if not weights or any(w not in REFINE_WEIGHTS for w in weights):
+        raise PrtbakeError(f"--weights must be a comma-separated list of {', '.join(REFINE_WEIGHTS)}, "
+                           f"got {args.weights!r}")
     t0 = time.perf_counter()
     if args.quick:
         scenes = {"box": dict(bands=4)}
@@ -346,7 +379,7 @@ def run(args) -> int:
         if not scenes:
             raise PrtbakeError(f"none of the scenes' data exist (looked in {_data()})")
         settings = dict(tols=tols, samples=args.samples, gt_samples=args.gt_samples, max_level=args.max_level,
-                        budget=args.budget, size=(w, h), max_uniform=args.max_uniform_vertices)
+                        budget=args.budget, size=(w, h), max_uniform=args.max_uniform_vertices, weights=weights)
     rows, first = [], None
     for name, spec in scenes.items():
         r, images = measure_scene(name, spec, workers=args.workers, **settings)
