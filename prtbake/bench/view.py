@@ -10,7 +10,10 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
 
 * ``light turning``: the light rotates every frame (``prtbakeView.setSpin("light")``), so every
   frame rotates the SH light in JavaScript, runs the per-vertex PRT pass and the full-screen pass
-  that interpolates it and looks up the background — what dragging the light costs;
+  that interpolates it and looks up the background — what dragging the light costs, with the page's
+  default while the light moves: the full-screen pass from a half-resolution hit buffer (the exact
+  frame follows when it stops);
+* ``light, full res``: the same with every frame exact (``setLod(false)``);
 * ``camera orbiting``: the camera orbits every frame (``setSpin("camera")``): the light is still,
   so the PRT pass is skipped, but the triangles are rasterised again — what shift-dragging costs,
   with the page's defaults while the camera moves: half-resolution frames and, for a mesh of more
@@ -28,7 +31,7 @@ a fresh profile) at a fixed canvas size, and counts the frames the page draws in
   other cases run with the compact light switched off (``setCompactLights(false)``), so ``light
   turning`` is its SH-only peer in the same run.  The sun is added on top of the probe's own SH (the
   split that takes it out of the probe is :mod:`prtbake.lighting.compact`'s), which changes the
-  picture, not the work.
+  picture, not the work; ``light + sun, full res`` every frame exact.
 
 Each case is measured for the transfer path the page takes by itself (vertex attributes up to 16
 texels a vertex, i.e. up to 8 bands grey or 4 bands coloured; the float texture above that, such as
@@ -45,6 +48,14 @@ median of the paired ratios is printed (what sampling the texture costs).
 
 A compressed ``--transfer`` (``prtbake compress``) has one path, ``cpca``: the page holds the
 clusters, weights and bases and projects the light per frame (``viewer/static/cpca.js``).
+
+``--cases 'NAME;NAME'`` measures only those cases, ``--default-path-only`` only the path the page
+takes by itself, ``--profile`` adds the page's per-stage profile of each case (each stage waited for
+by a one-pixel read-back, so those frames are slower; ``prtbakeView.profile()``), and
+``--peer-static DIR`` serves another copy of ``viewer/static`` (e.g. an earlier commit's, from
+``git archive``) to a second browser and measures every case of the default path on it interleaved
+with this page's, printing the medians of the paired ratios: the way to compare two pages on a
+loaded machine.
 
 ``--screenshot FILE.png`` also saves the whole page (panel included) after the run, at
 ``--browser-size``, the light turned by ``--rotate``: that is how docs/figures/viewer.png is made
@@ -93,6 +104,17 @@ def add_arguments(p):
     p.add_argument("--visibility", default="auto", metavar="auto|N|off",
                    help="visibility maps baked with the mesh for the 'light + sun turning' case (default auto; "
                         "off: no sun case)")
+    p.add_argument("--cases", default=None, metavar="NAME;...",
+                   help="measure only these cases, separated by ';' (e.g. 'light turning;light + sun turning'; default all)")
+    p.add_argument("--default-path-only", action="store_true",
+                   help="measure only the transfer path the page takes by itself (not the forced texture path)")
+    p.add_argument("--peer-static", default=None, metavar="DIR",
+                   help="also serve the page from another copy of viewer/static (e.g. an earlier commit's, "
+                        "from git archive) in a second browser, and measure every case of the default path on "
+                        "it interleaved with this one's: the ratios are this page's frame rate over the peer's")
+    p.add_argument("--profile", action="store_true",
+                   help="also profile each case once on the default path: mean ms a frame per stage, each stage "
+                        "waiting for the GPU (so those frames are slower than the measured ones)")
     p.add_argument("--screenshot", default=None, metavar="FILE.png", help="also save a screenshot of the page")
     p.add_argument("--rotate", default="60,15,0", metavar="YAW,PITCH,ROLL",
                    help="light rotation for --screenshot (default 60,15,0)")
@@ -182,6 +204,18 @@ def _measure(driver, seconds, spin):
     return frames / ((b["now"] - a["now"]) / 1000), 1000 * (cb - ca) / max(frames, 1)
 
 
+def _profile(driver, seconds, spin):
+    """The page's per-stage profile (``prtbakeView.profile()``: mean ms a frame of each stage, every stage
+    ended by a one-pixel read-back) over ``seconds`` of ``spin``."""
+    driver.execute_script("window.prtbakeView.setSpin(arguments[0])", spin)
+    time.sleep(min(0.5, seconds))
+    driver.execute_script("window.prtbakeView.setProfile(true)")
+    time.sleep(seconds)
+    prof = driver.execute_script("return window.prtbakeView.profile()")
+    driver.execute_script("const v = window.prtbakeView; v.setProfile(false); v.setSpin(false); v.setContinuous(false);")
+    return prof
+
+
 def run(args) -> int:
     from ..commands.render import parse_size
     from ..errors import PrtbakeError
@@ -214,6 +248,7 @@ def run(args) -> int:
             f", {tf.visibility.res}² visibility maps" if tf.visibility is not None else "") + \
             f" in {time.perf_counter() - t0:.1f} s"
     driver, profile = start_chromium(window)
+    peer_driver = peer_server = peer_profile = None
     try:
         lights = []
         if tf.visibility is not None and args.visibility != "off":
@@ -224,6 +259,13 @@ def run(args) -> int:
             s = to_sh_frame(np.array([0.5, 0.8, 0.3]) / np.linalg.norm([0.5, 0.8, 0.3]), tf.up)
             lights = [{"direction": s.tolist(), "radius": SUN_RADIUS, "irradiance": [3.0, 2.9, 2.7]}]
         served = [tf, tf.with_vertex_albedo()] if tf.textured else tf  # the texture's peer: its vertex route
+        if args.peer_static:
+            if not Path(args.peer_static, "index.html").is_file():
+                raise PrtbakeError(f"--peer-static {args.peer_static}: no index.html there")
+            peer_server = ViewerServer(served, probe, exposure=args.exposure, window=args.window, lights=lights,
+                                       static_dir=args.peer_static)
+            peer_server.__enter__()
+            peer_driver, peer_profile = start_chromium(window)
         with ViewerServer(served, probe, exposure=args.exposure, window=args.window, lights=lights) as server:
             base = f"{server.url}?size={w}x{h}"
             load_page(driver, base)
@@ -240,30 +282,38 @@ def run(args) -> int:
             default = driver.execute_script("return window.prtbakeView.transferPath()")
             paths = [(default, base)] + ([("texture", base + "&transfer=texture")] if default != "texture" else [])
             print(f"transfer path the page takes: {default}")
-            if default == "cpca":  # a compressed file: its one path, whatever the query asks
+            if default == "cpca" or args.default_path_only:  # a compressed file has one path
                 paths = paths[:1]
-            results = {}
+            wanted = None if args.cases is None else {c.strip() for c in args.cases.split(";") if c.strip()}
+            results, profiles = {}, {}
             for _ in range(args.repeats):
                 for path, url in paths:
                     load_page(driver, url)
                     got = driver.execute_script("return window.prtbakeView.transferPath()")
                     if got != path:
                         raise PrtbakeError(f"the page used the {got} path, expected {path}")
-                    cases = [("light turning", "light", None, True), ("camera orbiting", "camera", None, True),
-                             ("orbit, full res", "camera", None, False)]
+                    cases = [("light turning", "light", None, True), ("light, full res", "light", None, False),
+                             ("camera orbiting", "camera", None, True), ("orbit, full res", "camera", None, False)]
                     if path == default:
-                        cases[2:2] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
+                        cases[3:3] = [("orbit, half res", "camera", None, {"half": True, "mesh": False}),
                                       ("orbit, coarse", "camera", None, {"half": False, "mesh": True})]
                         cases.append(("orbit full + cull", "camera", True, False))
                     if lights:
-                        cases.insert(1, ("light + sun turning", "light", None, True))
+                        cases[1:1] = [("light + sun turning", "light", None, True),
+                                      ("light + sun, full res", "light", None, False)]
+                    if wanted is not None:
+                        cases = [c for c in cases if c[0] in wanted]
+                    peer = peer_driver is not None and path == default
+                    if peer:
+                        load_page(peer_driver, f"{peer_server.url}?size={w}x{h}")
                     for case, spin, cull, lod in cases:
-                        driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
-                                              "window.prtbakeView.setLod(arguments[1])", cull, lod)
-                        if lights:
-                            driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
-                                                  case == "light + sun turning")
-                        results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
+                        for drv, key in ((driver, path), (peer_driver, "peer")) if peer else ((driver, path),):
+                            drv.execute_script("window.prtbakeView.setCull(arguments[0]);"
+                                               "window.prtbakeView.setLod(arguments[1])", cull, lod)
+                            if lights:
+                                drv.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
+                                                   case.startswith("light + sun"))
+                            results.setdefault((case, key), []).append(_measure(drv, args.seconds, spin))
                     driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
                     if tf.textured:
                         names = driver.execute_script("return window.prtbakeView.modes")
@@ -271,22 +321,50 @@ def run(args) -> int:
                         for case, spin in (("light, vertex rho", "light"), ("orbit, vertex rho", "camera")):
                             results.setdefault((case, path), []).append(_measure(driver, args.seconds, spin))
                         driver.execute_script("window.prtbakeView.setMode(arguments[0])", names[0])
-            print(f"{'case':18s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
+                    if args.profile and _ == args.repeats - 1 and path == default:
+                        for case, spin, cull, lod in cases:
+                            driver.execute_script("window.prtbakeView.setCull(arguments[0]);"
+                                                  "window.prtbakeView.setLod(arguments[1])", cull, lod)
+                            if lights:
+                                driver.execute_script("window.prtbakeView.setCompactLights(arguments[0])",
+                                                      case.startswith("light + sun"))
+                            profiles[case] = _profile(driver, args.seconds, spin)
+                        driver.execute_script("window.prtbakeView.setCull(null); window.prtbakeView.setLod(true)")
+            print(f"{'case':21s} {'transfer path':14s} {'fps (median)':>12s} {'min':>6s} {'max':>6s} "
                   f"{'ratio to 30':>11s} {'CPU ms/frame':>12s}")
             for (case, path), v in results.items():
+                if path == "peer":
+                    continue
                 fps = [x[0] for x in v]
                 med = statistics.median(fps)
                 cpu = statistics.median(x[1] for x in v)
-                print(f"{case:18s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
+                print(f"{case:21s} {path:14s} {med:12.1f} {min(fps):6.1f} {max(fps):6.1f} {med / TARGET_FPS:11.2f} "
                       f"{cpu:12.1f}")
+            if peer_driver is not None:
+                print(f"against the peer page ({args.peer_static}), the same cases interleaved in a second browser:")
+                for (case, path), v in list(results.items()):
+                    if path != "peer":
+                        continue
+                    ours = results[(case, default)]
+                    ratios = [a[0] / b[0] for a, b in zip(ours, v, strict=True)]
+                    print(f"  {case:21s} peer {statistics.median(x[0] for x in v):6.1f} fps, this page "
+                          f"{statistics.median(x[0] for x in ours):6.1f}: {statistics.median(ratios):.2f} x the peer "
+                          f"(median of paired repeats, {min(ratios):.2f}-{max(ratios):.2f})")
+            if profiles:
+                print(f"profile ({default} path, each stage waited for; ms a frame, mean over {args.seconds:g} s):")
+                for case, prof in profiles.items():
+                    stages = ", ".join(f"{k} {v:.1f}" for k, v in prof.items() if k != "frames")
+                    print(f"  {case:21s} {prof['frames']:4d} frames: {stages}")
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"CPU ms/frame: user + system time of every browser process per frame drawn "
                   f"({os.cpu_count()} cores, load average {load:.1f} at the end)")
-            worst = statistics.median(x[0] for x in results[("light turning", default)])
-            print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
-                  f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
-                  f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
-            if lights:
+            have = lambda case: (case, default) in results  # noqa: E731 (--cases may leave some out)
+            if have("light turning"):
+                worst = statistics.median(x[0] for x in results[("light turning", default)])
+                print(f"default path, light turning every frame: {worst:.1f} fps = {worst / TARGET_FPS:.2f} x the "
+                      f"{TARGET_FPS:.0f} fps target ({'meets' if worst >= TARGET_FPS else 'misses'} it; "
+                      f"{args.repeats} repeats of {args.seconds:g} s; 60 fps is the browser's cap)")
+            if lights and have("light + sun turning") and have("light turning"):
                 sun = statistics.median(x[0] for x in results[("light + sun turning", default)])
                 ratios = [a[0] / b[0] for a, b in zip(results[("light + sun turning", default)],
                                                       results[("light turning", default)], strict=True)]
@@ -294,15 +372,16 @@ def run(args) -> int:
                       f"{sun / TARGET_FPS:.2f} x the {TARGET_FPS:.0f} fps target ("
                       f"{'meets' if sun >= TARGET_FPS else 'misses'} it); {statistics.median(ratios):.2f} x the "
                       f"SH-only frame rate (median of paired repeats)")
-            if tf.textured:
+            if tf.textured and wanted is None:
                 for case, peer in (("light turning", "light, vertex rho"), ("camera orbiting", "orbit, vertex rho")):
                     ratios = [a[0] / b[0] for a, b in zip(results[(case, default)], results[(peer, default)],
                                                           strict=True)]
                     print(f"texture bake, {case}: {statistics.median(ratios):.2f} x the frame rate of its vertex "
                           f"route in the same page (median of paired repeats, {min(ratios):.2f}-{max(ratios):.2f})")
-            orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
-            print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
-                  f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
+            if have("camera orbiting"):
+                orbit = statistics.median(x[0] for x in results[("camera orbiting", default)])
+                print(f"default path, camera orbiting every frame: {orbit:.1f} fps = {orbit / TARGET_FPS:.2f} x the "
+                      f"{TARGET_FPS:.0f} fps target ({'meets' if orbit >= TARGET_FPS else 'misses'} it)")
             if args.screenshot:
                 from ..io import atomic_output
 
@@ -318,4 +397,9 @@ def run(args) -> int:
     finally:
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+        if peer_driver is not None:
+            peer_driver.quit()
+            shutil.rmtree(peer_profile, ignore_errors=True)
+        if peer_server is not None:
+            peer_server.__exit__(None, None, None)
     return 0

@@ -52,17 +52,19 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
       st.forcePath = p; invalidate();
     },
     renderPath: () => renderer.lastPath(),
-    // true / false: both levels of detail of a moving camera; {half, mesh}: either one
+    // true / false: every level of detail (a moving camera's half resolution and coarse mesh, a
+    // dragged light's half resolution); {half, mesh, light}: any of them
     setLod(on) {
       if (on !== null && typeof on === "object") {
         if ("half" in on) st.lod = Boolean(on.half);
         if ("mesh" in on) st.lodMesh = Boolean(on.mesh);
+        if ("light" in on) st.lodLight = Boolean(on.light);
       } else {
-        st.lod = st.lodMesh = Boolean(on);
+        st.lod = st.lodMesh = st.lodLight = Boolean(on);
       }
       syncUI(); invalidate();
     },
-    getLod: () => ({ half: st.lod, mesh: st.lodMesh,
+    getLod: () => ({ half: st.lod, mesh: st.lodMesh, light: st.lodLight,
                      proxy: proxy && { triangles: proxy.triangles, clusters: proxy.clusters, grid: proxy.grid, ms: proxy.ms } }),
     proxyFaces: () => (proxy ? Array.from(proxy.faces) : null),
     setBackground(on) { st.background = Boolean(on); invalidate(); syncUI(); },
@@ -94,11 +96,22 @@ export function createApi({ st, scene, renderer, loop, panel, sh }) {
       if (!vm) return null;
       renderer.vertexRadiance();  // brings the lights' state up to date
       const last = vm.lastLights();
-      return { on: vm.isOn(), res: vm.res, lights: vm.lights.map((li, k) => ({
+      return { on: vm.isOn(), res: vm.res, form: vm.unrolled ? "unrolled" : "loop",
+               fused: Boolean(renderer.modes[st.mode].fused), lights: vm.lights.map((li, k) => ({
         ...li, now: last ? last.directions[k] : null, cells: last ? last.counts[k] : 0 })) };
     },
     vertexRadiance: () => renderer.vertexRadiance(),
+    // how many vertices the last frame's PRT pass relit: a compressed mode drawn from a still
+    // camera's hit buffer relights only the vertices it names; null: every vertex
+    radianceSubset: () => renderer.radianceSubset(),
+    // a glossy mode: per vertex the diffuse radiance plus F0 x the lobe about the reflection of the
+    // direction to the eye, (v, 3) flat — what its frames interpolate while the camera moves
+    glossyVertexRadiance: () => renderer.glossyVertexRadiance(),
     frameStats: () => renderer.frameStats(),
+    // a per-stage profile: setProfile(true) makes each stage wait for the GPU (so frames are slower),
+    // profile() the mean ms a frame per stage since then ("light (JS)", "PRT pass", "sun pass", ...)
+    setProfile(on) { renderer.setProfile(on); },
+    profile: () => renderer.profile(),
     render() { draw(); renderer.finish(); return renderer.frameStats(); },
     snapshot() { draw(); return renderer.snapshot(); },
     lightCoefficients: () => renderer.lightCoefficients(),
