@@ -86,6 +86,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PrtbakeError
+from .io.obj import NOT_PLAIN, UNKNOWN, read_plain_obj
 from .material_files import (gltf_accessor, gltf_material_notes, gltf_texture_bindings, gltf_triangle_primitives,
                         mtl_material_notes)
 from .texture import REPEAT, Texture, Texturing, apply_texture_transform
@@ -258,6 +259,17 @@ def area_weighted_normals(vertices, faces) -> np.ndarray:
     return acc
 
 
+def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(F, 3) float64 cross(v1 − v0, v2 − v0) of each face: ``np.cross``'s products and differences, bit for bit,
+    a coordinate column at a time (a third of its time: it gathers no (F, 3) rows)."""
+    x, y, z = np.ascontiguousarray(v.T)
+    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+    x0, y0, z0 = x[f0], y[f0], z[f0]
+    ax, ay, az = x[f1] - x0, y[f1] - y0, z[f1] - z0
+    bx, by, bz = x[f2] - x0, y[f2] - y0, z[f2] - z0
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
+
+
 def _unit(a: np.ndarray):
     """Rows normalised; (unit rows, ok mask) with ok = finite and non-zero."""
     norm = np.linalg.norm(a, axis=1)
@@ -267,7 +279,8 @@ def _unit(a: np.ndarray):
     return out, ok
 
 
-def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.ndarray:
+def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray, fn: np.ndarray | None = None,
+                        w: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted vertex normals in which split vertices (same position,
     same node: UV or normal seams) are joined across smooth edges.
 
@@ -277,12 +290,13 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.nd
     area-weighted sum over every fan that holds one of its own faces.  A
     vertex that is not split gets exactly the plain area-weighted normal
     (all its faces); a split one gets the faces across a smooth seam too,
-    while a hard edge (a box's 90° corner) stays hard.
+    while a hard edge (a box's 90° corner) stays hard.  ``fn``: the faces'
+    :func:`_face_cross`, and ``w``: :func:`_weld_ids` of ``(v, node)``, when the caller has them.
     """
     F = len(f)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = _face_cross(v, f) if fn is None else fn
     fu, _ = _unit(fn)
-    w = _weld_ids(v, node)
+    w = _weld_ids(v, node) if w is None else w
     wf = w[f]
     # one entry per (face, edge k→k+1), keyed by the welded edge
     ea, eb = wf.ravel(), wf[:, [1, 2, 0]].ravel()
@@ -290,34 +304,63 @@ def _seam_aware_normals(v: np.ndarray, f: np.ndarray, node: np.ndarray) -> np.nd
     ca = face * 3 + np.tile([0, 1, 2], F)
     cb = face * 3 + np.tile([1, 2, 0], F)
     lo, hi = np.minimum(ea, eb), np.maximum(ea, eb)
-    # one int64 key per welded edge, stably sorted: the order lexsort((hi, lo)) gives, at a tenth of the time
-    order = np.argsort(lo * (int(w.max()) + 1) + hi, kind="stable")
+    # one int64 key per welded edge in the order a stable sort gives (lexsort((hi, lo))'s): made distinct by
+    # the entry's index, a plain sort of the keys is that order at half the time of a stable argsort
+    key = lo * (int(w.max()) + 1) + hi
+    n_e = len(key)
+    if n_e and int(key.max()) < (2**63 - 1) // n_e - 1:
+        order = np.sort(key * n_e + np.arange(n_e)) % n_e
+    else:
+        order = np.argsort(key, kind="stable")
+    # (the dels hold the peak memory of a large mesh down: each of these is 24 bytes a face)
+    del key, wf, eb
     lo_s, hi_s = lo[order], hi[order]
+    del lo, hi
     same = (lo_s[1:] == lo_s[:-1]) & (hi_s[1:] == hi_s[:-1])
+    del lo_s, hi_s
     i, j = order[:-1][same], order[1:][same]
+    del order, same
     smooth = np.einsum("ij,ij->i", fu[face[i]], fu[face[j]]) >= np.cos(np.radians(CREASE_ANGLE_DEG))
     i, j = i[smooth], j[smooth]
     aligned = ea[i] == ea[j]
     join_a = np.concatenate([ca[i], cb[i]])
     join_b = np.concatenate([np.where(aligned, ca[j], cb[j]), np.where(aligned, cb[j], ca[j])])
+    del ea, ca, cb, i, j, aligned, smooth
+    # the fans: connected components of the joins, each labelled by its smallest corner.  Every label
+    # points to a smaller corner of its own component (a forest); each round hooks the larger root of
+    # every join still between two roots under the smaller one, then points every corner at its root
     label = np.arange(3 * F)
     while len(join_a):
-        m = np.minimum(label[join_a], label[join_b])
-        new = label.copy()
-        np.minimum.at(new, join_a, m)
-        np.minimum.at(new, join_b, m)
-        new = new[new]  # pointer jumping
-        if np.array_equal(new, label):
+        ra, rb = label[join_a], label[join_b]
+        apart = ra != rb
+        if not apart.any():
             break
-        label = new
+        join_a, join_b, ra, rb = join_a[apart], join_b[apart], ra[apart], rb[apart]
+        np.minimum.at(label, np.maximum(ra, rb), np.minimum(ra, rb))
+        while True:
+            root = label[label]
+            if np.array_equal(root, label):
+                break
+            label = root
+    del join_a, join_b
     # bincount adds in input order, as ufunc.at does: the same sums, bit for bit
-    fnc = fn[face]
-    comp = np.stack([np.bincount(label, weights=fnc[:, a], minlength=3 * F) for a in range(3)], axis=1)
+    # one coordinate at a time: the same weights in the same order as whole (3F, 3) rows, a third of the memory
+    comp = np.stack([np.bincount(label, weights=fn[:, a][face], minlength=3 * F) for a in range(3)], axis=1)
+    del face
     # the distinct (vertex, fan) pairs, sorted by vertex then fan, as one int64 key each
-    pair = np.unique(f.ravel().astype(np.int64) * (3 * F) + label)
+    pair = _sorted_unique(f.ravel().astype(np.int64) * (3 * F) + label)
+    del label
     pv, pl = pair // (3 * F), pair % (3 * F)
-    cp = comp[pl]
-    return np.stack([np.bincount(pv, weights=cp[:, a], minlength=len(v)) for a in range(3)], axis=1)
+    return np.stack([np.bincount(pv, weights=comp[:, a][pl], minlength=len(v)) for a in range(3)], axis=1)
+
+
+def _sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a)`` of a 1-d array by one sort: numpy 2's hashing route is several times slower on
+    int64 keys, and its first call imports ``numpy.ma``."""
+    s = np.sort(a)
+    keep = np.ones(len(s), dtype=bool)
+    keep[1:] = s[1:] != s[:-1]
+    return s[keep]
 
 
 def _weld_ids(v: np.ndarray, node: np.ndarray) -> np.ndarray:
@@ -330,10 +373,13 @@ def _weld_ids(v: np.ndarray, node: np.ndarray) -> np.ndarray:
     n = len(v)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    order = np.lexsort((node, v[:, 2], v[:, 1], v[:, 0]))
+    one_node = node.min() == node.max()  # then the node key changes nothing: the sort is stable
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]) if one_node else (node, v[:, 2], v[:, 1], v[:, 0]))
     s, sn = v[order], node[order]
     new = np.ones(n, dtype=bool)
-    new[1:] = (s[1:] != s[:-1]).any(axis=1) | (sn[1:] != sn[:-1])
+    new[1:] = (s[1:] != s[:-1]).any(axis=1)
+    if not one_node:
+        new[1:] |= sn[1:] != sn[:-1]
     w = np.zeros(n, dtype=np.int64)
     w[order] = np.cumsum(new) - 1
     return w
@@ -402,7 +448,7 @@ def _obj_v_records(text: str) -> np.ndarray:
         raise PrtbakeError("OBJ has a v record that is not three numbers") from None
 
 
-def _plain_obj(text: str, path: Path) -> _Part | None:
+def _plain_obj(text: str, path: Path, data: bytes | None = None) -> _Part | None:
     """The one part of an OBJ that holds only ``v x y z`` and triangle ``f a b c`` records (and comments), or None.
 
     What trimesh makes of such a file with ``process=False`` (checked
@@ -411,7 +457,35 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
     renumbered to them, no normals, the default albedo, named after the
     file.  Any other record (``vt``, ``vn``, ``usemtl``, ``g``, a polygon, a
     ``v`` with colours) returns None, and trimesh reads the file.
+    ASCII text with ``\n`` line breaks is read by
+    :func:`prtbake.io.obj.read_plain_obj` (the same arrays, a third of the
+    time); other text line by line here.  ``data``: the file's bytes, when
+    ``text`` is their decoding (saves an ASCII copy of a large file).
     """
+    if text.isascii():
+        found = read_plain_obj(data if data is not None else text.encode("ascii"))
+    else:
+        found = UNKNOWN
+    if found is UNKNOWN:
+        found = _plain_obj_lines(text)
+    if found is NOT_PLAIN:
+        return None
+    records, f = found
+    f = f - 1
+    if f.min() < 0 or f.max() >= len(records):
+        return None  # negative (relative) indices are rewritten first; trimesh words a face past the records
+    used = np.zeros(len(records), dtype=bool)
+    used[f.ravel()] = True
+    keep = np.flatnonzero(used)
+    renumber = np.cumsum(used) - 1
+    v = records[keep]
+    first, weld = _record_groups(records, used)
+    return _Part(vertices=v, faces=renumber[f], normals=None, albedo=np.full((len(v), 3), DEFAULT_ALBEDO),
+                 vertex_index=first[keep], name=path.stem, weld=weld)
+
+
+def _plain_obj_lines(text: str):
+    """:func:`prtbake.io.obj.read_plain_obj` of any text, line by line: (records, 1-based faces) or NOT_PLAIN."""
     v_lines, f_lines = [], []
     for line in text.splitlines():
         head = line[:2]
@@ -420,38 +494,39 @@ def _plain_obj(text: str, path: Path) -> _Part | None:
         elif head == "f ":
             f_lines.append(line)
         elif line.strip() and not line.lstrip().startswith("#"):
-            return None
+            return NOT_PLAIN
     if not f_lines:
-        return None
+        return NOT_PLAIN
     v_body = " ".join(line[2:] for line in v_lines)
     f_body = " ".join(line[2:] for line in f_lines)
     if "/" in f_body or len(v_body.split()) != 3 * len(v_lines) or len(f_body.split()) != 3 * len(f_lines):
-        return None
+        return NOT_PLAIN
     with warnings.catch_warnings():
         # numpy's C text parser; it warns and stops at a token that is not a number
         warnings.simplefilter("error")
         try:
             records = np.fromstring(v_body, dtype=np.float64, sep=" ").reshape(-1, 3)
-            f = np.fromstring(f_body, dtype=np.int64, sep=" ").reshape(-1, 3) - 1
+            f = np.fromstring(f_body, dtype=np.int64, sep=" ").reshape(-1, 3)
         except (ValueError, DeprecationWarning):
-            return None
-    if f.min() < 0 or f.max() >= len(records):
-        return None  # negative (relative) indices are rewritten first; trimesh words a face past the records
-    used = np.zeros(len(records), dtype=bool)
-    used[f.ravel()] = True
-    keep = np.flatnonzero(used)
-    renumber = np.cumsum(used) - 1
-    v = records[keep]
-    return _Part(vertices=v, faces=renumber[f], normals=None, albedo=np.full((len(v), 3), DEFAULT_ALBEDO),
-                 vertex_index=_first_equal(records)[keep], name=path.stem)
+            return NOT_PLAIN
+    return records, f
 
 
 def _first_equal(records: np.ndarray) -> np.ndarray:
     """(n,) int64: for each row of ``records`` (n, 3), the first row equal to it (float compare, as
     :func:`_index_by_position` does)."""
+    return _record_groups(records, None)[0]
+
+
+def _record_groups(records: np.ndarray, used: np.ndarray | None):
+    """(:func:`_first_equal` of ``records``, :func:`_weld_ids` of ``records[used]`` with one node or None).
+
+    One lexsort serves both: restricted to the used rows, the records' stable
+    order is the order of ``records[used]``'s own stable sort.
+    """
     n = len(records)
     if n == 0:
-        return np.zeros(0, dtype=np.int64)
+        return np.zeros(0, dtype=np.int64), (None if used is None else np.zeros(0, dtype=np.int64))
     order = np.lexsort((records[:, 2], records[:, 1], records[:, 0]))  # stable: equal rows stay in file order
     s = records[order]
     start = np.ones(n, dtype=bool)
@@ -459,7 +534,16 @@ def _first_equal(records: np.ndarray) -> np.ndarray:
     group_first = order[np.flatnonzero(start)]
     out = np.zeros(n, dtype=np.int64)
     out[order] = group_first[np.cumsum(start) - 1]
-    return out
+    if used is None:
+        return out, None
+    kept = order[used[order]]  # the used records in sorted order
+    renumber = np.cumsum(used) - 1
+    sk = records[kept]
+    new = np.ones(len(kept), dtype=bool)
+    new[1:] = (sk[1:] != sk[:-1]).any(axis=1)
+    weld = np.zeros(len(kept), dtype=np.int64)
+    weld[renumber[kept]] = np.cumsum(new) - 1
+    return out, weld
 
 
 def _index_by_position(records: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -519,6 +603,7 @@ class _Part:
     vertex_index: np.ndarray
     name: str
     texturing: Texturing | None = None
+    weld: np.ndarray | None = None  # (v,) its vertices' _weld_ids, when the reader has them
 
 
 class _Context:
@@ -744,7 +829,7 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -
         repairs["albedo_clamped"] = int(clamp.any(axis=1).sum())
         alb = np.clip(alb, 0.0, 1.0)
 
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = _face_cross(v, f)
     degenerate = ~(np.linalg.norm(fn, axis=1) > 0)
     if degenerate.any():
         repairs["degenerate_faces"] = int(degenerate.sum())
@@ -753,7 +838,8 @@ def _assemble(parts: list, *, up: str, source: str, repairs: dict, notes=None) -
         raise PrtbakeError(f"{source}: every face is degenerate (zero area)")
     used = np.zeros(nv, dtype=bool)
     used[good_f.ravel()] = True
-    computed = _seam_aware_normals(v, good_f, node)
+    weld = parts[0].weld if len(parts) == 1 else None  # one part: one node
+    computed = _seam_aware_normals(v, good_f, node, fn[~degenerate] if degenerate.any() else fn, weld)
     cu, cok = _unit(computed)
 
     have_file = [p.normals is not None for p in parts]
@@ -826,9 +912,11 @@ def load_mesh(path, up: str = "y", texture=None) -> Mesh:
     v_records = None
     try:
         if kind == "obj":
-            text = path.read_bytes().decode("utf-8", errors="replace")
+            data = path.read_bytes()
+            text = data.decode("utf-8", errors="replace")
             # a plain OBJ needs no repair (one with negative indices is not plain: f.min() < 0)
-            part = None if "\t" in text else _plain_obj(text, path)
+            part = None if "\t" in text else _plain_obj(text, path, data)
+            del data
             if part is not None:
                 if image is not None:  # v and f records only: no texture coordinates
                     raise PrtbakeError(f"{path}: --texture needs a mesh with texture coordinates, and this one has "

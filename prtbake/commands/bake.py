@@ -216,15 +216,18 @@ def run(args) -> int:
                            "(use --dask-workers for a local cluster)")
     if args.resume and args.checkpoint is False:
         raise PrtbakeError("--resume needs the checkpoint: drop --no-checkpoint")
-    from ..refine import REFINE_MODES, REFINE_WEIGHTS
+    # the defaults (--refine off, --refine-weight edge) need no refine module: its import is start-up time
+    refine_asked = args.refine != "off" or args.refine_weight != "edge"
+    if refine_asked:
+        from ..refine import REFINE_MODES, REFINE_WEIGHTS
 
-    if args.refine not in REFINE_MODES:
-        raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
+        if args.refine not in REFINE_MODES:
+            raise PrtbakeError(f"--refine must be 'auto' or 'off', got {args.refine!r}")
     visibility = parse_visibility(args.visibility, args.mode)
     max_vertices = _int("--max-vertices", args.max_vertices, 1)
     if max_vertices is not None and args.refine == "off":
         raise PrtbakeError("--max-vertices is the budget of --refine auto")
-    if args.refine_weight not in REFINE_WEIGHTS:
+    if refine_asked and args.refine_weight not in REFINE_WEIGHTS:
         raise PrtbakeError(f"--refine-weight must be 'edge' or 'area', got {args.refine_weight!r}")
     if args.refine_weight != "edge" and args.refine == "off":
         raise PrtbakeError("--refine-weight applies to --refine auto")
@@ -242,8 +245,6 @@ def run(args) -> int:
         log(f"note: {checkpoint_folder(out)} holds an interrupted bake's chunks; --resume would continue it")
     elif args.resume and not folder.is_dir():
         log(f"--resume: no {folder}; baking from the start")
-    if args.albedo == "texture" and compress is not None:
-        raise PrtbakeError("--albedo texture does not combine with --compress yet: bake with --albedo vertex for that")
     t0 = time.perf_counter()
     mesh = load_mesh(args.mesh, up=args.up, texture=args.texture)
     for note in mesh.notes:
