@@ -77,6 +77,11 @@ def _rows(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32).view(_ROW).reshape(-1)
 
 
+def _flat(a: np.ndarray) -> np.ndarray:
+    """(K, a, b) C-contiguous as a (K, a·b) view (spelt out, so that K = 0 reshapes too)."""
+    return a.reshape(a.shape[0], a.shape[1] * a.shape[2])
+
+
 def _trace(plan: Plan, origins: np.ndarray, dirs: np.ndarray, mask: np.ndarray, vis: np.ndarray,
            stats: Stats) -> None:
     """Trace the cells ``mask`` (K, L) and write their bits into ``vis`` (K, L), both C-contiguous.
@@ -139,7 +144,7 @@ def _near(flags: np.ndarray, res: int, s: int) -> np.ndarray:
     # the columns' OR over the flattened rows shifted by 0, 1, 2: one long pass instead of K·nb short
     # ones; the last two columns of each row mix in the next row and are cut off
     flat = rows.reshape(-1)
-    out = np.empty_like(rows)
+    out = np.zeros_like(rows)
     near = out.reshape(-1)[:-2]
     np.bitwise_or(flat[:-2], flat[1:-1], out=near)
     near |= flat[2:]
@@ -230,14 +235,12 @@ def vismap_chunk(plan: Plan, k: int, step: int | None = None) -> VismapResult:
         s = step
         known = np.ascontiguousarray(above3[:, ::s, ::s])
         vis = np.zeros_like(known)
-        _trace(plan, origins, world3[::s, ::s].ravel(), known.reshape(len(ids), -1), vis.reshape(len(ids), -1),
-               stats)
+        _trace(plan, origins, world3[::s, ::s].ravel(), _flat(known), _flat(vis), stats)
         while s > 1:
             h = s // 2
             above_h = np.ascontiguousarray(above3[:, ::h, ::h]) if h > 1 else above3
             vis, trace = _refine(vis, known, above_h, res, s)
-            _trace(plan, origins, world3[::h, ::h].ravel(), trace.reshape(len(ids), -1),
-                   vis.reshape(len(ids), -1), stats)
+            _trace(plan, origins, world3[::h, ::h].ravel(), _flat(trace), _flat(vis), stats)
             known, s = above_h, h
         vis = vis.reshape(above.shape)
     bits = pack_bits(vis)  # (K, map_bytes(res))
