@@ -21,8 +21,13 @@ import { createGlossy } from "./glossy.js";
 import { createTexturing } from "./texture.js";
 import { buildProxy } from "./lod.js";
 import { createVismapPass } from "./vismap.js";
-import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribSource, RESOLVE_FS,
+import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, PRT_VS, prtAttribParts, prtAttribSource,
+         RESOLVE_FS,
          TONEMAP_IDS } from "./shaders.js";
+
+// Meshes above this many vertices relight only the vertices a still camera sees (compactFor); the
+// page's ?subset_min=N changes it (the tests use 0 on small meshes)
+export const SUBSET_MIN_VERTICES = 50000;
 
 // The renderer of one scene.  gl, canvas: the context (gl.js createContext) and its canvas; scene,
 // light: scene.json and light.json; meshBuf, probeBuf, transferBufs: the binary payloads
@@ -30,11 +35,32 @@ import { FULL_VS, HIT_FS, HIT_VS, MAX_ATTRIB_TEXELS, MESH_FS, MESH_VS, PRT_FS, P
 // the float-texture transfer path even where the vertex attributes would do (?transfer=texture);
 // vismapBuf: /api/vismap.bin when the scene has visibility maps and compact lights (else null);
 // glossyBufs: per mode, its /api/glossy payload (a glossy mode) or null; texturingBufs: a texture
-// bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null.
+// bake's {table, images} (/api/texturing.bin and /api/texture/K.bin) or null; subsetMinVertices:
+// above it, the subset pass (compactFor).
 export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, transferBufs, sh, st, forceTexture,
-                                 vismapBuf = null, glossyBufs = [], texturingBufs = null }) {
-  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, camKey: null, hitKey: null,
-               lastPath: null, frames: 0, times: [], drawMs: [] };
+                                 vismapBuf = null, glossyBufs = [], texturingBufs = null,
+                                 subsetMinVertices = SUBSET_MIN_VERTICES }) {
+  const rs = { Rotated: null, R: null, lightUniform: null, radianceDirty: false, layout: null, camKey: null,
+               lastPath: null, frames: 0, times: [], drawMs: [], prof: null };
+  // the per-stage profile (setProfile): when on, every stage ends with syncGPU() so that its
+  // wall time is the GPU work it queued (SwiftShader runs it on the CPU); off, nothing is waited for
+  // gl.finish() returns before Chromium's GPU process has run the work; reading one pixel back
+  // waits for every command queued before it
+  const syncPixel = new Uint8Array(4);
+  function syncGPU() {
+    const fb = gl.getParameter(gl.FRAMEBUFFER_BINDING);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, syncPixel);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+  }
+  function stage(name, fn) {
+    if (rs.prof === null) return fn();
+    const t0 = performance.now();
+    const out = fn();
+    syncGPU();
+    rs.prof[name] = (rs.prof[name] || 0) + performance.now() - t0;
+    return out;
+  }
   const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
 
   // -- geometry --------------------------------------------------------------------------------
@@ -86,13 +112,14 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   const posBuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
   gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
-  function meshVertexArray(faces) {  // positions and the radiance as attributes, indexed by faces
+  // positions and the radiance (radianceBuf, or a glossy mode's diffuse + lobe) as attributes, indexed by faces
+  function meshVertexArray(faces, radiance = radianceBuf) {
     const a = gl.createVertexArray();
     gl.bindVertexArray(a);
     gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
     gl.enableVertexAttribArray(0);
     gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
-    gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.bindBuffer(gl.ARRAY_BUFFER, radiance);
     gl.enableVertexAttribArray(1);
     gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 16, 0);
     if (texturing) texturing.bindAttributes();
@@ -125,27 +152,28 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the half-resolution buffer is incomplete (status ${status})`);
     lodSize = [w, h];
   }
-  // pass 2's target: the hit textures and a depth buffer, the canvas's size
-  const hitFbo = gl.createFramebuffer();
-  const hitDepth = gl.createRenderbuffer();
-  let hitFace = null, hitUV = null, hitSize = [0, 0];
-  function ensureHitTarget(w, h) {
-    if (hitSize[0] === w && hitSize[1] === h) return;
-    if (hitFace) { gl.deleteTexture(hitFace); gl.deleteTexture(hitUV); }
-    hitFace = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
-    hitUV = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
-    gl.bindRenderbuffer(gl.RENDERBUFFER, hitDepth);
+  // pass 2's targets: the hit textures and a depth buffer, one at the canvas's size and one at half
+  // of it (the frames drawn while the light is dragged, and a glossy mode's while the camera moves);
+  // each keeps the camera it was drawn for (key), so switching between them redraws neither
+  const hitFull = { fbo: gl.createFramebuffer(), depth: gl.createRenderbuffer(), face: null, uv: null, size: [0, 0], key: null };
+  const hitHalf = { fbo: gl.createFramebuffer(), depth: gl.createRenderbuffer(), face: null, uv: null, size: [0, 0], key: null };
+  function ensureHitTarget(ht, w, h) {
+    if (ht.size[0] === w && ht.size[1] === h) return;
+    if (ht.face) { gl.deleteTexture(ht.face); gl.deleteTexture(ht.uv); }
+    ht.face = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    ht.uv = floatTexture(gl, 4, gl.RG32UI, gl.RG_INTEGER, w, h, null, gl.UNSIGNED_INT);
+    gl.bindRenderbuffer(gl.RENDERBUFFER, ht.depth);
     gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, hitFace, 0);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, hitUV, 0);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, ht.face, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, ht.uv, 0);
     gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
-    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, hitDepth);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, ht.depth);
     const status = gl.checkFramebufferStatus(gl.FRAMEBUFFER);
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     if (status !== gl.FRAMEBUFFER_COMPLETE) throw new Error(`the hit buffer is incomplete (status ${status})`);
-    hitSize = [w, h];
-    rs.hitKey = null;
+    ht.size = [w, h];
+    ht.key = null;
   }
   const prtProg = program(gl, PRT_VS, PRT_FS, ["vRadiance"]);
   const prtVao = gl.createVertexArray();  // no attributes: the vertex is gl_VertexID
@@ -179,18 +207,33 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       // vertex attributes: one buffer, per texels (vec4) a vertex, interleaved
       const names = Array.from({ length: per }, (_, j) => `aT${j}`);
       mode.prog = program(gl, prtAttribSource(K, m.coloured), PRT_FS, ["vRadiance"], names);
-      mode.vao = gl.createVertexArray();
-      gl.bindVertexArray(mode.vao);
-      const buf = gl.createBuffer();
-      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
-      for (let j = 0; j < per; ++j) {
-        gl.enableVertexAttribArray(j);
-        gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
-      }
-      gl.bindVertexArray(null);
-      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      // buffer buf (per vec4s a vertex, interleaved) as attributes 0 .. per - 1 of vertex array va, after
+      // uploading rows into it (unless null)
+      const fill = (va, buf, rows, usage) => {
+        gl.bindVertexArray(va);
+        gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+        if (rows !== null) gl.bufferData(gl.ARRAY_BUFFER, rows, usage);
+        for (let j = 0; j < per; ++j) {
+          gl.enableVertexAttribArray(j);
+          gl.vertexAttribPointer(j, 4, gl.FLOAT, false, per * 16, j * 16);
+        }
+        gl.bindVertexArray(null);
+        gl.bindBuffer(gl.ARRAY_BUFFER, null);
+        return va;
+      };
+      const tbuf = gl.createBuffer();
+      mode.vao = fill(gl.createVertexArray(), tbuf, data, gl.STATIC_DRAW);
       mode.path = "attributes";
+      // with compact lights: the PRT sum and the lights in one pass where vismap.js can (else two),
+      // through a vertex array of its own (the same transfer buffer, plus the normal and albedo)
+      mode.fused = vismap ? vismap.fuse(prtAttribParts(K, m.coloured), fill(gl.createVertexArray(), tbuf, null)) : null;
+      // the pass over a subset (compactFor): those vertices' rows gathered into a buffer of its own
+      mode.setSubset = (list) => {
+        const row = per * 4, out = new Float32Array(Math.max(1, list.length) * row);
+        for (let j = 0; j < list.length; ++j) out.set(data.subarray(list[j] * row, list[j] * row + row), j * row);
+        const buf = gl.createBuffer();
+        return { vao: fill(gl.createVertexArray(), buf, out, gl.STATIC_DRAW), buf };
+      };
     } else {
       const padded = new Float32Array(width * height * 4);
       padded.set(data);
@@ -204,6 +247,17 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
 
   // a glossy mode's specular pass (glossy.js); null for the others
   const glossy = modes.map((m, i) => (m.glossy ? createGlossy({ gl, nv, mode: m, buf: glossyBufs[i], maxTex }) : null));
+  // while the camera moves a glossy mode is drawn forward from the per-vertex lobe (glossy.js
+  // vertexPass) written here, through these vertex arrays (the mesh and the coarse proxy)
+  let glossyBuf = null, glossyMeshVao = null, glossyProxyVao = null;
+  if (glossy.some((g) => g !== null)) {
+    glossyBuf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, glossyBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, nv * 16, gl.DYNAMIC_COPY);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    glossyMeshVao = meshVertexArray(indices, glossyBuf);
+    glossyProxyVao = proxy ? meshVertexArray(proxy.faces, glossyBuf) : null;
+  }
 
   // -- lighting ---------------------------------------------------------------------------------
   const nl = light.n_bands;
@@ -245,8 +299,18 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     rs.radianceDirty = true;
   }
 
-  function radiancePass() {
+  // sub: null (every vertex, radianceBuf and radTex indexed by vertex) or a hit target's subset
+  // (compactFor): only the vertices its hit buffer names, at their subset indices
+  function radiancePass(sub = null) {
     const m = modes[st.mode];
+    const withLights = vismap !== null && vismap.isOn();
+    if (withLights && m.fused && sub === null) {
+      stage("PRT + sun pass", () => m.fused.run(rs.R, (pr) => gl.uniform4fv(pr.u.uL, rs.lightUniform), radianceBuf));
+      copyRadiance(nv);
+      rs.radianceDirty = false;
+      rs.layout = null;
+      return;
+    }
     gl.useProgram(m.prog.p);
     if (m.path === "cpca") {
       m.bind();
@@ -261,16 +325,64 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniform1i(m.prog.u.uK, m.K);
       gl.uniform1i(m.prog.u.uColoured, m.coloured ? 1 : 0);
     }
-    gl.bindVertexArray(m.vao);
-    const withLights = vismap !== null && vismap.isOn();
-    capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, nv);
-    if (withLights) vismap.run(rs.R, shBuf, radianceBuf);
-    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
-    gl.activeTexture(gl.TEXTURE5);
-    gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, radTex.height, gl.RGBA, gl.FLOAT, 0);
-    gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
+    gl.bindVertexArray(sub ? sub.vao : m.vao);
+    const count = sub ? sub.n : nv;
+    stage("PRT pass", () => capturePoints(gl, feedback, withLights ? shBuf : radianceBuf, count));
+    if (withLights) stage("sun pass", () => vismap.run(rs.R, shBuf, radianceBuf));
+    copyRadiance(count);
     rs.radianceDirty = false;
+    rs.layout = sub;
+  }
+
+  // radianceBuf's first count vertices into the radiance table (whole rows)
+  function copyRadiance(count) {
+    stage("radiance copy", () => {
+      gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, radianceBuf);
+      gl.activeTexture(gl.TEXTURE5);
+      gl.bindTexture(gl.TEXTURE_2D, radTex.tex);
+      const rows = Math.min(radTex.height, Math.max(1, Math.ceil(count / radTex.width)));
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, radTex.width, rows, gl.RGBA, gl.FLOAT, 0);
+      gl.bindBuffer(gl.PIXEL_UNPACK_BUFFER, null);
+    });
+  }
+
+  // A large mesh relit while the camera is still: the per-vertex pass costs the same for every
+  // vertex whether seen or not (software WebGL spends most of it per vertex, not on the sum), and a
+  // large mesh has many times more vertices than the canvas shows.  So the hit buffer is read back
+  // once per camera (and target), the vertices its pixels name are listed (list[j] = vertex), the
+  // pass runs over those only, writing vertex list[j] at j, and the resolve reads a copy of the hit
+  // buffer's faces renumbered to j — the same sum for each pixel, at the subset's cost.  For the
+  // attribute and compressed paths (their per-vertex data is gathered into a second buffer); the
+  // texture path, glossy modes, texture bakes and the visibility maps index by vertex and keep the
+  // whole pass, as does a mesh below SUBSET_MIN_VERTICES (the read-back costs more than it saves).
+  const subsetScratch = new Int32Array(nv).fill(-1);
+  function compactFor(ht, w, h) {
+    if (ht.compact && ht.compact.key === ht.key && ht.compact.mode === st.mode) return ht.compact;
+    const px = new Uint32Array(w * h * 4);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
+    gl.readBuffer(gl.COLOR_ATTACHMENT0);
+    gl.readPixels(0, 0, w, h, gl.RGBA_INTEGER, gl.UNSIGNED_INT, px);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    const list = [];
+    for (let i = 0; i < px.length; i += 4) {
+      if (px[i + 3] !== 1) continue;
+      for (let k = 0; k < 3; ++k) {
+        const v = px[i + k];
+        let j = subsetScratch[v];
+        if (j < 0) { j = list.length; subsetScratch[v] = j; list.push(v); }
+        px[i + k] = j;
+      }
+    }
+    for (const v of list) subsetScratch[v] = -1;
+    const ids = Uint32Array.from(list);
+    if (ht.compact) {  // each target keeps its own subset (both may be current: a dragged light's and the exact)
+      gl.deleteTexture(ht.compact.face);
+      gl.deleteVertexArray(ht.compact.vao);
+      gl.deleteBuffer(ht.compact.buf);
+    }
+    const face = floatTexture(gl, 3, gl.RGBA32UI, gl.RGBA_INTEGER, w, h, px, gl.UNSIGNED_INT);
+    ht.compact = { key: ht.key, mode: st.mode, n: ids.length, face, ...modes[st.mode].setSubset(ids) };
+    return ht.compact;
   }
 
   function resize() {
@@ -292,28 +404,39 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   function draw() {
     const t0 = performance.now();
     resize();
-    if (st.lightDirty) updateLight();
-    if (rs.radianceDirty) radiancePass();
+    if (st.lightDirty) stage("light (JS)", updateLight);
     const w = canvas.width, h = canvas.height;
     const { vp, f, r, u, t } = viewProj(st.cam, scene.bounds, w, h);
     const scaleExp = Math.pow(2, st.exposure);
     const tm = TONEMAP_IDS[st.tonemap];
-    // a glossy mode draws its moving-camera frames from a half-resolution hit buffer (st.lod)
+    // While the camera moves, frames are drawn forward (at half resolution and with the coarse
+    // proxy, st.lod and st.lodMesh); while the light is dragged (camera still), from a half-resolution
+    // hit buffer (st.lodLight), the per-pixel resolve being most of such a frame.  A glossy mode,
+    // while either moves, is drawn forward with the per-vertex lobe (st.lodMesh) or else from the
+    // half-resolution hit buffer (st.lod alone): the lobe per pixel at a quarter of the pixels.  The
+    // exact frame follows 150 ms after the last move.
+    const now = performance.now();
+    const camMoving = st.forcePath === null && now < st.movingUntil;
+    const lightMoving = st.forcePath === null && st.lodLight && now < st.lightMovingUntil;
     const gpass = glossy[st.mode];
     const textured = texturing !== null && modes[st.mode].textured === true;
-    const gHalf = gpass !== null && st.forcePath === null && st.lod && performance.now() < st.movingUntil;
-    const hw = gHalf ? Math.ceil(w / 2) : w, hh = gHalf ? Math.ceil(h / 2) : h;
-    ensureHitTarget(hw, hh);
+    const gMoving = gpass !== null && (camMoving || lightMoving);
+    const gVertex = gMoving && st.lodMesh;
+    const gHalf = gMoving && st.lod && !gVertex;
+    const dHalf = gpass === null && lightMoving && !camMoving;
+    const ht = gHalf || dHalf ? hitHalf : hitFull;
+    const hw = ht === hitHalf ? Math.ceil(w / 2) : w, hh = ht === hitHalf ? Math.ceil(h / 2) : h;
+    ensureHitTarget(ht, hw, hh);
     const cull = cullNow();
     const camKey = `${Array.from(vp).join(",")}|${w}x${h}|${cull}`;
     const moved = camKey !== rs.camKey;
     rs.camKey = camKey;
     // deferred (passes 2 + 3) once the camera is still; forward while it moves
-    // a glossy mode is always deferred: its lobe is evaluated per pixel from the hit buffer
-    const path = gpass ? "deferred" : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
-      (rs.hitKey === camKey || !moved ? "deferred" : "forward");
-    if (path === "deferred" && rs.hitKey !== camKey) {
-      gl.bindFramebuffer(gl.FRAMEBUFFER, hitFbo);
+    // a glossy mode is deferred unless it moves: its lobe is evaluated per pixel from the hit buffer
+    const path = gpass ? (gVertex ? "forward" : "deferred") : (st.forcePath === "coarse" ? "forward" : st.forcePath) ||
+      (ht.key === camKey || !moved ? "deferred" : "forward");
+    if (path === "deferred" && ht.key !== camKey) stage("hit buffer", () => {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, ht.fbo);
       gl.viewport(0, 0, hw, hh);
       gl.clearBufferuiv(gl.COLOR, 0, new Uint32Array(4));
       gl.clearBufferuiv(gl.COLOR, 1, new Uint32Array(4));
@@ -329,12 +452,22 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.disable(gl.CULL_FACE);
       gl.disable(gl.DEPTH_TEST);
       gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-      rs.hitKey = camKey;
+      ht.key = camKey;
+    });
+    const m = modes[st.mode];
+    const sub = path === "deferred" && m.setSubset && nv > subsetMinVertices && !gpass && !textured &&
+      !(vismap !== null && vismap.isOn()) ? stage("subset", () => compactFor(ht, hw, hh)) : null;
+    if (rs.radianceDirty || rs.layout !== sub) radiancePass(sub);
+    if (path === "deferred") {  // the resolve and the glossy pass read the target drawn for this frame
+      gl.activeTexture(gl.TEXTURE3);
+      gl.bindTexture(gl.TEXTURE_2D, sub ? sub.face : ht.face);
+      gl.activeTexture(gl.TEXTURE4);
+      gl.bindTexture(gl.TEXTURE_2D, ht.uv);
     }
     // while the camera moves (mouse, wheel, spin): half resolution (st.lod) and/or the coarse proxy
-    const moving = path === "forward" && st.forcePath === null && performance.now() < st.movingUntil;
-    const lod = gpass ? gHalf : moving && st.lod;
-    const coarse = !gpass && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
+    const moving = path === "forward" && (camMoving || (gVertex && lightMoving));
+    const lod = path === "deferred" ? gHalf || dHalf : moving && st.lod;
+    const coarse = (!gpass || gVertex) && proxy !== null && ((moving && st.lodMesh) || st.forcePath === "coarse");
     const rw = lod ? Math.ceil(w / 2) : w, rh = lod ? Math.ceil(h / 2) : h;
     rs.lastPath = path === "forward" ? `forward${coarse ? "-coarse" : ""}${lod ? "-half" : ""}` : `${path}${lod ? "-half" : ""}`;
     // M = R^T P (column-major for GL) for the background
@@ -376,8 +509,8 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
     }
     if (path === "deferred" && gpass) {
       gl.disable(gl.DEPTH_TEST);
-      fullScreen(1);  // the background everywhere, then the mesh pixels over it
-      gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift });
+      stage("background", () => fullScreen(1));  // the background everywhere, then the mesh pixels over it
+      stage("glossy lobe", () => gpass.draw({ f, r, u, t, size: [rw, rh], P, scale: scaleExp, tonemap: tm, radShift }));
       if (lod) {
         gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
         gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
@@ -386,8 +519,19 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       }
     } else if (path === "deferred") {
       gl.disable(gl.DEPTH_TEST);
-      fullScreen(0);
-    } else {
+      stage("resolve", () => fullScreen(0));
+      if (lod) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, lodFbo);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
+    } else stage("forward", () => {
+      if (gVertex) {
+        stage("glossy vertex lobe", () => gpass.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf,
+                                                             outBuf: glossyBuf, feedback }));
+        gl.viewport(0, 0, rw, rh);
+      }
       gl.clearColor(0, 0, 0, 1);
       gl.clearDepth(1);
       gl.depthMask(true);
@@ -400,7 +544,7 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
       gl.uniform1f(meshProg.u.uScale, scaleExp);
       gl.uniform1i(meshProg.u.uTonemap, tm);
       if (texturing) texturing.setUniforms(meshProg, textured, false);
-      gl.bindVertexArray(coarse ? proxyVao : meshVao);
+      gl.bindVertexArray(gVertex ? (coarse ? glossyProxyVao : glossyMeshVao) : coarse ? proxyVao : meshVao);
       gl.drawElements(gl.TRIANGLES, coarse ? proxy.faces.length : nf * 3, gl.UNSIGNED_INT, 0);
       gl.disable(gl.CULL_FACE);
       if (st.background) {
@@ -416,9 +560,11 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
         gl.blitFramebuffer(0, 0, rw, rh, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.LINEAR);
         gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       }
-    }
+    });
     gl.bindVertexArray(null);
+    if (rs.prof !== null) syncGPU();
     const t1 = performance.now();
+    if (rs.prof !== null) { rs.prof.frames += 1; rs.prof["draw total"] = (rs.prof["draw total"] || 0) + t1 - t0; }
     rs.frames += 1;
     rs.times.push(t1);
     rs.drawMs.push(t1 - t0);
@@ -440,9 +586,24 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
   // pass 1's output, (v, 3) flat, brought up to date first
   function vertexRadiance() {
     if (st.lightDirty) updateLight();
-    if (rs.radianceDirty) radiancePass();
+    if (rs.radianceDirty || rs.layout !== null) radiancePass();
     const out = new Float32Array(nv * 4);
     gl.bindBuffer(gl.ARRAY_BUFFER, radianceBuf);
+    gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    return Array.from(out.filter((_, i) => i % 4 !== 3));
+  }
+
+  // a glossy mode's per-vertex diffuse + lobe as seen from the current eye (the radiance its
+  // moving-camera frames interpolate), (v, 3) flat; null for another mode
+  function glossyVertexRadiance() {
+    const g = glossy[st.mode];
+    if (!g) return null;
+    if (st.lightDirty) updateLight();
+    if (rs.radianceDirty || rs.layout !== null) radiancePass();
+    g.vertexPass({ eye: st.cam.eye, P, posBuf, diffuseBuf: radianceBuf, outBuf: glossyBuf, feedback });
+    const out = new Float32Array(nv * 4);
+    gl.bindBuffer(gl.ARRAY_BUFFER, glossyBuf);
     gl.getBufferSubData(gl.ARRAY_BUFFER, 0, out);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
     return Array.from(out.filter((_, i) => i % 4 !== 3));
@@ -457,13 +618,24 @@ export function createRenderer({ gl, canvas, scene, light, meshBuf, probeBuf, tr
              maxTextureSize: maxTex };
   }
 
+  // setProfile(true) starts a per-stage profile (each stage then waits for the GPU: slower frames),
+  // false stops it; profile() is the mean ms a frame of each stage since it started
+  function setProfile(on) { rs.prof = on ? { frames: 0 } : null; }
+  function profile() {
+    if (rs.prof === null) return null;
+    const n = Math.max(rs.prof.frames, 1), out = { frames: rs.prof.frames };
+    for (const [k, v] of Object.entries(rs.prof)) if (k !== "frames") out[k] = v / n;
+    return out;
+  }
+
   return {
-    nv, nf, nl, modes, proxy, maxTex, vismap,
+    nv, nf, nl, modes, proxy, maxTex, vismap, setProfile, profile,
     draw,                           // one frame now; returns whether back faces were culled
     finish: () => gl.finish(),
     snapshot: () => canvas.toDataURL("image/png"),  // the last frame drawn (in the same task)
     cull: cullNow,
     lastPath: () => rs.lastPath,
-    frameStats, vertexRadiance, lightCoefficients, glInfo,
+    frameStats, vertexRadiance, glossyVertexRadiance, lightCoefficients, glInfo,
+    radianceSubset: () => (rs.layout ? rs.layout.n : null),  // vertices the last pass relit, null: all
   };
 }
