@@ -142,11 +142,15 @@ class PrefilteredProbe:
         st, ct = np.sin(theta), np.cos(theta)
         cos_dphi = np.cos(dphi)
         table = np.zeros((h, w, 3))
-        for i in range(h):
+        # mirrored about the equator (θ → π − θ for the row and every probe row), row h − 1 − i's kernel is row
+        # i's with the probe's rows reversed: one lobe and one FFT of it serve both rows
+        for i in range((h + 1) // 2):
             K = reflection_lobe(ct[i] * ct[:, None] + st[i] * st[:, None] * cos_dphi[None, :], alpha)  # (h, w)
-            norm = float((K.sum(axis=1) * dw).sum())
             Kf = np.fft.rfft(K, axis=1)
-            table[i] = np.fft.irfft(np.einsum("tf,tfk->fk", Kf, Lf), n=w, axis=0) / norm
+            rows_of = (i,) if h - 1 - i == i else (i, h - 1 - i)
+            for j, Kj, Kjf in zip(rows_of, (K, K[::-1]), (Kf, Kf[::-1])):
+                norm = float((Kj.sum(axis=1) * dw).sum())
+                table[j] = np.fft.irfft(np.einsum("tf,tfk->fk", Kjf, Lf), n=w, axis=0) / norm
         self.table = np.maximum(table, 0.0)
 
     def lookup(self, dirs_sh) -> np.ndarray:
