@@ -193,6 +193,26 @@ def test_rotation_compiled_is_equivariant(rng, compiled):
         assert np.abs(lhs - rhs).max() <= 1e-13
 
 
+def test_rotation_compiled_one_matches_its_batch(rng, compiled):
+    """One rotation's short path (per-n constants looked up once) gives the batch kernel's bits at every n ≤ 9.
+
+    Both run the same band step (``rotation_bands``) on the same numbers in
+    the same order, so the results are identical, not merely close.
+    """
+    R = _rotations(rng, 4)
+    for n in range(1, 10):
+        B = rt.sh_rotation(R, n)
+        for k in range(len(R)):
+            assert np.array_equal(rt.sh_rotation(R[k], n), B[k]), (n, k)
+        # the constants are cached by int n_bands only; other integer types still work
+        assert np.array_equal(rt.sh_rotation(R[0], np.int64(n)), B[0]), n
+    # a cached n still validates what it is given
+    with pytest.raises(TypeError, match="n_bands must be an integer"):
+        rt.sh_rotation(R[0], 3.0)
+    with pytest.raises(ValueError, match="R is not orthogonal"):
+        rt.sh_rotation(R[0] * 1.001, 3)
+
+
 def test_rotation_compiled_rejects_bad_matrices(compiled):
     R = np.eye(3)
     R[0, 1] = 0.1

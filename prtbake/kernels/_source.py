@@ -124,7 +124,7 @@ def eval_sh_points(xyz, n, sect, a, ab, tol, out):
 # ----------------------------------------------------------------------------
 # SH rotation matrices (prtbake.rotation's "ivanic" method)
 # ----------------------------------------------------------------------------
-def rotation_bands(r, sign, n, tab, buf):
+def rotation_bands(r, sign, n, tab, buf, P, rows, fs):
     """Blocks of bands 0 … n−1 of the proper rotation r (9,), odd bands × sign, into flat buf.
 
     Band l's block D^l[m, n'] (row/column m + l) is at buf[o_l +
@@ -145,9 +145,6 @@ def rotation_bands(r, sign, n, tab, buf):
         for j in range(3):
             pj = (j + 1) % 3
             buf[1 + 3 * i + j] = r[3 * pi + pj]
-    P = np.zeros(3 * (2 * n - 3) * (2 * n - 1))
-    rows = np.zeros(5, dtype=np.int64)  # a row's terms present (f ≠ 0): where their P rows start
-    fs = np.zeros(5)  # and their factors
     for l in range(2, n):
         L = 2 * l - 1  # width of band l−1
         w = 2 * l + 1
@@ -177,17 +174,51 @@ def rotation_bands(r, sign, n, tab, buf):
                     rows[nt] = int(tab[tb + t * w + mi]) * w
                     fs[nt] = f
                     nt += 1
-            # each entry summed in a register, terms in table order from 0.0: the sums of the numpy path
+            # each entry summed in a register, terms in table order from 0.0:
+            # the sums of the numpy path.  A row has two to five terms; each
+            # count is spelled out, so that its loop over the row's columns
+            # carries no inner loop over the terms.
             d = buf[o + mi * w:o + (mi + 1) * w]
-            for nn in range(w):
-                acc = 0.0
-                for t in range(nt):
-                    acc += fs[t] * P[rows[t] + nn]
-                d[nn] = acc
+            if nt == 5:
+                f0, f1, f2, f3, f4 = fs[0], fs[1], fs[2], fs[3], fs[4]
+                p0, p1, p2, p3, p4 = rows[0], rows[1], rows[2], rows[3], rows[4]
+                for nn in range(w):
+                    d[nn] = ((((0.0 + f0 * P[p0 + nn]) + f1 * P[p1 + nn]) + f2 * P[p2 + nn])
+                             + f3 * P[p3 + nn]) + f4 * P[p4 + nn]
+            elif nt == 3:
+                f0, f1, f2 = fs[0], fs[1], fs[2]
+                p0, p1, p2 = rows[0], rows[1], rows[2]
+                for nn in range(w):
+                    d[nn] = ((0.0 + f0 * P[p0 + nn]) + f1 * P[p1 + nn]) + f2 * P[p2 + nn]
+            elif nt == 4:
+                f0, f1, f2, f3 = fs[0], fs[1], fs[2], fs[3]
+                p0, p1, p2, p3 = rows[0], rows[1], rows[2], rows[3]
+                for nn in range(w):
+                    d[nn] = (((0.0 + f0 * P[p0 + nn]) + f1 * P[p1 + nn]) + f2 * P[p2 + nn]) + f3 * P[p3 + nn]
+            elif nt == 2:
+                f0, f1 = fs[0], fs[1]
+                p0, p1 = rows[0], rows[1]
+                for nn in range(w):
+                    d[nn] = (0.0 + f0 * P[p0 + nn]) + f1 * P[p1 + nn]
+            else:
+                for nn in range(w):
+                    acc = 0.0
+                    for t in range(nt):
+                        acc += fs[t] * P[rows[t] + nn]
+                    d[nn] = acc
     if sign < 0:
         for l in range(1, n, 2):
             for t in range(_offset(l), _offset(l + 1)):
                 buf[t] = -buf[t]
+
+
+def _scratch(n):
+    """:func:`rotation_bands`' scratch at n bands, allocated once per call of a kernel rather than per rotation.
+
+    P (the largest band's helper, 3 (2n−3)(2n−1) doubles), and a row's term
+    rows and factors (5 each); every entry is written before it is read.
+    """
+    return np.empty(max(1, 3 * (2 * n - 3) * (2 * n - 1))), np.empty(5, dtype=np.int64), np.empty(5)
 
 
 def _offset(l):
@@ -226,8 +257,9 @@ def rotation_one(R, n, tab, tol, out):
         sign = -1.0
         for t in range(9):
             r[t] = -r[t]
-    buf = np.zeros(_offset(n))
-    rotation_bands(r, sign, n, tab, buf)
+    buf = np.empty(_offset(n))
+    P, rows, fs = _scratch(n)
+    rotation_bands(r, sign, n, tab, buf, P, rows, fs)
     _scatter(buf, n, out)
     return 0.0
 
@@ -258,8 +290,9 @@ def rotation_batch_matrices(T, sign, n, tab, out):
     K = T.shape[1]
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
+    P, rows, fs = _scratch(n)
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, tab, buf)
+        rotation_bands(r, _load(T, sign, k, r), n, tab, buf, P, rows, fs)
         out[k] = 0.0  # here, while out[k] is in cache, not as a pass of its own
         _scatter(buf, n, out[k])
 
@@ -268,8 +301,9 @@ def rotation_batch_blocks(T, sign, n, tab, out):
     """As :func:`rotation_batch_matrices`, into out (K, Σ(2l+1)²): the flat blocks of each rotation."""
     K = T.shape[1]
     r = np.zeros(9)
+    P, rows, fs = _scratch(n)
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, tab, out[k])
+        rotation_bands(r, _load(T, sign, k, r), n, tab, out[k], P, rows, fs)
 
 
 def rotation_batch_apply(T, sign, n, tab, f, per_rotation, out):
@@ -281,8 +315,9 @@ def rotation_batch_apply(T, sign, n, tab, f, per_rotation, out):
     C = f.shape[2]
     r = np.zeros(9)
     buf = np.zeros(_offset(n))
+    P, rows, fs = _scratch(n)
     for k in range(K):
-        rotation_bands(r, _load(T, sign, k, r), n, tab, buf)
+        rotation_bands(r, _load(T, sign, k, r), n, tab, buf, P, rows, fs)
         src = k if per_rotation else 0
         for l in range(n):
             w = 2 * l + 1

@@ -137,29 +137,46 @@ class _Batch:
 _SAVES_ONE_S, _SAVES_BATCH_S = 1e-5, 2e-6
 
 
-#: ORTHO_TOL by dtype character: one rotation's fast path looks it up per call.
+#: ORTHO_TOL by dtype character: one rotation's fast path looks it up per call
+#: (float64 first, by the identity of its dtype, the commonest case).
 _ORTHO_TOL_CHAR = {dt.char: t for dt, t in ORTHO_TOL.items()}
+_F64 = np.dtype(np.float64)
+_F64_TOL = _ORTHO_TOL_CHAR["d"]
+
+#: One rotation's per-n_bands constants, by int n_bands: (n, the kernel's
+#: table, the matrix's shape), so that a call looks them up once.
+_ONE: dict = {}
 
 
 def _compiled_one(R, n_bands, tol):
     """(n², n²) matrix of one plain (3, 3) float R by the compiled kernel, or None (numpy path).
 
-    Written for the call's own overhead (a few µs in all): the checks are the
-    cheapest that select the case, and the kernel validates R itself.
+    Written for the call's own overhead (about as much as the arithmetic of
+    a 5-band matrix): the checks are the cheapest that select the case, the
+    per-n constants come from one dict lookup, and the kernel validates R
+    itself.  The output is allocated here, not in the kernel: numba's boxing
+    of a returned array costs about twice numpy's allocation.
     """
     if type(R) is not np.ndarray or R.shape != (3, 3):
         return None
-    t = _ORTHO_TOL_CHAR.get(R.dtype.char)
+    dt = R.dtype
+    t = _F64_TOL if dt is _F64 else _ORTHO_TOL_CHAR.get(dt.char)
     if t is None:
         return None
     ker = kernels.compiled(_SAVES_ONE_S)
     if ker is None:
         return None
-    n = n_bands if type(n_bands) is int and n_bands >= 1 else check_bands(n_bands)
+    one = _ONE.get(n_bands) if type(n_bands) is int else None
+    if one is None:
+        n = check_bands(n_bands)
+        one = (n, kernel_table(n), (n * n, n * n))
+        if type(n_bands) is int:
+            _ONE[n_bands] = one
+    n, tab, shape = one
     if tol is not None:
         t = float(tol)
-    out = np.zeros((n * n, n * n))
-    code = ker.rotation_one(R, n, kernel_table(n), t, out)
+    out = np.zeros(shape)
+    code = ker.rotation_one(R, n, tab, t, out)
     if code == 0.0:
         return out
     if code == 1.0:
