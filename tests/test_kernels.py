@@ -19,7 +19,7 @@ import pytest
 
 from prtbake import kernels, sh
 from prtbake import rotation as rt
-from prtbake.kernels import generate
+from prtbake.kernels import generate, generate_rotation
 
 EPS = np.finfo(np.float64).eps
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +41,12 @@ def compiled():
 def _dirs(rng, k, dtype=np.float64):
     d = rng.normal(size=(k, 3))
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(dtype)
+
+
+def test_rotation_unrolled_module_is_what_the_generator_writes():
+    path = Path(generate_rotation.__file__).with_name("_rotation_unrolled.py")
+    assert path.read_text(encoding="utf-8") == generate_rotation.source(), \
+        "run python -m prtbake.kernels.generate_rotation"
 
 
 def test_unrolled_module_is_what_the_generator_writes():
@@ -194,16 +200,20 @@ def test_rotation_compiled_is_equivariant(rng, compiled):
 
 
 def test_rotation_compiled_one_matches_its_batch(rng, compiled):
-    """One rotation's short path (per-n constants looked up once) gives the batch kernel's bits at every n ≤ 9.
+    """One rotation's short path gives the batch kernel's bits at every n ≤ 9.
 
-    Both run the same band step (``rotation_bands``) on the same numbers in
-    the same order, so the results are identical, not merely close.
+    The batch runs the general band step (``rotation_bands``); one rotation
+    runs the straight-line kernel at n ≤ ROTATION_UNROLLED_MAX and the
+    general one above.  Both do the same operations on the same numbers in
+    the same order, so the results are identical (signs of zeros included),
+    not merely close.
     """
     R = _rotations(rng, 4)
     for n in range(1, 10):
         B = rt.sh_rotation(R, n)
         for k in range(len(R)):
-            assert np.array_equal(rt.sh_rotation(R[k], n), B[k]), (n, k)
+            one = rt.sh_rotation(R[k], n)
+            assert np.array_equal(one, B[k]) and np.array_equal(np.signbit(one), np.signbit(B[k])), (n, k)
         # the constants are cached by int n_bands only; other integer types still work
         assert np.array_equal(rt.sh_rotation(R[0], np.int64(n)), B[0]), n
     # a cached n still validates what it is given

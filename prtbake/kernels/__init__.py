@@ -120,7 +120,7 @@ def _build():
         import numba
     except ImportError:
         return None
-    from . import _source, _unrolled
+    from . import _rotation_unrolled, _source, _unrolled
 
     # error_model="numpy": a float division by zero gives inf/nan instead of
     # raising, so the loops carry no per-element check and vectorise.
@@ -130,6 +130,8 @@ def _build():
             setattr(_source, name, jit(getattr(_source, name)))
         for name in _unrolled.__all__:
             setattr(_unrolled, name, jit(getattr(_unrolled, name)))
+        for name in _rotation_unrolled.__all__:
+            setattr(_rotation_unrolled, name, jit(getattr(_rotation_unrolled, name)))
     except RuntimeError:
         # numba found no writable cache location (next to the source, or a
         # per-user folder): compiling every kernel anew in each process costs
@@ -138,8 +140,11 @@ def _build():
 
         importlib.reload(_source)
         importlib.reload(_unrolled)
+        importlib.reload(_rotation_unrolled)
         return None
     _source.unrolled = {int(name.rsplit("n", 1)[1]): getattr(_unrolled, name) for name in _unrolled.__all__}
+    _source.rotation_unrolled = {int(name.rsplit("n", 1)[1]): getattr(_rotation_unrolled, name)
+                                 for name in _rotation_unrolled.__all__}
     return _source
 
 

@@ -144,7 +144,8 @@ _F64 = np.dtype(np.float64)
 _F64_TOL = _ORTHO_TOL_CHAR["d"]
 
 #: One rotation's per-n_bands constants, by int n_bands: (n, the kernel's
-#: table, the matrix's shape), so that a call looks them up once.
+#: table, the matrix's shape, the straight-line kernel of that n or None),
+#: so that a call looks them up once.
 _ONE: dict = {}
 
 
@@ -154,7 +155,9 @@ def _compiled_one(R, n_bands, tol):
     Written for the call's own overhead (about as much as the arithmetic of
     a 5-band matrix): the checks are the cheapest that select the case, the
     per-n constants come from one dict lookup, and the kernel validates R
-    itself.  The output is allocated here, not in the kernel: numba's boxing
+    itself.  At n_bands ≤ ``ROTATION_UNROLLED_MAX`` the kernel is the
+    straight-line one of :mod:`prtbake.kernels._rotation_unrolled` (the same
+    bits, half the time).  The output is allocated here, not in the kernel: numba's boxing
     of a returned array costs about twice numpy's allocation.
     """
     if type(R) is not np.ndarray or R.shape != (3, 3):
@@ -169,14 +172,14 @@ def _compiled_one(R, n_bands, tol):
     one = _ONE.get(n_bands) if type(n_bands) is int else None
     if one is None:
         n = check_bands(n_bands)
-        one = (n, kernel_table(n), (n * n, n * n))
+        one = (n, kernel_table(n), (n * n, n * n), ker.rotation_unrolled.get(n))
         if type(n_bands) is int:
             _ONE[n_bands] = one
-    n, tab, shape = one
+    n, tab, shape, straight = one
     if tol is not None:
         t = float(tol)
     out = np.zeros(shape)
-    code = ker.rotation_one(R, n, tab, t, out)
+    code = ker.rotation_one(R, n, tab, t, out) if straight is None else straight(R, t, out)
     if code == 0.0:
         return out
     if code == 1.0:
