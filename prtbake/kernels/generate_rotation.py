@@ -6,9 +6,9 @@ test suite checks that the committed module is what :func:`source` gives.
 
 Why straight-line: the general band step
 (``prtbake.kernels._source.rotation_bands``) reads every term's row and
-factor from a table at run time and loops over rows 5 to 17 wide, so at
-9 bands its loop control and indexed loads cost more than its ~7,000
-multiply-adds.  Here each n gets one block of code in which every entry of
+factor from a table at run time and loops over rows 5 to 17 wide, and its
+loop control and indexed loads cost more than the multiply-adds
+(measured, one 5-band matrix: 1.03 against 2.31 µs for the general kernel).  Here each n gets one block of code in which every entry of
 band 1 and band l−1 and every used entry of the helper P is a local, the
 table's factors are float literals (``repr``, exact), and each entry of
 D^l is written straight into its place in the (n², n²) output.  The
@@ -25,7 +25,12 @@ import pathlib
 
 __all__ = ["ROTATION_UNROLLED_MAX", "source", "main"]
 
-#: Largest n_bands with a straight-line kernel: the speed target's range.
+#: Largest n_bands with a straight-line kernel.  numba's compile time grows
+#: faster than the code (measured on the loaded 2-core machine: 1.2 s at 2
+#: bands, 6.3 s at 5, 18 s at 6, 36 s at 7, 96 s at 9), and a process pays it
+#: at its first call of each n (once per install, as the cache keeps it) and
+#: CI's compiled rerun pays it on every run; above 5 bands the general band
+#: step serves.
 ROTATION_UNROLLED_MAX = 5
 
 _HEADER = '''"""One rotation's compiled kernel as straight-line code per n_bands.
