@@ -38,7 +38,7 @@ _state: dict = {"mode": None, "module": None, "tried": False, "saved": 0.0}
 _KERNELS = ("eval_sh_points", "rotation_bands", "rotation_one", "rotation_batch_matrices",
             "rotation_batch_blocks", "rotation_batch_apply")
 #: Compiled first, so that the kernels calling them see compiled functions.
-_HELPERS = ("_offset", "_scratch", "_scatter", "_load")
+_HELPERS = ("_offset", "_scratch", "validate_one", "_scatter", "_load")
 
 
 #: ``PRTBAKE_KERNELS`` as read at import: "compiled", "numpy" or "auto".

@@ -234,12 +234,28 @@ def rotation_one(R, n, tab, tol, out):
     else 0.0 (and out is written).  A reflection (det < 0) is −Q with Q
     proper, and D_l(−Q) = (−1)^l D_l(Q).
     """
-    r = np.zeros(9)
+    r = np.empty(9)
+    code, sign = validate_one(R, tol, r)
+    if code != 0.0:
+        return code
+    buf = np.empty(_offset(n))
+    P, rows, fs = _scratch(n)
+    rotation_bands(r, sign, n, tab, buf, P, rows, fs)
+    _scatter(buf, n, out)
+    return 0.0
+
+
+def validate_one(R, tol, r):
+    """(error code, sign) of the (3, 3) R, its proper part Q (R = sign · Q) into r (9,), row-major.
+
+    The code is 0.0, or 1.0 when an entry is NaN or Inf (r then not all
+    written), or 2.0 + max|R Rᵀ − I| when that exceeds tol.
+    """
     for i in range(3):
         for j in range(3):
             v = np.float64(R[i, j])
             if not math.isfinite(v):
-                return 1.0
+                return 1.0, 1.0
             r[3 * i + j] = v
     err = 0.0
     for i in range(3):
@@ -249,19 +265,14 @@ def rotation_one(R, n, tab, tol, out):
             if e > err:
                 err = e
     if not err <= tol:
-        return 2.0 + err
+        return 2.0 + err, 1.0
     det = (r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
            + r[2] * (r[3] * r[7] - r[4] * r[6]))
-    sign = 1.0
     if det < 0:
-        sign = -1.0
         for t in range(9):
             r[t] = -r[t]
-    buf = np.empty(_offset(n))
-    P, rows, fs = _scratch(n)
-    rotation_bands(r, sign, n, tab, buf, P, rows, fs)
-    _scatter(buf, n, out)
-    return 0.0
+        return 0.0, -1.0
+    return 0.0, 1.0
 
 
 def _scatter(buf, n, out):
