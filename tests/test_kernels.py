@@ -19,7 +19,7 @@ import pytest
 
 from prtbake import kernels, sh
 from prtbake import rotation as rt
-from prtbake.kernels import generate
+from prtbake.kernels import generate, generate_rotation
 
 EPS = np.finfo(np.float64).eps
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +41,12 @@ def compiled():
 def _dirs(rng, k, dtype=np.float64):
     d = rng.normal(size=(k, 3))
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(dtype)
+
+
+def test_rotation_unrolled_module_is_what_the_generator_writes():
+    path = Path(generate_rotation.__file__).with_name("_rotation_unrolled.py")
+    assert path.read_text(encoding="utf-8") == generate_rotation.source(), \
+        "run python -m prtbake.kernels.generate_rotation"
 
 
 def test_unrolled_module_is_what_the_generator_writes():
@@ -191,6 +197,30 @@ def test_rotation_compiled_is_equivariant(rng, compiled):
         rhs = sh.eval_sh(d, n) @ D[k].T
         # the values of band l are ≤ √((2l+1)/4π) ≤ 1.2; D's rows sum ≤ 2l+1 of them
         assert np.abs(lhs - rhs).max() <= 1e-13
+
+
+def test_rotation_compiled_one_matches_its_batch(rng, compiled):
+    """One rotation's short path gives the batch kernel's bits at every n ≤ 9.
+
+    The batch runs the general band step (``rotation_bands``); one rotation
+    runs the straight-line kernel at n ≤ ROTATION_UNROLLED_MAX and the
+    general one above.  Both do the same operations on the same numbers in
+    the same order, so the results are identical (signs of zeros included),
+    not merely close.
+    """
+    R = _rotations(rng, 4)
+    for n in range(1, 10):
+        B = rt.sh_rotation(R, n)
+        for k in range(len(R)):
+            one = rt.sh_rotation(R[k], n)
+            assert np.array_equal(one, B[k]) and np.array_equal(np.signbit(one), np.signbit(B[k])), (n, k)
+        # the constants are cached by int n_bands only; other integer types still work
+        assert np.array_equal(rt.sh_rotation(R[0], np.int64(n)), B[0]), n
+    # a cached n still validates what it is given
+    with pytest.raises(TypeError, match="n_bands must be an integer"):
+        rt.sh_rotation(R[0], 3.0)
+    with pytest.raises(ValueError, match="R is not orthogonal"):
+        rt.sh_rotation(R[0] * 1.001, 3)
 
 
 def test_rotation_compiled_rejects_bad_matrices(compiled):
