@@ -236,11 +236,29 @@ def test_bake_compress_takes_a_glossy_bake(tmp_path):
 
 
 def test_viewer_glossy_payload_of_a_compressed_file_is_its_decompressed_matrices(tmp_path):
+    """The page gets the compressed sections (viewer/cpca.py's layout), not whole matrices: decoded as the
+    page decodes them, they give the file's decompressed matrices, and the normals and F0 follow them."""
     from prtbake.viewer.server import _glossy_payload
 
     tf = load_transfer(_glossy_file(tmp_path))
     ctf, _ = compress_transfer_file(tf, clusters=2, pca=1, matrix_pca=4, lights=turned(np.eye(9, 3), 1))
-    _, (body, _) = _glossy_payload(ctf, 0)
-    v = len(tf.vertices)
-    sent = np.frombuffer(body[:v * 81 * 4], dtype="<f4").reshape(v, 9, 9)
-    assert np.array_equal(sent, ctf.matrix.decompress())
+    rec, (body, _) = _glossy_payload(ctf, 0)
+    info = rec["compressed"]
+    v, K, P, m = len(tf.vertices), info["clusters"], info["pca"], info["values"]
+    assert m == 81 and info["weight_type"] in ("i8", "i16", "f32")
+    types = {"u8": "<u1", "u16": "<u2", "u32": "<u4", "i8": "<i1", "i16": "<i2", "f32": "<f4"}
+    at = info["offsets"]
+    ids = np.frombuffer(body, types[info["id_type"]], v, at["ids"]).astype(np.intp)
+    codes = np.frombuffer(body, types[info["weight_type"]], v * P, at["weights"]).reshape(v, P)
+    steps = np.frombuffer(body, "<f4", K * P, at["steps"]).reshape(K, P)
+    rows = np.frombuffer(body, "<f4", K * (P + 1) * m, at["rows"]).reshape(K, P + 1, m).astype(np.float64)
+    w = codes.astype(np.float64) * steps[ids]
+    sent = rows[ids, 0] + np.einsum("vp,vpm->vm", w, rows[ids, 1:])
+    want = ctf.matrix.decompress().reshape(v, m)
+    # the file's weights are code x step rounded to float32 once, the decoded ones are not, and both sums end
+    # in one float32 rounding: a few float32 ulps of the largest term of each row's sum
+    scale = np.abs(rows[ids, 0]) + np.einsum("vp,vpm->vm", np.abs(w), np.abs(rows[ids, 1:]))
+    np.testing.assert_array_less(np.abs(sent - want), 4 * np.finfo(np.float32).eps * scale + 1e-30)
+    tail = np.frombuffer(body[-v * 8 * 4:], "<f4").reshape(v, 2, 4)
+    np.testing.assert_array_equal(tail[:, 0, :3], np.asarray(ctf.normals, np.float32))
+    assert len(body) < v * m * 4
