@@ -114,7 +114,8 @@ def command_prefix() -> list[str]:
     top = sys.modules.get("__main__")
     spec = getattr(top, "__spec__", None)
     argv0 = sys.argv[0] if sys.argv else ""
-    if getattr(top, "main", None) is main and argv0 and not (spec and spec.name.startswith("prtbake")):
+    launched = getattr(top, "program", None) is program or getattr(top, "main", None) is main
+    if launched and argv0 and not (spec and spec.name.startswith("prtbake")):
         if argv0.endswith(".py"):  # the checkout's launcher, run by an interpreter
             return [python, argv0]
         return ["prtbake"] if _same_file_on_path("prtbake", argv0) else [argv0]  # the installed command
