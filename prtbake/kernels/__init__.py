@@ -108,11 +108,17 @@ def load():
     """Load (import numba, find or compile the kernels) now; the module, or None without numba."""
     if mode() == "numpy":
         return None
-    with _lock:
-        if not _state["tried"]:
-            _state["module"] = _build()
-            _state["tried"] = True
-    return _state["module"]
+    return _build_once(_state, _lock, _build)
+
+
+def _build_once(state: dict, lock, build):
+    """``build()``'s result, made by the first caller only (``state`` holds ``tried`` and ``module``, under
+    ``lock``): a failed or absent build is remembered too, so no later call pays for it again."""
+    with lock:
+        if not state["tried"]:
+            state["module"] = build()
+            state["tried"] = True
+    return state["module"]
 
 
 def _build():

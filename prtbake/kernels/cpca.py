@@ -165,15 +165,11 @@ def load():
     None where :func:`prtbake.kernels.load` gives None (numba not installed,
     the numpy paths chosen, or no writable cache location).
     """
-    from . import load as kernels_load
+    from . import _build_once, load as kernels_load
 
     if kernels_load() is None:
         return None
-    with _lock:
-        if not _state["tried"]:
-            _state["module"] = _build()
-            _state["tried"] = True
-    return _state["module"]
+    return _build_once(_state, _lock, _build)
 
 
 def _build():
